@@ -95,13 +95,16 @@ pub struct SelfCalOptions {
     pub field_loss_scale: f64,
     /// Rounds of the loop at most.
     pub max_rounds: u32,
-    /// The χ² test fails below this p-value: the probability that a good
-    /// calibration is rejected.
+    /// The χ² test fails where either tail's p-value is below this (about
+    /// twice this is the probability that a good calibration is rejected).
+    /// The lower tail matters here: a moment set too small, or σ too large,
+    /// makes every residual too small (G scales with the moment).
     pub significance: f64,
     /// Start G from the realness of the field (module doc) rather than
-    /// from the nominal G alone.
+    /// from the nominal G alone, where the anchors do not start it.
     pub realness_start: bool,
-    /// Use the capture's reference poses, where it has any, as anchors.
+    /// Use the capture's reference poses, where it has any, as anchors:
+    /// with [`MIN_ANCHORS`] or more seen by every sensor they start G.
     pub anchors: bool,
     /// With anchors, their prisms as observations (and their roll seen);
     /// without it the anchors only start G.
@@ -212,7 +215,7 @@ pub enum SelfCalError {
     #[error("joint solve in round {round}: {source}")]
     Solve { round: u32, source: SolveError },
     #[error(
-        "the self-calibration is inconsistent with the noise: χ² = {chi2:.0} for {dof:.0} degrees of freedom (p = {p:.1e}); {hint}"
+        "the self-calibration is inconsistent with the noise: χ² = {chi2:.0} for {dof:.0} degrees of freedom (p = {p:.1e}, the nearer tail); {hint}"
     )]
     Inconsistent {
         chi2: f64,
@@ -788,26 +791,56 @@ pub fn calibrate_self(
     sigma_a_per_m: f64,
     options: &SelfCalOptions,
 ) -> Result<SelfCalibration, SelfCalError> {
-    let first = calibrate_self_once(capture, sensors, moment_am2, sigma_a_per_m, options);
-    // The realness start picks one member of a family per sensor; where that
-    // pick leads the loop into a minimum far from the noise (a χ² many times
-    // its degrees of freedom: it did not settle, as opposed to a model error
-    // of a few per cent), start once more from the nominal G alone.
+    let first = calibrate_self_once(
+        capture,
+        sensors,
+        moment_am2,
+        sigma_a_per_m,
+        options,
+        Start::Preferred,
+    );
+    // The realness start picks one member of a family per sensor (and the
+    // anchors' start is only as good as a few tachymeter poses); where that
+    // start leads the loop into a minimum far from the noise (a χ² many
+    // times its degrees of freedom: it did not settle, as opposed to a model
+    // error of a few per cent), start once more from the nominal G alone.
     match &first {
         Err(SelfCalError::Inconsistent { chi2, dof, .. })
-            if options.realness_start && *chi2 > 10.0 * dof =>
+            if (options.realness_start || options.anchors) && *chi2 > 10.0 * dof =>
         {
-            let nominal = SelfCalOptions {
-                realness_start: false,
-                ..*options
-            };
-            match calibrate_self_once(capture, sensors, moment_am2, sigma_a_per_m, &nominal) {
+            match calibrate_self_once(
+                capture,
+                sensors,
+                moment_am2,
+                sigma_a_per_m,
+                options,
+                Start::Nominal,
+            ) {
                 Ok(cal) => Ok(cal),
+                // Both failed: the one that settled closer to the noise says
+                // better what is wrong (a wrong moment leaves a settled fit
+                // with every residual a little too large).
+                Err(retry @ SelfCalError::Inconsistent { chi2: c, .. }) if c < *chi2 => Err(retry),
                 Err(_) => first,
             }
         }
         _ => first,
     }
+}
+
+/// Where G starts, and how the loop goes from there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Start {
+    /// The anchors' where the options allow it and there are enough, else
+    /// the realness start where the options allow it, else the nominal G;
+    /// every round searches every point's basin again between its robust
+    /// solve and its polish, which saves a round where the start is good.
+    Preferred,
+    /// The nominal G, and the basins searched once a round only: from a
+    /// start that did not settle, the search between the solves can lock
+    /// points into basins that a still poor G favours (seed 4 of 100
+    /// synthetic points), which the slower way avoids.
+    Nominal,
 }
 
 /// One run of the loop from one start: [`calibrate_self`] without the retry.
@@ -817,6 +850,7 @@ fn calibrate_self_once(
     moment_am2: f64,
     sigma_a_per_m: f64,
     options: &SelfCalOptions,
+    how: Start,
 ) -> Result<SelfCalibration, SelfCalError> {
     let good = |x: f64| x.is_finite() && x > 0.0;
     if !good(sigma_a_per_m) {
@@ -857,9 +891,10 @@ fn calibrate_self_once(
             .or(Some((box_m.0 - margin, box_m.1 + margin))),
         ..options.solver
     };
-    // The realness start needs no reference; without it, four anchors or
-    // more start G by the paper's calibration at their poses.
-    let anchor_g = (!options.realness_start)
+    // Four anchors or more seen by every sensor start G by the paper's
+    // calibration at their poses: a few per cent off, where one round of
+    // the loop is enough. Else the realness start, which needs no reference.
+    let anchor_g = (options.anchors && how == Start::Preferred)
         .then(|| g_from_anchors(&problem, &anchors, sensors))
         .flatten();
     let started_from_anchors = anchor_g.is_some();
@@ -869,7 +904,7 @@ fn calibrate_self_once(
         .collect();
     let mut state = JointState {
         g: anchor_g.unwrap_or_else(|| {
-            if options.realness_start {
+            if options.realness_start && how == Start::Preferred {
                 realness_g(&problem, &start, sensors, &box_m, &options.localize)
             } else {
                 sensors.iter().map(|s| s.g_start).collect()
@@ -922,6 +957,23 @@ fn calibrate_self_once(
             &box_m,
             &options.localize,
         );
+        // The robust solve left the points still in a wrong basin where they
+        // were, hardly pulling on G; with the better G the multi-start search
+        // finds their basin now, before the polish, rather than a round later.
+        let found = if how == Start::Preferred {
+            let after_robust = state.poses.clone();
+            relocalize(
+                &problem,
+                &state.g,
+                &mut state.poses,
+                Some(&after_robust),
+                &box_m,
+                &options.localize,
+            )
+            .1
+        } else {
+            0
+        };
         problem.field_loss = Loss::Squared;
         let (plain, lost_polishing) = solve_tolerant(&problem, &mut state, &solver, round)?;
         let mut lost_polishing = lost_polishing;
@@ -940,12 +992,12 @@ fn calibrate_self_once(
         history.push(RoundReport {
             round,
             relocalized_max_m: moved,
-            restarted: restarted + lost.len() + lost_polishing.len(),
+            restarted: restarted + found + lost.len() + lost_polishing.len(),
             consistency: test,
             iterations: robust + plain,
         });
         // A polish that lost points has not solved the whole problem.
-        if lost_polishing.is_empty() && test.p_value >= options.significance {
+        if lost_polishing.is_empty() && passes(&test, options.significance) {
             passed = true;
             break;
         }
@@ -975,9 +1027,11 @@ fn calibrate_self_once(
         return Err(SelfCalError::Inconsistent {
             chi2: test.statistic,
             dof: test.dof,
-            p: test.p_value,
+            // The tail that failed: too large a χ², or too small.
+            p: test.p_value.min(1.0 - test.p_value),
             hint: hint(
                 &problem,
+                &state,
                 sensors,
                 &residuals,
                 &test,
@@ -1048,6 +1102,44 @@ fn calibrate_self_once(
     })
 }
 
+/// The two-sided χ² test: neither tail below `significance`.
+fn passes(test: &ConsistencyTest, significance: f64) -> bool {
+    test.p_value >= significance && 1.0 - test.p_value >= significance
+}
+
+/// The factor `c` by which the moment is off if σ is right: with the moment
+/// divided by `c` (and every G with it, which the field cannot tell apart)
+/// every residual shrinks by `c`, and `c` is where the χ² meets its degrees
+/// of freedom. Where there are ADC floors, they do not scale, so `c` is
+/// found by bisection on the whitened χ² rather than as `√(χ²/dof)`.
+fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option<f64> {
+    let chi2 = |c: f64| {
+        let scaled = JointProblem {
+            moment_am2: problem.moment_am2 / c,
+            ..problem.clone()
+        };
+        let state = JointState {
+            g: state.g.iter().map(|g| g.unscale(c)).collect(),
+            poses: state.poses.clone(),
+        };
+        core::consistency(&scaled, &core::block_residuals(&scaled, &state)).statistic
+    };
+    // χ²(c) falls as c grows.
+    let (mut lo, mut hi) = (0.25f64, 4.0f64);
+    if !(chi2(lo) >= dof && chi2(hi) <= dof) {
+        return None;
+    }
+    for _ in 0..50 {
+        let mid = (lo * hi).sqrt();
+        if chi2(mid) > dof {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some((lo * hi).sqrt())
+}
+
 /// Each sensor's χ² share: `(2·Σ‖f‖², dof)` with the pose's five degrees of
 /// freedom spread over the readings of its point.
 fn sensor_shares(problem: &JointProblem, residuals: &core::BlockResiduals) -> Vec<(f64, f64)> {
@@ -1067,6 +1159,7 @@ fn sensor_shares(problem: &JointProblem, residuals: &core::BlockResiduals) -> Ve
 /// or a loop that did not settle (more points, anchors).
 fn hint(
     problem: &JointProblem,
+    state: &JointState,
     sensors: &[SensorStart],
     residuals: &core::BlockResiduals,
     test: &ConsistencyTest,
@@ -1102,8 +1195,15 @@ fn hint(
         if stands_out {
             format!("{sensor}; if they are right, {settle}")
         } else {
+            let fits = moment_factor(problem, state, test.dof).map_or_else(String::new, |c| {
+                format!(
+                    "; with σ right, the moment that fits is {:.4} A·m² ({:.3}× the configured one)",
+                    problem.moment_am2 / c,
+                    1.0 / c
+                )
+            });
             format!(
-                "the residual is {overall:.2}× what σ allows, spread over every sensor ({:.2}× to {worst_ratio:.2}×): check the TX moment (a wrong moment scales every residual while σ stays) and σ in rig.toml; if they are right, {settle}",
+                "the residual is {overall:.2}× what σ allows, spread over every sensor ({:.2}× to {worst_ratio:.2}×): check the TX moment (a wrong moment scales every residual while σ stays) and σ in rig.toml{fits}; if they are right, {settle}",
                 sorted[0]
             )
         }

@@ -59,11 +59,12 @@ fn joint_calibration_of_realistic_office_captures() {
         assert!(joint.converged);
         assert!(joint.flagged.is_empty(), "seed {seed}: {:?}", joint.flagged);
         let plain = office.joint(&sim, false);
-        let [crb, floor_bound, cal_bound] = office.bounds(&sim, &joint.sensors, &joint.covariance);
-        let truth = office.localize(&sim, &office.g_true(&sim));
-        let with_joint = office.localize(&sim, &joint.g());
-        let with_plain = office.localize(&sim, &plain.g());
-        let with_paper = office.localize(&sim, &office.paper(&sim));
+        let runs = office.trajectories(&sim, seed);
+        let [crb, floor_bound, cal_bound] = office.bounds(&runs, &joint.sensors, &joint.covariance);
+        let truth = office.localize(&runs, &office.g_true(&sim));
+        let with_joint = office.localize(&runs, &joint.g());
+        let with_plain = office.localize(&runs, &plain.g());
+        let with_paper = office.localize(&runs, &office.paper(&sim));
         println!(
             "seed {seed}: bounds: CRB(σ) {} | with ADC floors {} | + calibration {}\n  localized with true G {} | joint {} ({:.2}×/{:.2}× floor bound, {:.2}×/{:.2}× + calibration) | joint ignoring the floors {} | paper {}\n  joint χ²: {:.0} for {:.0} dof (p {:.2}); ignoring the floors {:.0}",
             crb.show(),

@@ -68,9 +68,10 @@ impl Office {
             .zip(&g_true)
             .map(|(s, g)| g_relative_error(&s.g_nominal, g))
             .fold(0.0, f64::max);
-        let [_, floor_bound, cal_bound] = self.bounds(&sim, &cal.sensors, &cal.covariance);
-        let truth = self.localize(&sim, &g_true);
-        let with_self = self.localize(&sim, &cal.g());
+        let runs = self.trajectories(&sim, seed);
+        let [_, floor_bound, cal_bound] = self.bounds(&runs, &cal.sensors, &cal.covariance);
+        let truth = self.localize(&runs, &g_true);
+        let with_self = self.localize(&runs, &cal.g());
         let ratio = Rms {
             position_m: with_self.position_m / cal_bound.position_m,
             angle_rad: with_self.angle_rad / cal_bound.angle_rad,
@@ -121,18 +122,17 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
     }
 }
 
-/// Issue 6 with 100 calibration points, against the bound with the ADC
-/// floors (G known), the CRB of these captures. Measured: 1.23×/1.18× on
-/// seed 1 (the bound with the calibration's uncertainty is itself 1.09× it,
-/// and the true G localizes at 1.04×), so the 1.2× of the issue is met on
-/// phasor-level data (`src/selfcal/tests.rs`) but only to about 1.25× here;
-/// the test holds 1.2× the bound with the calibration and 1.3× the floors'.
-/// Slower (100 points through the lab, ~6 s a calibration): `-- --ignored`.
+/// Issue 6 with 100 calibration points: within 1.2× the bound with the ADC
+/// floors (G known), the CRB of these captures. Measured on seeds 1-10:
+/// 1.07-1.20× in position (seed 1 the worst), 1.03-1.13× in angle; the
+/// bound with the calibration's uncertainty is 1.09× the floors', and the
+/// true G localizes at 1.00-1.02× on the same draws.
+/// Slower (100 points through the lab, ~2.5 s a calibration): `-- --ignored`.
 #[test]
 #[ignore]
-fn hundred_points_are_close_to_the_bound_with_the_floors() {
+fn hundred_points_are_within_1_2_times_the_bound_with_the_floors() {
     let office = Office::new(Some(100));
-    for seed in 1u64..=3 {
+    for seed in 1u64..=10 {
         let (floor_ratio, ratio) = office.check(seed);
         println!("  {floor_ratio:?} × the bound with the ADC floors");
         assert!(
@@ -140,7 +140,7 @@ fn hundred_points_are_close_to_the_bound_with_the_floors() {
             "seed {seed}: {ratio:?}"
         );
         assert!(
-            floor_ratio.position_m < 1.3 && floor_ratio.angle_rad < 1.3,
+            floor_ratio.position_m < 1.2 && floor_ratio.angle_rad < 1.2,
             "seed {seed}: {floor_ratio:?}"
         );
     }
@@ -162,6 +162,15 @@ fn a_wrong_moment_and_a_misplaced_sensor_are_flagged() {
     };
     assert!(*p < 1e-4 && chi2 / dof > 1.1, "{err}");
     assert!(hint.contains("TX moment"), "{hint}");
+    // The ADC floors do not scale with the moment, so χ²/dof is less than
+    // 1.1²; the moment the hint names allows for them.
+    let at = hint.find("the moment that fits is ").expect(hint);
+    let fits: f64 = hint[at + 24..]
+        .split_whitespace()
+        .next()
+        .and_then(|x| x.parse().ok())
+        .expect(hint);
+    assert!((fits / m - 1.0).abs() < 0.03, "{fits} vs {m}");
 
     let mut sensors = office.starts(true);
     sensors[2].position_m += Vector3::new(0.0, 0.1, 0.0);

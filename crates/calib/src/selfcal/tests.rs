@@ -2,7 +2,7 @@
 //! (`joint::synthetic`, no ADC), held against model.md's σ-only bounds.
 
 use super::*;
-use crate::joint::synthetic::{Rng, SyntheticSetup};
+use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
 
@@ -29,48 +29,85 @@ fn run(setup: &SyntheticSetup, capture: &Capture) -> Result<SelfCalibration, Sel
     )
 }
 
-/// RMS over the office trajectory (100 poses, field noise, localized from
-/// the true pose with `g`): the errors, model.md's CRB and the bound with the
-/// calibration's uncertainty: `[(error), (crb), (crb + calibration)]`, each
-/// `(position m, angle rad)`.
-pub(super) fn trajectory(
-    setup: &SyntheticSetup,
-    cal: &SelfCalibration,
-    seed: u64,
-) -> [(f64, f64); 3] {
+/// Noise draws of the trajectory per evaluation. The bound is on the
+/// expected squared error; one draw of 100 poses estimates it only to about
+/// ±10 % (the poses far from the sensors dominate the RMS), which is half the
+/// margin the criteria allow, so every pose is localized this many times.
+const DRAWS: usize = 20;
+
+/// The office trajectory (100 poses) localized from each true pose with the
+/// calibration's G and with the true G, [`DRAWS`] noise draws of each pose:
+/// RMS errors and bounds, each `(position m, angle rad)`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Evaluation {
+    pub error: (f64, f64),
+    /// With the true G: what the same draws allow with G known (the
+    /// evaluation's own scatter about the CRB).
+    pub true_g: (f64, f64),
+    /// model.md's CRB (G known).
+    pub crb: (f64, f64),
+    /// The CRB with the calibration's uncertainty.
+    pub total: (f64, f64),
+}
+
+pub(super) fn trajectory(setup: &SyntheticSetup, cal: &SelfCalibration, seed: u64) -> Evaluation {
     let g = cal.g();
-    let mut rng = Rng::new(seed ^ 0xdead_beef);
+    let g_true: Vec<CMatrix3> = setup.sensors.iter().map(|s| s.g_true).collect();
     let positions: Vec<_> = setup.sensors.iter().map(|s| s.position_m).collect();
-    let mut sums = [[0.0; 2]; 3];
     let poses = setup.trajectory(100);
+    let mut rng = Rng::new(seed ^ 0xdead_beef);
+    let rms = |sum: [f64; 2], n: usize| ((sum[0] / n as f64).sqrt(), (sum[1] / n as f64).sqrt());
+    let add = |sum: &mut [f64; 2], (p, a): (f64, f64)| {
+        sum[0] += p * p;
+        sum[1] += a * a;
+    };
+    let (mut crb, mut total) = ([0.0; 2], [0.0; 2]);
     for pose in &poses {
-        let obs = setup.observations(&g, pose, &mut rng, true);
-        let problem = FitProblem {
-            observations: &obs,
-            moment_am2: setup.moment_am2,
-            sigma_a_per_m: setup.sigma_a_per_m,
-        };
-        let fit = fit_pose(&problem, pose, &SolverOptions::default());
-        let est = fit.pose.in_hemisphere_of(&pose.normal);
-        let crb = pose_bound(&positions, pose, setup.moment_am2, setup.sigma_a_per_m).unwrap();
-        let total = cal
+        let b = pose_bound(&positions, pose, setup.moment_am2, setup.sigma_a_per_m).unwrap();
+        add(&mut crb, (b.position_m, b.angle_rad));
+        let t = cal
             .bound(pose, setup.moment_am2, setup.sigma_a_per_m)
             .unwrap()
             .total;
-        for (s, (p, a)) in sums.iter_mut().zip([
-            (
-                (est.position_m - pose.position_m).norm(),
-                est.normal.dot(&pose.normal).clamp(-1.0, 1.0).acos(),
-            ),
-            (crb.position_m, crb.angle_rad),
-            (total.position_m, total.angle_rad),
-        ]) {
-            s[0] += p * p;
-            s[1] += a * a;
+        add(&mut total, (t.position_m, t.angle_rad));
+    }
+    let (mut error, mut with_true) = ([0.0; 2], [0.0; 2]);
+    for _ in 0..DRAWS {
+        for pose in &poses {
+            // The same voltages for both G: the difference is the calibration's.
+            let v = setup.voltages(pose, &mut rng, true);
+            for (g, sum) in [(&g, &mut error), (&g_true, &mut with_true)] {
+                let obs: Vec<Observation> = v
+                    .iter()
+                    .zip(&setup.sensors)
+                    .zip(g.iter())
+                    .map(|((v, s), g)| Observation::new(s.position_m, g * v))
+                    .collect();
+                let problem = FitProblem {
+                    observations: &obs,
+                    moment_am2: setup.moment_am2,
+                    sigma_a_per_m: setup.sigma_a_per_m,
+                };
+                let est = fit_pose(&problem, pose, &SolverOptions::default())
+                    .pose
+                    .in_hemisphere_of(&pose.normal);
+                add(
+                    sum,
+                    (
+                        (est.position_m - pose.position_m).norm(),
+                        est.normal.dot(&pose.normal).clamp(-1.0, 1.0).acos(),
+                    ),
+                );
+            }
         }
     }
-    let n = poses.len() as f64;
-    sums.map(|s| ((s[0] / n).sqrt(), (s[1] / n).sqrt()))
+    let n = poses.len();
+    Evaluation {
+        error: rms(error, n * DRAWS),
+        true_g: rms(with_true, n * DRAWS),
+        crb: rms(crb, n),
+        total: rms(total, n),
+    }
 }
 
 fn g_error(setup: &SyntheticSetup, cal: &SelfCalibration) -> f64 {
@@ -81,26 +118,24 @@ fn g_error(setup: &SyntheticSetup, cal: &SelfCalibration) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn show(seed: u64, cal: &SelfCalibration, r: &[(f64, f64); 3], gerr: f64) -> String {
-    let [e, crb, tot] = r;
+fn show(seed: u64, cal: &SelfCalibration, r: &Evaluation, gerr: f64) -> String {
+    let cm = |x: (f64, f64)| format!("{:.4} cm {:.4}°", x.0 * 100.0, x.1.to_degrees());
+    let over = |a: (f64, f64), b: (f64, f64)| format!("{:.2}×/{:.2}×", a.0 / b.0, a.1 / b.1);
     format!(
-        "seed {seed}: {} points, {} rounds, {} it, χ² {:.0}/{:.0} (p {:.2}) | trajectory {:.4} cm {:.4}° | CRB(σ) {:.4} cm {:.4}° | + calibration {:.4} cm {:.4}° | {:.2}×/{:.2}× the bound with the calibration, {:.2}×/{:.2}× CRB | worst G {gerr:.1e}",
+        "seed {seed}: {} points, {} rounds, {} it, χ² {:.0}/{:.0} (p {:.2}) | trajectory {} | true G {} ({} CRB) | CRB(σ) {} | + calibration {} | {} the bound with the calibration, {} CRB | worst G {gerr:.1e}",
         cal.poses.len(),
         cal.rounds,
         cal.iterations,
         cal.consistency.statistic,
         cal.consistency.dof,
         cal.consistency.p_value,
-        e.0 * 100.0,
-        e.1.to_degrees(),
-        crb.0 * 100.0,
-        crb.1.to_degrees(),
-        tot.0 * 100.0,
-        tot.1.to_degrees(),
-        e.0 / tot.0,
-        e.1 / tot.1,
-        e.0 / crb.0,
-        e.1 / crb.1,
+        cm(r.error),
+        cm(r.true_g),
+        over(r.true_g, r.crb),
+        cm(r.crb),
+        cm(r.total),
+        over(r.error, r.total),
+        over(r.error, r.crb),
     )
 }
 
@@ -114,11 +149,16 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
         let cal = run(&setup, &capture).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         let r = trajectory(&setup, &cal, seed);
         println!("{}", show(seed, &cal, &r, g_error(&setup, &cal)));
-        let [e, crb, tot] = r;
         assert!(cal.consistency.p_value >= 1e-3);
-        assert!(e.0 < 1.2 * tot.0 && e.1 < 1.2 * tot.1, "seed {seed}");
+        assert!(
+            r.error.0 < 1.2 * r.total.0 && r.error.1 < 1.2 * r.total.1,
+            "seed {seed}"
+        );
         // About 0.02 cm, about 1.4× the CRB (issue 6).
-        assert!(tot.0 < 1.6 * crb.0 && tot.0 > crb.0, "seed {seed}");
+        assert!(
+            r.total.0 < 1.6 * r.crb.0 && r.total.0 > r.crb.0,
+            "seed {seed}"
+        );
         assert!(
             cal.poses
                 .iter()
@@ -135,52 +175,79 @@ fn hundred_points_are_within_1_2_times_the_crb() {
         let cal = run(&setup, &capture).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         let r = trajectory(&setup, &cal, seed);
         println!("{}", show(seed, &cal, &r, g_error(&setup, &cal)));
-        let [e, crb, _] = r;
-        assert!(e.0 < 1.2 * crb.0 && e.1 < 1.2 * crb.1, "seed {seed}");
+        assert!(
+            r.error.0 < 1.2 * r.crb.0 && r.error.1 < 1.2 * r.crb.1,
+            "seed {seed}"
+        );
     }
 }
 
 /// More seeds of both claims, for the report:
-/// `cargo test -p calib --lib selfcal::tests::report -- --ignored --nocapture`.
+/// `cargo test --release -p calib --lib selfcal::tests::report -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn report() {
     for n in [40, 100] {
-        let mut worst: f64 = 0.0;
+        let (mut worst, mut worst_angle): (f64, f64) = (0.0, 0.0);
         for seed in 1u64..=10 {
             let (setup, capture) = office(seed, n);
             let cal = run(&setup, &capture).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
             let r = trajectory(&setup, &cal, seed);
             println!("{}", show(seed, &cal, &r, g_error(&setup, &cal)));
-            worst = worst.max(if n == 40 {
-                r[0].0 / r[2].0
-            } else {
-                r[0].0 / r[1].0
-            });
+            let against = if n == 40 { r.total } else { r.crb };
+            worst = worst.max(r.error.0 / against.0);
+            worst_angle = worst_angle.max(r.error.1 / against.1);
         }
-        println!("{n} points: worst position ratio {worst:.2}");
+        println!(
+            "{n} points: worst ratio {worst:.2} (position), {worst_angle:.2} (angle) to {}",
+            if n == 40 {
+                "the bound with the calibration"
+            } else {
+                "the CRB"
+            }
+        );
     }
 }
 
+/// The moment the hint of a wrong-moment failure names, A·m².
+pub(super) fn fitting_moment(hint: &str) -> f64 {
+    let at = hint
+        .find("the moment that fits is ")
+        .unwrap_or_else(|| panic!("{hint}"));
+    let rest = &hint[at + "the moment that fits is ".len()..];
+    rest.split_whitespace().next().unwrap().parse().unwrap()
+}
+
+/// A moment 10 % too large or too small is flagged (the test is two-sided:
+/// too small a moment makes every residual too small), and the hint names
+/// the moment that fits the noise.
 #[test]
-fn a_wrong_moment_is_flagged() {
+fn a_wrong_moment_is_flagged_and_the_right_one_named() {
     let (setup, capture) = office(1, 40);
-    let err = calibrate_self(
-        &capture,
-        &setup.sensor_starts(),
-        1.1 * setup.moment_am2,
-        setup.sigma_a_per_m,
-        &SelfCalOptions::default(),
-    )
-    .unwrap_err();
-    println!("{err}");
-    let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
-        panic!("{err}");
-    };
-    // G follows the moment, so a settled fit's residuals grow by 1.1 (χ² by
-    // about 1.21); here the loop does not even settle.
-    assert!(*p < 1e-6 && chi2 / dof > 1.15, "{err}");
-    assert!(hint.contains("TX moment"), "{hint}");
+    for factor in [1.1, 0.9] {
+        let err = calibrate_self(
+            &capture,
+            &setup.sensor_starts(),
+            factor * setup.moment_am2,
+            setup.sigma_a_per_m,
+            &SelfCalOptions::default(),
+        )
+        .unwrap_err();
+        println!("moment ×{factor}: {err}");
+        let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
+            panic!("{err}");
+        };
+        // G follows the moment, so the settled fit's residuals scale by it.
+        assert!(*p < 1e-5, "{err}");
+        assert!((chi2 / dof - factor * factor).abs() < 0.05, "{err}");
+        assert!(hint.contains("TX moment"), "{hint}");
+        let fits = fitting_moment(hint);
+        assert!(
+            (fits / setup.moment_am2 - 1.0).abs() < 0.02,
+            "{fits} vs {}",
+            setup.moment_am2
+        );
+    }
 }
 
 #[test]
@@ -205,15 +272,74 @@ fn a_sensor_10_cm_off_its_position_is_flagged_and_named() {
     assert!(hint.contains("position_m"), "{hint}");
 }
 
-#[test]
-fn four_anchors_with_prisms_enter_the_fit_and_see_their_roll() {
-    let setup = SyntheticSetup::office(3, 0.7);
-    let mut rng = Rng::new(3u64.wrapping_mul(31) + 7);
-    let poses = setup.random_poses(40, &mut rng);
+/// The office of seed `seed` with `n` calibration points, the first
+/// `anchors` keeping their references.
+fn anchored(seed: u64, n: usize, anchors: usize) -> (SyntheticSetup, Vec<TruePose>, Capture) {
+    let setup = SyntheticSetup::office(seed, 0.7);
+    let mut rng = Rng::new(seed.wrapping_mul(31) + 7);
+    let poses = setup.random_poses(n, &mut rng);
     let mut capture = setup.calibration_capture(&poses, &mut rng, true).capture;
-    for r in capture.records.iter_mut().skip(4) {
+    for r in capture.records.iter_mut().skip(anchors) {
         r.reference = None;
     }
+    (setup, poses, capture)
+}
+
+/// Issue 6: four anchors (references, their prisms unused) make a single
+/// solve enough: G starts from the paper's calibration at them, and one
+/// round of the loop passes the χ² test, on every seed, within 1.2× the
+/// bound with the calibration's uncertainty.
+#[test]
+fn four_anchors_make_one_round_enough() {
+    let options = SelfCalOptions {
+        anchors: true,
+        ..SelfCalOptions::default()
+    };
+    for seed in 1u64..=5 {
+        let (setup, _, capture) = anchored(seed, 40, MIN_ANCHORS);
+        let cal = calibrate_self(
+            &capture,
+            &setup.sensor_starts(),
+            setup.moment_am2,
+            setup.sigma_a_per_m,
+            &options,
+        )
+        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let r = trajectory(&setup, &cal, seed);
+        println!("anchored {}", show(seed, &cal, &r, g_error(&setup, &cal)));
+        assert!(cal.started_from_anchors, "seed {seed}");
+        assert_eq!(cal.rounds, 1, "seed {seed}: {:?}", cal.history);
+        assert_eq!(cal.anchors_used, 0, "no tachymeter geometry, no prisms");
+        assert!(
+            r.error.0 < 1.2 * r.total.0 && r.error.1 < 1.2 * r.total.1,
+            "seed {seed}"
+        );
+    }
+}
+
+/// Fewer anchors than [`MIN_ANCHORS`] do not start G: the realness start does.
+#[test]
+fn three_anchors_leave_the_start_to_the_field() {
+    let (setup, _, capture) = anchored(2, 40, MIN_ANCHORS - 1);
+    let options = SelfCalOptions {
+        anchors: true,
+        ..SelfCalOptions::default()
+    };
+    let cal = calibrate_self(
+        &capture,
+        &setup.sensor_starts(),
+        setup.moment_am2,
+        setup.sigma_a_per_m,
+        &options,
+    )
+    .unwrap();
+    assert!(!cal.started_from_anchors);
+    assert!(g_error(&setup, &cal) < 1e-3);
+}
+
+#[test]
+fn four_anchors_with_prisms_enter_the_fit_and_see_their_roll() {
+    let (setup, poses, capture) = anchored(3, 40, 4);
     let options = SelfCalOptions {
         anchors: true,
         tachymeter: Some(Tachymeter {
@@ -230,8 +356,8 @@ fn four_anchors_with_prisms_enter_the_fit_and_see_their_roll() {
         &options,
     )
     .unwrap();
-    assert!(!cal.started_from_anchors, "the realness start needs none");
-    assert!(cal.rounds <= 2, "{:?}", cal.history);
+    assert!(cal.started_from_anchors);
+    assert_eq!(cal.rounds, 1, "{:?}", cal.history);
     assert_eq!(cal.anchors_used, 4);
     assert!(g_error(&setup, &cal) < 2e-3);
     let anchored: Vec<_> = cal.poses.iter().filter(|p| p.anchored).collect();
@@ -315,4 +441,58 @@ fn a_start_that_does_not_settle_is_retried_from_the_nominal_g() {
     let cal = run(&setup, &capture).expect("the retry converges");
     assert!(cal.consistency.p_value >= 1e-3, "{:?}", cal.consistency);
     assert!(g_error(&setup, &cal) < 1e-3);
+}
+
+/// The loop ends at the maximum-likelihood estimate, not merely at a
+/// minimum that passes the χ² test: a solve started from the truth (true G,
+/// true poses) ends at the same cost and the same G.
+#[test]
+fn the_loop_ends_where_a_solve_from_the_truth_ends() {
+    let (seed, n) = (7u64, 40);
+    let setup = SyntheticSetup::office(seed, 0.7);
+    let mut rng = Rng::new(seed.wrapping_mul(31) + 7);
+    let poses = setup.random_poses(n, &mut rng);
+    let (_, capture) = office(seed, n);
+    let cal = run(&setup, &capture).unwrap();
+    let sensors = setup.sensor_starts();
+    let problem = read_points(
+        &capture,
+        &sensors,
+        setup.moment_am2,
+        setup.sigma_a_per_m,
+        &SelfCalOptions::default(),
+    )
+    .unwrap()
+    .problem;
+    let mut state = JointState {
+        g: setup
+            .sensors
+            .iter()
+            .map(|s| fix_gauge(&s.g_true, &s.g_start))
+            .collect(),
+        poses: poses
+            .iter()
+            .map(|p| PoseState {
+                position_m: p.position_m,
+                rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
+            })
+            .collect(),
+    };
+    let at_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
+    core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let from_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
+    println!(
+        "χ² at the truth {:.1}, solved from the truth {:.1}, the loop {:.1}",
+        at_truth.statistic, from_truth.statistic, cal.consistency.statistic
+    );
+    // The fit takes about one χ² unit per parameter off the truth's cost.
+    assert!(at_truth.statistic > from_truth.statistic + 0.5 * (8.0 * 17.0 + 5.0 * n as f64));
+    assert!(
+        (from_truth.statistic - cal.consistency.statistic).abs() < 1e-6 * from_truth.statistic,
+        "{from_truth:?} vs {:?}",
+        cal.consistency
+    );
+    for (a, s) in cal.sensors.iter().zip(&state.g) {
+        assert!(g_relative_error(&a.g, &fix_gauge(s, &a.g)) < 1e-6);
+    }
 }

@@ -9,14 +9,21 @@ use calib::joint::{
 };
 use calib::paper::SensorStart;
 use fixtures::Scenario;
-use fixtures::simulate::{Simulation, VirtualLab};
+use fixtures::simulate::{Run, Simulation, VirtualLab};
 use localize::bound::pose_bound;
+use localize::capture::CaptureKind;
 use localize::localizer::Localizer;
 use localize::noise::{CoilFloors, dft_quantization_rms_lsb};
 use localize::solver::SolverOptions;
 use localize::truth::rows_to_matrix;
 use localize::{CMatrix3, Pose, Sensor};
 use nalgebra::Vector3;
+
+/// Noise draws of the trajectory per evaluation. The bounds are on the
+/// expected squared error; one draw of the 100 poses estimates it only to
+/// about ±10 % (the poses far from the sensors dominate the RMS), half the
+/// margin the criteria allow.
+pub const DRAWS: u64 = 10;
 
 pub struct Office {
     pub lab: VirtualLab,
@@ -97,9 +104,21 @@ impl Office {
             .collect()
     }
 
+    /// [`DRAWS`] noise draws of the trajectory: the simulation's own
+    /// (noise seed `seed`), then others from seeds no calibration uses.
+    pub fn trajectories(&self, sim: &Simulation, seed: u64) -> Vec<Run> {
+        std::iter::once(sim.trajectory.clone())
+            .chain((1..DRAWS).map(|i| {
+                self.lab
+                    .run(CaptureKind::Trajectory, seed ^ (i << 32), false)
+                    .expect("simulates")
+            }))
+            .collect()
+    }
+
     /// The trajectory localized with `g` from each true pose, weighted by
     /// the ADC floors, saturated sensors left out (as the rig's localizer).
-    pub fn localize(&self, sim: &Simulation, g: &[CMatrix3]) -> Rms {
+    pub fn localize(&self, runs: &[Run], g: &[CMatrix3]) -> Rms {
         let sensors: Vec<Sensor> = self
             .lab
             .sensors()
@@ -121,9 +140,12 @@ impl Office {
             search_box_m: (Vector3::zeros(), Vector3::from(self.host.room_size_m)),
             consistency_p: 0.0,
         };
-        let run = &sim.trajectory;
-        let (mut p, mut a) = (0.0, 0.0);
-        for (record, truth) in run.capture.records.iter().zip(&run.truth.points) {
+        let (mut p, mut a, mut n) = (0.0, 0.0, 0usize);
+        for (record, truth) in runs
+            .iter()
+            .flat_map(|run| run.capture.records.iter().zip(&run.truth.points))
+        {
+            n += 1;
             let pose: Pose = truth.pose();
             let row = localizer.locate(record, Some(&pose)).expect("locates");
             p += (row.pose.position_m - pose.position_m).norm_squared();
@@ -135,7 +157,7 @@ impl Office {
                 .acos()
                 .powi(2);
         }
-        let n = run.truth.points.len() as f64;
+        let n = n as f64;
         Rms {
             position_m: (p / n).sqrt(),
             angle_rad: (a / n).sqrt(),
@@ -148,14 +170,18 @@ impl Office {
     /// `covariance` of a joint or self-calibration).
     pub fn bounds(
         &self,
-        sim: &Simulation,
+        runs: &[Run],
         sensors: &[JointSensor],
         covariance: &GCovariance,
     ) -> [Rms; 3] {
         let positions: Vec<Vector3<f64>> = sensors.iter().map(|s| s.position_m).collect();
-        let run = &sim.trajectory;
         let mut sums = [[0.0; 2]; 3];
-        for (record, truth) in run.capture.records.iter().zip(&run.truth.points) {
+        let mut n = 0usize;
+        for (record, truth) in runs
+            .iter()
+            .flat_map(|run| run.capture.records.iter().zip(&run.truth.points))
+        {
+            n += 1;
             let pose = truth.pose();
             let crb =
                 pose_bound(&positions, &pose, self.lab.moment_am2(), self.sigma()).expect("bound");
@@ -192,7 +218,7 @@ impl Office {
                 sum[1] += a * a;
             }
         }
-        let n = run.truth.points.len() as f64;
+        let n = n as f64;
         sums.map(|s| Rms {
             position_m: (s[0] / n).sqrt(),
             angle_rad: (s[1] / n).sqrt(),
