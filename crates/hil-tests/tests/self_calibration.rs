@@ -26,8 +26,12 @@ fn a_capture_without_tachymeter_self_calibrates() {
     let cal_capture = read(&cal_path);
     assert_eq!(cal_capture.records.len(), 40);
     assert!(cal_capture.records.iter().all(|r| r.reference.is_none()));
-    let report = pipeline::calibrate_with(&lab.config, &cal_capture, CalibrationMethod::SelfCal)
-        .expect("self-calibrates");
+    let report = pipeline::calibrate_with(
+        &lab.config,
+        &cal_capture,
+        CalibrationMethod::SelfCal { anchors: false },
+    )
+    .expect("self-calibrates");
     let (chi2, dof, p) = report.consistency.expect("a χ² test");
     assert!(p > 1e-3, "χ² {chi2} for {dof}");
 

@@ -159,6 +159,11 @@ pub struct CalibrateArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value_t = MethodArg::Joint)]
     pub method: MethodArg,
+    /// With `--method self`: use the capture's reference poses as anchors
+    /// (four or more start G; with a [tachymeter] in the config their prisms
+    /// enter the fit).
+    #[arg(long)]
+    pub anchors: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

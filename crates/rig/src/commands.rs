@@ -204,20 +204,38 @@ fn simulate(a: &SimulateArgs) -> Result<()> {
 }
 
 fn calibrate(a: &CalibrateArgs) -> Result<()> {
+    if a.anchors && a.method != crate::cli::MethodArg::SelfCal {
+        anyhow::bail!("--anchors applies to --method self only");
+    }
     let config = read_config(&a.config)?;
     let mut capture = read_capture(&a.capture)?;
     resolve_labels(&config, &mut capture)?;
     pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
     let method = match a.method {
+        crate::cli::MethodArg::SelfCal => {
+            pipeline::CalibrationMethod::SelfCal { anchors: a.anchors }
+        }
         crate::cli::MethodArg::Paper => pipeline::CalibrationMethod::Paper,
         crate::cli::MethodArg::Joint => pipeline::CalibrationMethod::Joint,
-        crate::cli::MethodArg::SelfCal => pipeline::CalibrationMethod::SelfCal,
     };
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     let file = &report.file;
     file.write(&a.out)?;
     if let Some((chi2, dof, p)) = report.consistency {
         println!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})");
+    }
+    if let Some(s) = report.self_calibration {
+        let start = if s.started_from_anchors {
+            "G started from the anchors"
+        } else {
+            "G started from the field alone"
+        };
+        println!(
+            "{start}; {} round{}; {} anchors with prisms in the fit",
+            s.rounds,
+            if s.rounds == 1 { "" } else { "s" },
+            s.anchors_used
+        );
     }
     for k in &report.flagged {
         println!("point k={k}: the prisms disagree with the field; its prisms were not used");
@@ -402,8 +420,12 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
     // The same field data with every reference ignored (issue 6).
-    let selfcal =
-        pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::SelfCal)?.file;
+    let selfcal = pipeline::calibrate_with(
+        &config,
+        &cal_capture,
+        pipeline::CalibrationMethod::SelfCal { anchors: false },
+    )?
+    .file;
     selfcal.write(&out.join("calibration.self.toml"))?;
     let case = |name, calibration, mode, file, paper| DemoCase {
         name,

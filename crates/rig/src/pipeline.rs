@@ -77,8 +77,11 @@ pub enum CalibrationMethod {
     Paper,
     /// All G and all calibration poses at once, the prisms as a prior (calib::joint).
     Joint,
-    /// From the field alone: no reference pose is used (calib::selfcal).
-    SelfCal,
+    /// From the field alone (calib::selfcal); with `anchors` the capture's
+    /// reference poses, where it holds some, serve as anchors: four or more
+    /// seen by every sensor start G, and with a `[tachymeter]` in rig.toml
+    /// their prisms enter the fit.
+    SelfCal { anchors: bool },
 }
 
 /// What a calibration found besides the file: for reports.
@@ -87,8 +90,20 @@ pub struct CalibrationReport {
     pub file: CalibrationFile,
     /// Points whose prisms disagree with the field (joint only), by k.
     pub flagged: Vec<u32>,
-    /// χ² of the whole fit, its degrees of freedom and p-value (joint only).
+    /// χ² of the whole fit, its degrees of freedom and p-value (joint and
+    /// self only).
     pub consistency: Option<(f64, f64, f64)>,
+    /// The self-calibration's rounds, anchors whose prisms were used, and
+    /// whether the anchors started G.
+    pub self_calibration: Option<SelfCalSummary>,
+}
+
+/// How a self-calibration went, for the operator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SelfCalSummary {
+    pub rounds: u32,
+    pub anchors_used: usize,
+    pub started_from_anchors: bool,
 }
 
 /// The calibration starts of every configured sensor, with their ADC floors.
@@ -137,6 +152,7 @@ pub fn calibrate_with(
                 file,
                 flagged: Vec::new(),
                 consistency: None,
+                self_calibration: None,
             })
         }
         CalibrationMethod::Joint => {
@@ -161,11 +177,19 @@ pub fn calibrate_with(
                     joint.consistency.dof,
                     joint.consistency.p_value,
                 )),
+                self_calibration: None,
             })
         }
-        CalibrationMethod::SelfCal => {
+        CalibrationMethod::SelfCal { anchors } => {
             let options = calib::selfcal::SelfCalOptions {
                 search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
+                anchors,
+                tachymeter: config.tachymeter.as_ref().filter(|_| anchors).map(|t| {
+                    calib::selfcal::Tachymeter {
+                        prism_offsets_m: t.prisms_m,
+                        sigma_m: t.sigma_m,
+                    }
+                }),
                 ..Default::default()
             };
             let cal = calib::selfcal::calibrate_self(
@@ -183,6 +207,11 @@ pub fn calibrate_with(
                     cal.consistency.dof,
                     cal.consistency.p_value,
                 )),
+                self_calibration: Some(SelfCalSummary {
+                    rounds: cal.rounds,
+                    anchors_used: cal.anchors_used,
+                    started_from_anchors: cal.started_from_anchors,
+                }),
             })
         }
     }
