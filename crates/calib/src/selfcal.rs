@@ -28,6 +28,12 @@
 //! alternating a few times. On the office captures (nominal G 55-95 %
 //! off) the best member of each sensor's family is 3-10 % off the true G.
 //!
+//! The scale. The moment and the common scale of every G are one unknown to
+//! the field (`G·V = H(m)`), so a start whose scale is off is off for every
+//! sensor at once; before the loop, one common factor of the start's G is
+//! fitted (`common_scale`). A moment set 1.2× too large no longer leads
+//! the loop into a false minimum: it settles, and its χ² says what is wrong.
+//!
 //! Then the loop of [`calibrate_self`], round after round:
 //! 1. localize every point with the current G: the multi-start search of
 //!    `localize::solver::fit_pose_global` over the room, and a local fit from
@@ -35,13 +41,22 @@
 //!    into a wrong basin under a poor G finds its way out once G improves);
 //! 2. solve jointly with a heavy-tailed (Cauchy) loss per (sensor, point)
 //!    block, so that the points still in a wrong basin hardly pull on G;
-//! 3. polish in plain least squares (the maximum-likelihood estimate);
-//! 4. the χ² test of the polished fit ([`crate::joint::core::consistency`]):
-//!    the loop stops when it passes.
+//! 3. search every point's basin again with that better G;
+//! 4. polish in plain least squares (the maximum-likelihood estimate: a
+//!    solve started from the truth ends at the same cost and G);
+//! 5. the χ² test of the polished fit ([`crate::joint::core::consistency`]),
+//!    two-sided (a moment too small, or σ too large, makes every residual
+//!    too small): the loop stops when it passes.
+//!
+//! On the synthetic office one round is enough for 40 points on 10 seeds of
+//! 10, and for 100 points on 9 of 10. Where the start leads the loop nowhere
+//! near the noise, it is run once more from the nominal G, the slower way
+//! (step 3 left out).
 //!
 //! The χ² test decides success: a calibration that never passes it is
-//! [`SelfCalError::Inconsistent`], with a hint of what to do, never a
-//! silent bad G.
+//! [`SelfCalError::Inconsistent`], with a hint of what to do (a sensor that
+//! stands out; or, residuals off alike everywhere, the moment that fits the
+//! noise), never a silent bad G.
 //!
 //! References that a capture does hold can serve as anchors
 //! ([`SelfCalOptions::anchors`]): with four or more, the paper's per-sensor
@@ -742,6 +757,64 @@ fn realness_g(
     g_of(&phis)
 }
 
+/// The common scale of every G that fits the field best, poses localized
+/// (from `poses`) at each trial scale. The moment and the common scale of
+/// the G are one unknown to the field (`G·V = H(m)` is linear in both), so
+/// a start whose scale is off is a start off for every sensor at once, and
+/// one the loop does not always recover from (a moment set 1.2× too large
+/// led it to a false minimum): the scale is a one-dimensional fit, done
+/// once, before the loop. Golden section on `ln c` over `[½, 2]`.
+fn common_scale(
+    problem: &JointProblem,
+    g: &[CMatrix3],
+    poses: &[PoseState],
+    options: &SolverOptions,
+) -> f64 {
+    let cost = |ln_c: f64| -> f64 {
+        let scaled: Vec<CMatrix3> = g
+            .iter()
+            .map(|g| g * Complex64::new(ln_c.exp(), 0.0))
+            .collect();
+        problem
+            .points
+            .iter()
+            .zip(poses)
+            .map(|(point, pose)| {
+                let obs = observations(problem, point, &scaled);
+                let fit_problem = FitProblem {
+                    observations: &obs,
+                    moment_am2: problem.moment_am2,
+                    sigma_a_per_m: problem.sigma_a_per_m,
+                };
+                fit_pose(&fit_problem, &pose.pose(), options).cost
+            })
+            .sum::<f64>()
+            // The residuals scale with G where the geometry lets the poses
+            // follow (further off, the field weaker): per unit of scale,
+            // what is left is the geometry's misfit, which a shrinking G
+            // does not lower.
+            / (2.0 * ln_c).exp()
+    };
+    let ratio = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut a, mut b) = (-std::f64::consts::LN_2, std::f64::consts::LN_2);
+    let (mut x1, mut x2) = (b - ratio * (b - a), a + ratio * (b - a));
+    let (mut f1, mut f2) = (cost(x1), cost(x2));
+    for _ in 0..20 {
+        if f1 <= f2 {
+            b = x2;
+            (x2, f2) = (x1, f1);
+            x1 = b - ratio * (b - a);
+            f1 = cost(x1);
+        } else {
+            a = x1;
+            (x1, f1) = (x2, f2);
+            x2 = a + ratio * (b - a);
+            f2 = cost(x2);
+        }
+    }
+    (0.5 * (a + b)).exp()
+}
+
 /// G from the paper's calibration (eq. 36) at the anchors' poses, for the
 /// sensors that see at least [`MIN_ANCHORS`] of them; `None` otherwise.
 fn g_from_anchors(
@@ -912,11 +985,27 @@ fn calibrate_self_once(
         }),
         poses: start,
     };
+    let mut first_poses: Option<Vec<PoseState>> = None;
+    if !started_from_anchors {
+        relocalize(
+            &problem,
+            &state.g,
+            &mut state.poses,
+            None,
+            &box_m,
+            &options.localize,
+        );
+        let c = common_scale(&problem, &state.g, &state.poses, &options.localize);
+        for g in &mut state.g {
+            *g *= Complex64::new(c, 0.0);
+        }
+        first_poses = Some(state.poses.clone());
+    }
 
     let mut history = Vec::new();
     let mut iterations = 0;
     let mut first: Option<Vec<PoseState>> = None;
-    let mut previous: Option<Vec<PoseState>> = None;
+    let mut previous: Option<Vec<PoseState>> = first_poses;
     let mut passed = false;
     let mut test = ConsistencyTest {
         statistic: f64::NAN,

@@ -10,7 +10,7 @@
 //! σ-only claims are checked on phasor-level data in `src/selfcal/tests.rs`.
 //!
 //! `cargo test -p calib --test selfcal -- --nocapture` prints the numbers;
-//! `-- --ignored` adds the slower checks (more seeds, 100 points).
+//! `-- --ignored` adds seven more seeds of the 100 points.
 
 mod common;
 
@@ -127,12 +127,9 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
 /// 1.07-1.20× in position (seed 1 the worst), 1.03-1.13× in angle; the
 /// bound with the calibration's uncertainty is 1.09× the floors', and the
 /// true G localizes at 1.00-1.02× on the same draws.
-/// Slower (100 points through the lab, ~2.5 s a calibration): `-- --ignored`.
-#[test]
-#[ignore]
-fn hundred_points_are_within_1_2_times_the_bound_with_the_floors() {
+fn hundred_points(seeds: std::ops::RangeInclusive<u64>) {
     let office = Office::new(Some(100));
-    for seed in 1u64..=10 {
+    for seed in seeds {
         let (floor_ratio, ratio) = office.check(seed);
         println!("  {floor_ratio:?} × the bound with the ADC floors");
         assert!(
@@ -146,31 +143,50 @@ fn hundred_points_are_within_1_2_times_the_bound_with_the_floors() {
     }
 }
 
-/// A wrong TX moment (×1.1) and a sensor 10 cm off its configured position
-/// are flagged as inconsistent, never reported as a good calibration.
+#[test]
+fn hundred_points_are_within_1_2_times_the_bound_with_the_floors() {
+    hundred_points(1..=3);
+}
+
+/// Seven more seeds (~2.5 s a calibration): `-- --ignored`.
+#[test]
+#[ignore]
+fn hundred_points_on_more_seeds() {
+    hundred_points(4..=10);
+}
+
+/// A wrong TX moment (×1.1, and ×0.9 and ×1.2) and a sensor 10 cm off its
+/// configured position are flagged as inconsistent, never reported as a
+/// good calibration.
 #[test]
 fn a_wrong_moment_and_a_misplaced_sensor_are_flagged() {
     let office = Office::new(None);
     let (_, capture) = office.simulate(1);
     let m = office.lab.moment_am2();
-    let err = office
-        .calibrate(&capture, &office.starts(true), 1.1 * m)
-        .unwrap_err();
-    println!("moment ×1.1: {err}");
-    let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
-        panic!("{err}");
-    };
-    assert!(*p < 1e-4 && chi2 / dof > 1.1, "{err}");
-    assert!(hint.contains("TX moment"), "{hint}");
-    // The ADC floors do not scale with the moment, so χ²/dof is less than
-    // 1.1²; the moment the hint names allows for them.
-    let at = hint.find("the moment that fits is ").expect(hint);
-    let fits: f64 = hint[at + 24..]
-        .split_whitespace()
-        .next()
-        .and_then(|x| x.parse().ok())
-        .expect(hint);
-    assert!((fits / m - 1.0).abs() < 0.03, "{fits} vs {m}");
+    for factor in [1.1, 0.9, 1.2] {
+        let err = office
+            .calibrate(&capture, &office.starts(true), factor * m)
+            .unwrap_err();
+        println!("moment ×{factor}: {err}");
+        let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
+            panic!("{err}");
+        };
+        // The ADC floors do not scale with the moment, so χ²/dof moves
+        // less than the factor², but it moves the same way.
+        assert!(
+            *p < 1e-3 && (chi2 / dof - 1.0) * (factor - 1.0) > 0.0,
+            "{err}"
+        );
+        assert!(hint.contains("TX moment"), "{hint}");
+        // The moment the hint names allows for the floors.
+        let at = hint.find("the moment that fits is ").expect(hint);
+        let fits: f64 = hint[at + 24..]
+            .split_whitespace()
+            .next()
+            .and_then(|x| x.parse().ok())
+            .expect(hint);
+        assert!((fits / m - 1.0).abs() < 0.03, "{fits} vs {m}");
+    }
 
     let mut sensors = office.starts(true);
     sensors[2].position_m += Vector3::new(0.0, 0.1, 0.0);

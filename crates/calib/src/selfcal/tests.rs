@@ -218,13 +218,13 @@ pub(super) fn fitting_moment(hint: &str) -> f64 {
     rest.split_whitespace().next().unwrap().parse().unwrap()
 }
 
-/// A moment 10 % too large or too small is flagged (the test is two-sided:
-/// too small a moment makes every residual too small), and the hint names
-/// the moment that fits the noise.
+/// A moment 10 % or 20 % too large or too small is flagged (the test is
+/// two-sided: too small a moment makes every residual too small), and the
+/// hint names the moment that fits the noise.
 #[test]
 fn a_wrong_moment_is_flagged_and_the_right_one_named() {
     let (setup, capture) = office(1, 40);
-    for factor in [1.1, 0.9] {
+    for factor in [1.1, 0.9, 1.2, 0.8] {
         let err = calibrate_self(
             &capture,
             &setup.sensor_starts(),
