@@ -20,12 +20,20 @@ fn office(seed: u64, n: usize) -> (SyntheticSetup, Capture) {
 }
 
 fn run(setup: &SyntheticSetup, capture: &Capture) -> Result<SelfCalibration, SelfCalError> {
+    run_with(setup, capture, &SelfCalOptions::default())
+}
+
+fn run_with(
+    setup: &SyntheticSetup,
+    capture: &Capture,
+    options: &SelfCalOptions,
+) -> Result<SelfCalibration, SelfCalError> {
     calibrate_self(
         capture,
         &setup.sensor_starts(),
         setup.moment_am2,
         setup.sigma_a_per_m,
-        &SelfCalOptions::default(),
+        options,
     )
 }
 
@@ -297,14 +305,8 @@ fn four_anchors_make_one_round_enough() {
     };
     for seed in 1u64..=5 {
         let (setup, _, capture) = anchored(seed, 40, MIN_ANCHORS);
-        let cal = calibrate_self(
-            &capture,
-            &setup.sensor_starts(),
-            setup.moment_am2,
-            setup.sigma_a_per_m,
-            &options,
-        )
-        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let cal =
+            run_with(&setup, &capture, &options).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         let r = trajectory(&setup, &cal, seed);
         println!("anchored {}", show(seed, &cal, &r, g_error(&setup, &cal)));
         assert!(cal.started_from_anchors, "seed {seed}");
@@ -325,14 +327,7 @@ fn three_anchors_leave_the_start_to_the_field() {
         anchors: true,
         ..SelfCalOptions::default()
     };
-    let cal = calibrate_self(
-        &capture,
-        &setup.sensor_starts(),
-        setup.moment_am2,
-        setup.sigma_a_per_m,
-        &options,
-    )
-    .unwrap();
+    let cal = run_with(&setup, &capture, &options).unwrap();
     assert!(!cal.started_from_anchors);
     assert!(g_error(&setup, &cal) < 1e-3);
 }
@@ -348,14 +343,7 @@ fn four_anchors_with_prisms_enter_the_fit_and_see_their_roll() {
         }),
         ..SelfCalOptions::default()
     };
-    let cal = calibrate_self(
-        &capture,
-        &setup.sensor_starts(),
-        setup.moment_am2,
-        setup.sigma_a_per_m,
-        &options,
-    )
-    .unwrap();
+    let cal = run_with(&setup, &capture, &options).unwrap();
     assert!(cal.started_from_anchors);
     assert_eq!(cal.rounds, 1, "{:?}", cal.history);
     assert_eq!(cal.anchors_used, 4);
