@@ -219,33 +219,9 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
         crate::cli::MethodArg::Joint => pipeline::CalibrationMethod::Joint,
     };
     let report = pipeline::calibrate_with(&config, &capture, method)?;
-    let file = &report.file;
-    file.write(&a.out)?;
-    if let Some((chi2, dof, p)) = report.consistency {
-        println!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})");
-    }
-    if let Some(s) = report.self_calibration {
-        let start = if s.started_from_anchors {
-            "G started from the anchors"
-        } else {
-            "G started from the field alone"
-        };
-        println!(
-            "{start}; {} round{}; {} anchors with prisms in the fit",
-            s.rounds,
-            if s.rounds == 1 { "" } else { "s" },
-            s.anchors_used
-        );
-    }
-    for k in &report.flagged {
-        println!("point k={k}: the prisms disagree with the field; its prisms were not used");
-    }
-    for s in &file.sensors {
-        println!(
-            "sensor {:>3}: {} points, cost {:.1}",
-            s.address, s.points, s.residual
-        );
-    }
+    report.file.write(&a.out)?;
+    let bound = pipeline::calibration_bound(&config, &capture, &report.file);
+    print!("{}", calibration_summary(&report, bound.as_ref()));
     println!("wrote {}", a.out.display());
     Ok(())
 }
@@ -315,22 +291,78 @@ fn bound(a: &BoundArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string(&b)?);
     } else {
-        println!(
-            "Cramér-Rao bound at the {} poses: position {:.5} cm, angle {:.5}°, {} points",
-            b.at,
-            b.rmse_position_m * 100.0,
-            b.rmse_angle_deg,
-            b.points
-        );
-        if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
-            println!(
-                "with the ADC's quantisation floor on every coil: position {:.5} cm, angle {:.5}°",
-                p * 100.0,
-                a
-            );
-        }
+        print_bound(&b);
     }
     Ok(())
+}
+
+/// The bounds of a summary, one line each, RMS over its poses.
+fn print_bound(b: &pipeline::BoundSummary) {
+    print!("{}", bound_lines(b));
+}
+
+fn bound_lines(b: &pipeline::BoundSummary) -> String {
+    let mut out = format!(
+        "Cramér-Rao bound at the {} poses: position {:.5} cm, angle {:.5}°, {} points\n",
+        b.at,
+        b.rmse_position_m * 100.0,
+        b.rmse_angle_deg,
+        b.points
+    );
+    if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
+        out += &format!(
+            "with the ADC's quantisation floor on every coil: position {:.5} cm, angle {:.5}°\n",
+            p * 100.0,
+            a
+        );
+    }
+    if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg) {
+        out += &format!(
+            "and the calibration's own uncertainty: position {:.5} cm, angle {:.5}°\n",
+            p * 100.0,
+            a
+        );
+    }
+    out
+}
+
+/// What `rig calibrate` prints: the χ² test, how a self-calibration went,
+/// the flagged points, each sensor's fit and the bound at the refined poses.
+pub fn calibration_summary(
+    report: &pipeline::CalibrationReport,
+    bound: Option<&pipeline::BoundSummary>,
+) -> String {
+    let mut out = String::new();
+    if let Some((chi2, dof, p)) = report.consistency {
+        out += &format!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})\n");
+    }
+    if let Some(s) = report.self_calibration {
+        let start = if s.started_from_anchors {
+            "G started from the anchors"
+        } else {
+            "G started from the field alone"
+        };
+        out += &format!(
+            "{start}; {} round{}; {} anchors with prisms in the fit\n",
+            s.rounds,
+            if s.rounds == 1 { "" } else { "s" },
+            s.anchors_used
+        );
+    }
+    for k in &report.flagged {
+        out +=
+            &format!("point k={k}: the prisms disagree with the field; its prisms were not used\n");
+    }
+    for s in &report.file.sensors {
+        out += &format!(
+            "sensor {:>3}: {} points, cost {:.1}\n",
+            s.address, s.points, s.residual
+        );
+    }
+    if let Some(b) = bound {
+        out += &bound_lines(b);
+    }
+    out
 }
 
 /// The demo's results, for the table and for tests.

@@ -393,6 +393,64 @@ pub fn bound(
     calibration: Option<&CalibrationFile>,
 ) -> Result<BoundSummary, PipelineError> {
     let refs = reference_poses(capture, truth)?;
+    let at = if truth.is_some() {
+        "truth"
+    } else {
+        "reference"
+    };
+    Ok(bound_at(config, capture, &refs, truth, calibration, at))
+}
+
+/// The bound at a calibration's own refined poses (a joint or a
+/// self-calibration keeps them, and its G covariance): what the room allows
+/// where the TX was during the calibration, localized with this calibration.
+/// `None` for a calibration without refined poses.
+pub fn calibration_bound(
+    config: &RigConfig,
+    capture: &Capture,
+    calibration: &CalibrationFile,
+) -> Option<BoundSummary> {
+    let refined: std::collections::BTreeMap<u32, Pose> = calibration
+        .poses
+        .iter()
+        .map(|p| {
+            (
+                p.k,
+                Pose::from_angles(p.position_m.into(), p.elevation_rad, p.azimuth_rad),
+            )
+        })
+        .collect();
+    let (records, refs): (Vec<_>, Vec<_>) = capture
+        .records
+        .iter()
+        .filter_map(|r| refined.get(&r.k).map(|p| (r.clone(), (r.k, *p))))
+        .unzip();
+    if records.is_empty() {
+        return None;
+    }
+    let capture = Capture {
+        header: capture.header.clone(),
+        records,
+    };
+    Some(bound_at(
+        config,
+        &capture,
+        &refs,
+        None,
+        Some(calibration),
+        "refined calibration",
+    ))
+}
+
+/// [`bound`] at `refs`, one pose per record of `capture`.
+fn bound_at(
+    config: &RigConfig,
+    capture: &Capture,
+    refs: &[(u32, Pose)],
+    truth: Option<&Truth>,
+    calibration: Option<&CalibrationFile>,
+    at: &'static str,
+) -> BoundSummary {
     let adc_error_v = dft_error_v(config);
     let g_of = |address: SensorAddress| -> Option<localize::CMatrix3> {
         match (truth, calibration) {
@@ -410,7 +468,7 @@ pub fn bound(
     let covariance = calibration.and_then(CalibrationFile::covariance);
     let (mut cal_pos, mut cal_ang) = (Vec::new(), Vec::new());
     let mut cal_complete = covariance.is_some();
-    for (record, (_, pose)) in capture.records.iter().zip(&refs) {
+    for (record, (_, pose)) in capture.records.iter().zip(refs) {
         let used: Vec<_> = record
             .sensors
             .iter()
@@ -487,7 +545,7 @@ pub fn bound(
         }
     }
     let adc = adc_complete && !adc_pos.is_empty();
-    Ok(BoundSummary {
+    BoundSummary {
         rmse_position_m: rms(&pos),
         rmse_angle_deg: rms(&ang),
         adc_rmse_position_m: adc.then(|| rms(&adc_pos)),
@@ -495,10 +553,6 @@ pub fn bound(
         calibrated_rmse_position_m: cal_complete.then(|| rms(&cal_pos)),
         calibrated_rmse_angle_deg: cal_complete.then(|| rms(&cal_ang)),
         points: pos.len(),
-        at: if truth.is_some() {
-            "truth"
-        } else {
-            "reference"
-        },
-    })
+        at,
+    }
 }

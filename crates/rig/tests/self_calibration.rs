@@ -36,6 +36,16 @@ fn four_anchors_start_the_self_calibration_and_one_round_is_enough() {
     assert!(p > 1e-3);
     let file = &report.file;
     assert_eq!(file.poses.iter().filter(|p| p.prisms_used).count(), 4);
+    // What `rig calibrate` reports: the bound at the refined poses, each
+    // term adding to the one before.
+    let at_poses = pipeline::calibration_bound(&config, &capture, file).expect("refined poses");
+    assert_eq!(at_poses.points, 40);
+    let (floors, total) = (
+        at_poses.adc_rmse_position_m.expect("floors"),
+        at_poses.calibrated_rmse_position_m.expect("covariance"),
+    );
+    assert!(at_poses.rmse_position_m < floors && floors < total);
+    insta::assert_snapshot!(rig::commands::calibration_summary(&report, Some(&at_poses)));
 
     let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
     let poses =
