@@ -12,6 +12,11 @@ simulate SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/sim":
 calibrate DIR="out/sim":
     cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.toml
 
+# Calibrate from the field alone (a capture without the total station, or
+# any capture with its references ignored; add --anchors to use them).
+self-calibrate DIR="out/sim" *ARGS:
+    cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.self.toml --method self {{ARGS}}
+
 # Locate the TX along a trajectory capture with the calibration.
 localize DIR="out/sim":
     cargo run --release -p rig -- localize --config {{DIR}}/rig.toml --capture {{DIR}}/trajectory.jsonl --calibration {{DIR}}/calibration.toml --out {{DIR}}/poses.csv
