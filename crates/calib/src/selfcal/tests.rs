@@ -484,3 +484,32 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
         assert!(g_relative_error(&a.g, &fix_gauge(s, &a.g)) < 1e-6);
     }
 }
+/// Never a silent bad G: with too few points (6 to 12, where the loop
+/// sometimes fails) a calibration is either rejected by its χ² test or as
+/// good as it says, the trajectory within 1.5× the bound that includes its
+/// own uncertainty. Measured on seeds 1-10: 7, 9, 9 and 9 of 10 accepted at
+/// 6, 8, 10 and 12 points, every one from 16 points on.
+#[test]
+fn with_few_points_a_calibration_is_rejected_or_as_good_as_it_says() {
+    let mut accepted = 0;
+    for n in [6usize, 8, 10, 12] {
+        for seed in 1u64..=4 {
+            let (setup, capture) = office(seed, n);
+            match run(&setup, &capture) {
+                Ok(cal) => {
+                    accepted += 1;
+                    let r = trajectory(&setup, &cal, seed);
+                    assert!(
+                        r.error.0 < 1.5 * r.total.0 && r.error.1 < 1.5 * r.total.1,
+                        "{n} points, seed {seed}: {}",
+                        show(seed, &cal, &r, g_error(&setup, &cal))
+                    );
+                }
+                Err(SelfCalError::Inconsistent { .. }) => {}
+                Err(e) => panic!("{n} points, seed {seed}: {e}"),
+            }
+        }
+    }
+    // Most are accepted: the test is not passed by rejecting everything.
+    assert!(accepted >= 12, "{accepted} of 16 accepted");
+}
