@@ -60,8 +60,11 @@
 //!
 //! References that a capture does hold can serve as anchors
 //! ([`SelfCalOptions::anchors`]): with four or more, the paper's per-sensor
-//! calibration (eq. 36) at those poses starts G close enough for one round
-//! to be enough; with the tachymeter's geometry
+//! calibration (eq. 36) at those poses starts G. Four poses barely determine
+//! a G (20 equations for 17 unknowns), and in the office a sensor far from
+//! them starts up to 180 % off, but the others localize every point well
+//! and, given the poses, each G is a linear fit: one round was enough on 5
+//! seeds of 5. With the tachymeter's geometry
 //! ([`SelfCalOptions::tachymeter`]) the anchors' prisms also enter the fit
 //! as observations, as in [`crate::joint`], and see their roll.
 //!
@@ -965,8 +968,8 @@ fn calibrate_self_once(
         ..options.solver
     };
     // Four anchors or more seen by every sensor start G by the paper's
-    // calibration at their poses: a few per cent off, where one round of
-    // the loop is enough. Else the realness start, which needs no reference.
+    // calibration at their poses (module doc). Else the realness start,
+    // which needs no reference.
     let anchor_g = (options.anchors && how == Start::Preferred)
         .then(|| g_from_anchors(&problem, &anchors, sensors))
         .flatten();
