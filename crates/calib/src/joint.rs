@@ -210,6 +210,54 @@ impl From<&JointSensor> for BoundSensor {
     }
 }
 
+/// Every G in its sensor's gauge `Im tr(G_startᴴ G) = 0`, `Re > 0`, as the
+/// joint and the self-calibration report them.
+pub(crate) fn fix_gauges(g: &mut [CMatrix3], sensors: &[SensorStart]) {
+    for (g, s) in g.iter_mut().zip(sensors) {
+        *g = crate::paper::fix_gauge(g, &s.g_start);
+    }
+}
+
+/// Each sensor's result of a solved joint problem (the joint or the
+/// self-calibration): its G, its block of `g_covariance`, its field cost
+/// `Σ‖f‖²` and points from `residuals`, and the points `saturated` left
+/// out; and the covariance of all G, sensor after sensor.
+pub(crate) fn solved_sensors(
+    problem: &JointProblem,
+    g: &[CMatrix3],
+    residuals: &core::BlockResiduals,
+    g_covariance: nalgebra::DMatrix<f64>,
+    sensors: &[SensorStart],
+    saturated: &[usize],
+) -> (Vec<JointSensor>, GCovariance) {
+    let mut cost = vec![0.0; sensors.len()];
+    let mut points = vec![0usize; sensors.len()];
+    for (point, costs) in problem.points.iter().zip(&residuals.field) {
+        for (r, c) in point.readings.iter().zip(costs) {
+            cost[r.sensor] += c;
+            points[r.sensor] += 1;
+        }
+    }
+    let covariance = GCovariance {
+        addresses: sensors.iter().map(|s| s.address).collect(),
+        matrix: g_covariance,
+    };
+    let out = sensors
+        .iter()
+        .enumerate()
+        .map(|(i, s)| JointSensor {
+            address: s.address,
+            position_m: s.position_m,
+            g: g[i],
+            covariance: covariance.block(i, i),
+            residual: cost[i],
+            points: points[i],
+            saturated_points: saturated[i],
+        })
+        .collect();
+    (out, covariance)
+}
+
 /// A calibration file of `method` with each sensor's G and the covariance
 /// of all G; the joint and the self-calibration add their own tables.
 pub(crate) fn file_with_sensors(
@@ -429,22 +477,11 @@ pub fn calibrate_joint(
         iterations += report.iterations;
         solved_plain = true;
     }
-    for (g, s) in state.g.iter_mut().zip(sensors) {
-        *g = crate::paper::fix_gauge(g, &s.g_start);
-    }
+    fix_gauges(&mut state.g, sensors);
     flagged.sort_by_key(|f| f.k);
 
     let cov = core::covariance(&problem, &state)?;
     let residuals = block_residuals(&problem, &state);
-    let mut sensor_cost = vec![0.0; sensors.len()];
-    let mut sensor_points = vec![0usize; sensors.len()];
-    for (point, costs) in problem.points.iter().zip(&residuals.field) {
-        for (r, c) in point.readings.iter().zip(costs) {
-            sensor_cost[r.sensor] += c;
-            sensor_points[r.sensor] += 1;
-        }
-    }
-    let field_cost: f64 = sensor_cost.iter().sum();
     let prism_cost: f64 = residuals.prisms.iter().flatten().sum();
     // The χ² test of the whole fit: `2·field cost + prism cost` against its
     // degrees of freedom.
@@ -494,23 +531,9 @@ pub fn calibrate_joint(
             }
         })
         .collect();
-    let covariance = GCovariance {
-        addresses: sensors.iter().map(|s| s.address).collect(),
-        matrix: cov.g,
-    };
-    let joint_sensors = sensors
-        .iter()
-        .enumerate()
-        .map(|(i, s)| JointSensor {
-            address: s.address,
-            position_m: s.position_m,
-            g: state.g[i],
-            covariance: covariance.block(i, i),
-            residual: sensor_cost[i],
-            points: sensor_points[i],
-            saturated_points: saturated[i],
-        })
-        .collect();
+    let (joint_sensors, covariance) =
+        solved_sensors(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
+    let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
     debug_assert_eq!(covariance.matrix.nrows(), G_PARAMS * sensors.len());
     Ok(JointCalibration {
         sensors: joint_sensors,

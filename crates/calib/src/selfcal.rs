@@ -78,9 +78,9 @@ use crate::joint::core::{
     self, ConsistencyTest, FieldReading, JointProblem, JointState, Loss, PointData, PoseState,
     SolveError, SolveOptions,
 };
-use crate::joint::file_with_sensors;
 use crate::joint::{JointSensor, bound_with_calibration};
-use crate::paper::{CalibrationPoint, PaperOptions, SensorStart, calibrate_sensor, fix_gauge};
+use crate::joint::{file_with_sensors, fix_gauges, solved_sensors};
+use crate::paper::{CalibrationPoint, PaperOptions, SensorStart, calibrate_sensor};
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
 use localize::rotation::tx_body_rotation;
@@ -1103,18 +1103,8 @@ fn calibrate_self_once(
         }
         previous = Some(state.poses.clone());
     }
-    for (g, s) in state.g.iter_mut().zip(sensors) {
-        *g = fix_gauge(g, &s.g_start);
-    }
+    fix_gauges(&mut state.g, sensors);
     let residuals = core::block_residuals(&problem, &state);
-    let mut sensor_cost = vec![0.0; sensors.len()];
-    let mut sensor_points = vec![0usize; sensors.len()];
-    for (point, costs) in problem.points.iter().zip(&residuals.field) {
-        for (r, c) in point.readings.iter().zip(costs) {
-            sensor_cost[r.sensor] += c;
-            sensor_points[r.sensor] += 1;
-        }
-    }
     if !passed {
         return Err(SelfCalError::Inconsistent {
             chi2: test.statistic,
@@ -1159,23 +1149,8 @@ fn calibrate_self_once(
             }
         })
         .collect();
-    let covariance = GCovariance {
-        addresses: sensors.iter().map(|s| s.address).collect(),
-        matrix: cov.g,
-    };
-    let out_sensors = sensors
-        .iter()
-        .enumerate()
-        .map(|(i, s)| JointSensor {
-            address: s.address,
-            position_m: s.position_m,
-            g: state.g[i],
-            covariance: covariance.block(i, i),
-            residual: sensor_cost[i],
-            points: sensor_points[i],
-            saturated_points: saturated[i],
-        })
-        .collect();
+    let (out_sensors, covariance) =
+        solved_sensors(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
     Ok(SelfCalibration {
         sensors: out_sensors,
         poses,

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
+use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
 
