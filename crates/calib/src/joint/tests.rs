@@ -96,6 +96,45 @@ fn calibrated_bound_rms(setup: &SyntheticSetup, cal: &JointCalibration) -> (f64,
     ((p / n).sqrt(), (a / n).sqrt())
 }
 
+/// The joint problem of a synthetic capture: every sensor's reading of
+/// every point (no ADC floors), the prisms of each point's reference where
+/// `prisms`, the field residuals under `field_loss`.
+fn problem_of(
+    setup: &SyntheticSetup,
+    capture: &Capture,
+    prisms: bool,
+    field_loss: Loss,
+) -> JointProblem {
+    JointProblem {
+        sensors_m: setup.sensors.iter().map(|s| s.position_m).collect(),
+        gauge: setup.sensors.iter().map(|s| s.g_start).collect(),
+        points: capture
+            .records
+            .iter()
+            .map(|r| PointData {
+                k: r.k,
+                readings: r
+                    .sensors
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| FieldReading {
+                        sensor: i,
+                        v_rx: s.v_rx(),
+                        floor_v: Vector3::zeros(),
+                    })
+                    .collect(),
+                prisms_m: prisms.then(|| r.reference.as_ref().unwrap().prisms_m.map(Vector3::from)),
+            })
+            .collect(),
+        moment_am2: setup.moment_am2,
+        sigma_a_per_m: setup.sigma_a_per_m,
+        prism_offsets_m: setup.prism_offsets(),
+        prism_sigma_m: setup.prism_sigma_m,
+        field_loss,
+        prism_loss: Loss::Squared,
+    }
+}
+
 #[test]
 fn noise_free_start_off_by_the_tachymeter_converges_to_the_truth() {
     // Field and prisms exact, but the solve starts where a real one does: G
@@ -112,35 +151,7 @@ fn noise_free_start_off_by_the_tachymeter_converges_to_the_truth() {
     }
     let g_start = paper_g(&setup, &noisy_prisms);
     let offsets = setup.prism_offsets();
-    let problem = JointProblem {
-        sensors_m: setup.sensors.iter().map(|s| s.position_m).collect(),
-        gauge: setup.sensors.iter().map(|s| s.g_start).collect(),
-        points: exact
-            .capture
-            .records
-            .iter()
-            .map(|r| PointData {
-                k: r.k,
-                readings: r
-                    .sensors
-                    .iter()
-                    .enumerate()
-                    .map(|(i, s)| FieldReading {
-                        sensor: i,
-                        v_rx: s.v_rx(),
-                        floor_v: Vector3::zeros(),
-                    })
-                    .collect(),
-                prisms_m: Some(r.reference.as_ref().unwrap().prisms_m.map(Vector3::from)),
-            })
-            .collect(),
-        moment_am2: setup.moment_am2,
-        sigma_a_per_m: setup.sigma_a_per_m,
-        prism_offsets_m: offsets,
-        prism_sigma_m: setup.prism_sigma_m,
-        field_loss: Loss::Squared,
-        prism_loss: Loss::Squared,
-    };
+    let problem = problem_of(&setup, &exact.capture, true, Loss::Squared);
     let mut state = JointState {
         g: g_start.clone(),
         poses: noisy_prisms
@@ -564,35 +575,7 @@ fn the_core_solves_a_self_calibration_without_prisms() {
     let mut rng = Rng::new(77);
     let poses = setup.random_poses(40, &mut rng);
     let exact = setup.calibration_capture(&poses, &mut rng, false);
-    let mut problem = JointProblem {
-        sensors_m: setup.sensors.iter().map(|s| s.position_m).collect(),
-        gauge: setup.sensors.iter().map(|s| s.g_start).collect(),
-        points: exact
-            .capture
-            .records
-            .iter()
-            .map(|r| PointData {
-                k: r.k,
-                readings: r
-                    .sensors
-                    .iter()
-                    .enumerate()
-                    .map(|(i, s)| FieldReading {
-                        sensor: i,
-                        v_rx: s.v_rx(),
-                        floor_v: Vector3::zeros(),
-                    })
-                    .collect(),
-                prisms_m: None,
-            })
-            .collect(),
-        moment_am2: setup.moment_am2,
-        sigma_a_per_m: setup.sigma_a_per_m,
-        prism_offsets_m: setup.prism_offsets(),
-        prism_sigma_m: setup.prism_sigma_m,
-        field_loss: Loss::Cauchy { scale: 25.0 },
-        prism_loss: Loss::Squared,
-    };
+    let mut problem = problem_of(&setup, &exact.capture, false, Loss::Cauchy { scale: 25.0 });
     // One reading spoiled (a sensor that glitched at one point).
     problem.points[13].readings[4].v_rx *= localize::Complex64::new(1.3, 0.4);
     // Start 1 to 2 cm and about 1.5° off, G from the paper at those poses.
