@@ -1,12 +1,11 @@
 //! The paper's calibration (eq. 36) of 8 sensors × 40 points, each sensor
 //! started from a G that is tens of per cent off, as the nominal one is.
 
+use calib::joint::synthetic::noise_free_points;
 use calib::paper::{CalibrationPoint, PaperOptions, calibrate_sensor};
 use criterion::{Criterion, criterion_group, criterion_main};
-use localize::dipole::field;
 use localize::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
-use localize::{CMatrix3, Complex64, Pose};
-use nalgebra::Vector3;
+use localize::{CMatrix3, Complex64};
 use std::hint::black_box;
 
 fn problem() -> Vec<(Vec<CalibrationPoint>, CMatrix3)> {
@@ -19,31 +18,7 @@ fn problem() -> Vec<(Vec<CalibrationPoint>, CMatrix3)> {
                 let t = (s * 9 + r * 3 + c) as f64;
                 Complex64::new(base + 0.3 * t.sin(), 0.4 * (1.3 * t).cos())
             }) * Complex64::new(5e-3, 0.0);
-            let inv = g_true.try_inverse().expect("invertible");
-            let points = (0..40)
-                .map(|k| {
-                    let f = k as f64;
-                    let pose = Pose::from_angles(
-                        Vector3::new(
-                            1.0 + (f * 0.37) % 5.0,
-                            1.0 + (f * 0.61) % 3.0,
-                            0.5 + (f * 0.23) % 2.0,
-                        ),
-                        (f * 0.9) % 3.1,
-                        (f * 2.3) % 6.2 - 3.1,
-                    );
-                    let h = field(pos, &pose, OFFICE_MOMENT_AM2);
-                    let v = inv
-                        * h.map(|x| Complex64::new(x, 0.0))
-                        * Complex64::from_polar(1.0, f * 1.7);
-                    CalibrationPoint {
-                        k,
-                        h,
-                        v_rx: v,
-                        floor_v: Vector3::zeros(),
-                    }
-                })
-                .collect();
+            let points = noise_free_points(pos, &g_true, 40, OFFICE_MOMENT_AM2);
             (points, CMatrix3::identity() * Complex64::new(5e-3, 0.0))
         })
         .collect()

@@ -283,37 +283,8 @@ fn levenberg_marquardt(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use localize::dipole::field;
     use localize::sensor::g_relative_error;
-    use localize::{Pose, testkit};
-
-    fn synthetic(g_true: &CMatrix3, n: usize) -> Vec<CalibrationPoint> {
-        let inv = g_true.try_inverse().unwrap();
-        let sensor = Vector3::new(0.3, 0.3, 0.3);
-        (0..n)
-            .map(|k| {
-                let f = k as f64;
-                let pose = Pose::from_angles(
-                    Vector3::new(
-                        1.0 + (f * 0.37) % 5.0,
-                        1.0 + (f * 0.61) % 3.0,
-                        0.5 + (f * 0.23) % 2.0,
-                    ),
-                    (f * 0.9) % 3.1,
-                    (f * 2.3) % 6.2 - 3.1,
-                );
-                let h = field(&sensor, &pose, testkit::OFFICE_MOMENT_AM2);
-                let v =
-                    inv * h.map(|x| Complex64::new(x, 0.0)) * Complex64::from_polar(1.0, f * 1.7);
-                CalibrationPoint {
-                    k: k as u32,
-                    h,
-                    v_rx: v,
-                    floor_v: Vector3::zeros(),
-                }
-            })
-            .collect()
-    }
+    use localize::testkit;
 
     #[test]
     fn recovers_g_from_a_start_70_percent_off() {
@@ -326,7 +297,12 @@ mod tests {
         }) * Complex64::new(5e-3, 0.0);
         let g_start = CMatrix3::identity() * Complex64::new(5e-3, 0.0);
         assert!(g_relative_error(&g_start, &g_true) > 0.5);
-        let points = synthetic(&g_true, 40);
+        let points = crate::joint::synthetic::noise_free_points(
+            &Vector3::new(0.3, 0.3, 0.3),
+            &g_true,
+            40,
+            testkit::OFFICE_MOMENT_AM2,
+        );
         let fit = calibrate_sensor(
             &points,
             &g_start,

@@ -9,7 +9,7 @@
 //! everywhere. It stands in for `fixtures::simulate` where the signal chain
 //! (ADC, paths) is not the point.
 
-use crate::paper::SensorStart;
+use crate::paper::{CalibrationPoint, SensorStart};
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, HeaderSensor, Reference, SensorReading,
     SignalPath,
@@ -22,6 +22,40 @@ use localize::solver::Observation;
 use localize::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
 use nalgebra::{Rotation3, Vector3};
 use std::f64::consts::PI;
+
+/// Noise-free calibration points of one sensor at `sensor_m` whose true G
+/// is `g_true`: `n` TX poses spread through the office by a fixed rule, each
+/// with a phase of its own, as the paper's calibration (eq. 36) sees them.
+pub fn noise_free_points(
+    sensor_m: &Vector3<f64>,
+    g_true: &CMatrix3,
+    n: u32,
+    moment_am2: f64,
+) -> Vec<CalibrationPoint> {
+    let inv = g_true.try_inverse().expect("an invertible G");
+    (0..n)
+        .map(|k| {
+            let f = f64::from(k);
+            let pose = Pose::from_angles(
+                Vector3::new(
+                    1.0 + (f * 0.37) % 5.0,
+                    1.0 + (f * 0.61) % 3.0,
+                    0.5 + (f * 0.23) % 2.0,
+                ),
+                (f * 0.9) % 3.1,
+                (f * 2.3) % 6.2 - 3.1,
+            );
+            let h = field(sensor_m, &pose, moment_am2);
+            let v = inv * h.map(|x| Complex64::new(x, 0.0)) * Complex64::from_polar(1.0, f * 1.7);
+            CalibrationPoint {
+                k,
+                h,
+                v_rx: v,
+                floor_v: Vector3::zeros(),
+            }
+        })
+        .collect()
+}
 
 /// SplitMix64: small, fast, and good enough for test data.
 #[derive(Debug, Clone)]
