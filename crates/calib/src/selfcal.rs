@@ -240,6 +240,9 @@ pub enum SelfCalError {
         dof: f64,
         p: f64,
         hint: String,
+        /// Where every sensor's residual is off alike: the TX moment that
+        /// would fit the noise if σ is right, A·m² (also in the hint).
+        fitting_moment_am2: Option<f64>,
     },
 }
 
@@ -1106,20 +1109,22 @@ fn calibrate_self_once(
     fix_gauges(&mut state.g, sensors);
     let residuals = core::block_residuals(&problem, &state);
     if !passed {
+        let (hint, fitting_moment_am2) = hint(
+            &problem,
+            &state,
+            sensors,
+            &residuals,
+            &test,
+            history.len() as u32,
+            options,
+        );
         return Err(SelfCalError::Inconsistent {
             chi2: test.statistic,
             dof: test.dof,
             // The tail that failed: too large a χ², or too small.
             p: test.p_value.min(1.0 - test.p_value),
-            hint: hint(
-                &problem,
-                &state,
-                sensors,
-                &residuals,
-                &test,
-                history.len() as u32,
-                options,
-            ),
+            hint,
+            fitting_moment_am2,
         });
     }
 
@@ -1180,16 +1185,13 @@ fn passes(test: &ConsistencyTest, significance: f64) -> bool {
 /// of freedom. Where there are ADC floors, they do not scale, so `c` is
 /// found by bisection on the whitened χ² rather than as `√(χ²/dof)`.
 fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option<f64> {
-    let chi2 = |c: f64| {
-        let scaled = JointProblem {
-            moment_am2: problem.moment_am2 / c,
-            ..problem.clone()
-        };
-        let state = JointState {
-            g: state.g.iter().map(|g| g.unscale(c)).collect(),
-            poses: state.poses.clone(),
-        };
-        core::consistency(&scaled, &core::block_residuals(&scaled, &state)).statistic
+    let (mut scaled, mut scaled_state) = (problem.clone(), state.clone());
+    let mut chi2 = |c: f64| {
+        scaled.moment_am2 = problem.moment_am2 / c;
+        for (g, g0) in scaled_state.g.iter_mut().zip(&state.g) {
+            *g = g0.unscale(c);
+        }
+        core::consistency(&scaled, &core::block_residuals(&scaled, &scaled_state)).statistic
     };
     // χ²(c) falls as c grows.
     let (mut lo, mut hi) = (0.25f64, 4.0f64);
@@ -1232,7 +1234,7 @@ fn hint(
     test: &ConsistencyTest,
     rounds: u32,
     options: &SelfCalOptions,
-) -> String {
+) -> (String, Option<f64>) {
     let shares = sensor_shares(problem, residuals);
     let ratios: Vec<f64> = shares.iter().map(|(c, d)| c / d.max(1.0)).collect();
     let mut sorted = ratios.clone();
@@ -1260,32 +1262,37 @@ fn hint(
         // stands out, or they all are (the moment scales every residual, G
         // following it, while σ stays).
         if stands_out {
-            format!("{sensor}; if they are right, {settle}")
+            (format!("{sensor}; if they are right, {settle}"), None)
         } else {
-            let fits = moment_factor(problem, state, test.dof).map_or_else(String::new, |c| {
+            let c = moment_factor(problem, state, test.dof);
+            let fits = c.map_or_else(String::new, |c| {
                 format!(
                     "; with σ right, the moment that fits is {:.4} A·m² ({:.3}× the configured one)",
                     problem.moment_am2 / c,
                     1.0 / c
                 )
             });
-            format!(
-                "the residual is {overall:.2}× what σ allows, spread over every sensor ({:.2}× to {worst_ratio:.2}×): check the TX moment (a wrong moment scales every residual while σ stays) and σ in rig.toml{fits}; if they are right, {settle}",
-                sorted[0]
+            (
+                format!(
+                    "the residual is {overall:.2}× what σ allows, spread over every sensor ({:.2}× to {worst_ratio:.2}×): check the TX moment (a wrong moment scales every residual while σ stays) and σ in rig.toml{fits}; if they are right, {settle}",
+                    sorted[0]
+                ),
+                c.map(|c| problem.moment_am2 / c),
             )
         }
     } else {
         // The loop found no consistent calibration: a wrong sensor pose or
         // moment leaves none to find, and too few points leave the start
         // too far.
-        format!(
+        let text = format!(
             "{}the residual is {overall:.0}× what σ allows after {rounds} rounds: check the TX moment and σ, and the sensors' positions and rotations in rig.toml; if they are right, {settle}",
             if stands_out {
                 format!("{sensor}; ")
             } else {
                 String::new()
             }
-        )
+        );
+        (text, None)
     }
 }
 

@@ -168,7 +168,14 @@ fn a_wrong_moment_and_a_misplaced_sensor_are_flagged() {
             .calibrate(&capture, &office.starts(true), factor * m)
             .unwrap_err();
         println!("moment ×{factor}: {err}");
-        let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
+        let SelfCalError::Inconsistent {
+            chi2,
+            dof,
+            p,
+            hint,
+            fitting_moment_am2,
+        } = &err
+        else {
             panic!("{err}");
         };
         // The ADC floors do not scale with the moment, so χ²/dof moves
@@ -179,12 +186,11 @@ fn a_wrong_moment_and_a_misplaced_sensor_are_flagged() {
         );
         assert!(hint.contains("TX moment"), "{hint}");
         // The moment the hint names allows for the floors.
-        let at = hint.find("the moment that fits is ").expect(hint);
-        let fits: f64 = hint[at + 24..]
-            .split_whitespace()
-            .next()
-            .and_then(|x| x.parse().ok())
-            .expect(hint);
+        let fits = fitting_moment_am2.expect(hint);
+        assert!(
+            hint.contains(&format!("the moment that fits is {fits:.4} A·m²")),
+            "{hint}"
+        );
         assert!((fits / m - 1.0).abs() < 0.03, "{fits} vs {m}");
     }
 

@@ -218,15 +218,6 @@ fn report() {
     }
 }
 
-/// The moment the hint of a wrong-moment failure names, A·m².
-pub(super) fn fitting_moment(hint: &str) -> f64 {
-    let at = hint
-        .find("the moment that fits is ")
-        .unwrap_or_else(|| panic!("{hint}"));
-    let rest = &hint[at + "the moment that fits is ".len()..];
-    rest.split_whitespace().next().unwrap().parse().unwrap()
-}
-
 /// A moment 10 % or 20 % too large or too small is flagged (the test is
 /// two-sided: too small a moment makes every residual too small), and the
 /// hint names the moment that fits the noise.
@@ -243,14 +234,25 @@ fn a_wrong_moment_is_flagged_and_the_right_one_named() {
         )
         .unwrap_err();
         println!("moment ×{factor}: {err}");
-        let SelfCalError::Inconsistent { chi2, dof, p, hint } = &err else {
+        let SelfCalError::Inconsistent {
+            chi2,
+            dof,
+            p,
+            hint,
+            fitting_moment_am2,
+        } = &err
+        else {
             panic!("{err}");
         };
         // G follows the moment, so the settled fit's residuals scale by it.
         assert!(*p < 1e-5, "{err}");
         assert!((chi2 / dof - factor * factor).abs() < 0.05, "{err}");
         assert!(hint.contains("TX moment"), "{hint}");
-        let fits = fitting_moment(hint);
+        let fits = fitting_moment_am2.expect(hint);
+        assert!(
+            hint.contains(&format!("the moment that fits is {fits:.4} A·m²")),
+            "{hint}"
+        );
         assert!(
             (fits / setup.moment_am2 - 1.0).abs() < 0.02,
             "{fits} vs {}",
@@ -273,11 +275,18 @@ fn a_sensor_10_cm_off_its_position_is_flagged_and_named() {
     )
     .unwrap_err();
     println!("{err}");
-    let SelfCalError::Inconsistent { p, hint, .. } = &err else {
+    let SelfCalError::Inconsistent {
+        p,
+        hint,
+        fitting_moment_am2,
+        ..
+    } = &err
+    else {
         panic!("{err}");
     };
     assert!(*p < 1e-12, "{err}");
     assert!(hint.starts_with("sensor 5's residual"), "{hint}");
+    assert_eq!(*fitting_moment_am2, None, "one sensor stands out");
     assert!(hint.contains("position_m"), "{hint}");
 }
 
