@@ -6,7 +6,7 @@
 use crate::config::RigConfig;
 use calib::paper::{PaperOptions, SensorStart, calibrate_capture};
 use calib::{CalibrationFile, SensorCalibration};
-use localize::capture::Capture;
+use localize::capture::{Capture, CaptureRecord};
 use localize::localizer::{Localizer, StartMode};
 use localize::metrics::{angle_error_rad, position_error_m, rms};
 use localize::poses_csv::PoseRow;
@@ -398,7 +398,13 @@ pub fn bound(
     } else {
         "reference"
     };
-    Ok(bound_at(config, capture, &refs, truth, calibration, at))
+    let points: Vec<(&CaptureRecord, Pose)> = capture
+        .records
+        .iter()
+        .zip(refs)
+        .map(|(r, (_, pose))| (r, pose))
+        .collect();
+    Ok(bound_at(config, &points, truth, calibration, at))
 }
 
 /// The bound at a calibration's own refined poses (a joint or a
@@ -420,33 +426,26 @@ pub fn calibration_bound(
             )
         })
         .collect();
-    let (records, refs): (Vec<_>, Vec<_>) = capture
+    let points: Vec<(&CaptureRecord, Pose)> = capture
         .records
         .iter()
-        .filter_map(|r| refined.get(&r.k).map(|p| (r.clone(), (r.k, *p))))
-        .unzip();
-    if records.is_empty() {
-        return None;
-    }
-    let capture = Capture {
-        header: capture.header.clone(),
-        records,
-    };
-    Some(bound_at(
-        config,
-        &capture,
-        &refs,
-        None,
-        Some(calibration),
-        "refined calibration",
-    ))
+        .filter_map(|r| refined.get(&r.k).map(|p| (r, *p)))
+        .collect();
+    (!points.is_empty()).then(|| {
+        bound_at(
+            config,
+            &points,
+            None,
+            Some(calibration),
+            "refined calibration",
+        )
+    })
 }
 
-/// [`bound`] at `refs`, one pose per record of `capture`.
+/// [`bound`] at each record's pose.
 fn bound_at(
     config: &RigConfig,
-    capture: &Capture,
-    refs: &[(u32, Pose)],
+    points: &[(&CaptureRecord, Pose)],
     truth: Option<&Truth>,
     calibration: Option<&CalibrationFile>,
     at: &'static str,
@@ -468,7 +467,7 @@ fn bound_at(
     let covariance = calibration.and_then(CalibrationFile::covariance);
     let (mut cal_pos, mut cal_ang) = (Vec::new(), Vec::new());
     let mut cal_complete = covariance.is_some();
-    for (record, (_, pose)) in capture.records.iter().zip(refs) {
+    for (record, pose) in points {
         let used: Vec<_> = record
             .sensors
             .iter()
