@@ -11,6 +11,22 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+/// The RMS of the position and angle errors are each within 12 % of the
+/// bound.
+fn assert_meets(pos: &[f64], ang: &[f64], bound: &localize::bound::PoseBound) {
+    let (p, a) = (rms(pos), rms(ang));
+    assert!(
+        (p / bound.position_m - 1.0).abs() < 0.12,
+        "position RMSE {p} vs bound {}",
+        bound.position_m
+    );
+    assert!(
+        (a / bound.angle_rad - 1.0).abs() < 0.12,
+        "angle RMSE {a} vs bound {}",
+        bound.angle_rad
+    );
+}
+
 #[test]
 fn noisy_fits_meet_the_cramer_rao_bound() {
     let sensors = office_sensor_positions();
@@ -45,18 +61,8 @@ fn noisy_fits_meet_the_cramer_rao_bound() {
         ang.push(angle_error_rad(&fit.pose, &truth));
         costs.push(fit.cost);
     }
-    let (p, a) = (rms(&pos), rms(&ang));
     // 400 draws estimate an RMS to about ±4 %.
-    assert!(
-        (p / bound.position_m - 1.0).abs() < 0.12,
-        "position RMSE {p} vs bound {}",
-        bound.position_m
-    );
-    assert!(
-        (a / bound.angle_rad - 1.0).abs() < 0.12,
-        "angle RMSE {a} vs bound {}",
-        bound.angle_rad
-    );
+    assert_meets(&pos, &ang, &bound);
     // Expected cost: (6·8 − 5 − 8)/2 = 17.5 (model.md).
     let mean_cost = costs.iter().sum::<f64>() / costs.len() as f64;
     assert!((mean_cost - 17.5).abs() < 1.0, "mean cost {mean_cost}");
@@ -124,17 +130,7 @@ fn whitened_fits_meet_the_whitened_bound() {
         pos.push(position_error_m(&fit.pose, &truth));
         ang.push(angle_error_rad(&fit.pose, &truth));
     }
-    let (p, a) = (rms(&pos), rms(&ang));
-    assert!(
-        (p / bound.position_m - 1.0).abs() < 0.12,
-        "position RMSE {p} vs bound {}",
-        bound.position_m
-    );
-    assert!(
-        (a / bound.angle_rad - 1.0).abs() < 0.12,
-        "angle RMSE {a} vs bound {}",
-        bound.angle_rad
-    );
+    assert_meets(&pos, &ang, &bound);
 }
 
 #[test]
