@@ -291,16 +291,12 @@ fn bound(a: &BoundArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string(&b)?);
     } else {
-        print_bound(&b);
+        print!("{}", bound_lines(&b));
     }
     Ok(())
 }
 
 /// The bounds of a summary, one line each, RMS over its poses.
-fn print_bound(b: &pipeline::BoundSummary) {
-    print!("{}", bound_lines(b));
-}
-
 fn bound_lines(b: &pipeline::BoundSummary) -> String {
     let mut out = format!(
         "Cramér-Rao bound at the {} poses: position {:.5} cm, angle {:.5}°, {} points\n",
