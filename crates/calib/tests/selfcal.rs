@@ -1,4 +1,4 @@
-//! The self-calibration (issue 6) on realistic captures of the office from
+//! The self-calibration on realistic captures of the office from
 //! the virtual lab (`fixtures::simulate`: the node's paths, 12-bit ADC and
 //! flat-top DFT), every reference removed, started from the nominal G.
 //!
@@ -107,7 +107,7 @@ impl Office {
     }
 }
 
-/// Issue 6: started from the nominal G, every reference removed, each seed
+/// Started from the nominal G, every reference removed, each seed
 /// converges and localizes the trajectory within 1.2× the bound (with the
 /// ADC floors) that includes the calibration's uncertainty.
 #[test]
@@ -122,7 +122,7 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
     }
 }
 
-/// Issue 6 with 100 calibration points: within 1.2× the bound with the ADC
+/// With 100 calibration points: within 1.2× the bound with the ADC
 /// floors (G known), the CRB of these captures. Measured on seeds 1-10:
 /// 1.07-1.20× in position (seed 1 the worst), 1.03-1.13× in angle; the
 /// bound with the calibration's uncertainty is 1.09× the floors', and the

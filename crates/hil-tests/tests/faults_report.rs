@@ -1,5 +1,5 @@
 //! A reduced `rig sim faults-report` (few points): under every fault of
-//! issue 4 alone and all at once, no point that was measured is lost, no
+//! docs/reliability.md alone and all at once, no point that was measured is lost, no
 //! value is accepted that was not measured, every point is whole and
 //! written once, and every capture is complete, directly or after
 //! `--resume` once the fault that stopped it cleared.

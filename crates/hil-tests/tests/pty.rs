@@ -1,6 +1,6 @@
 //! The rig against the virtual lab on pseudo-terminals: accuracy of the
-//! office captured through the drivers, and every fault of issue 4 alone
-//! and all at once, each checked against a fault-free capture of the same
+//! office captured through the drivers, and every fault of docs/reliability.md
+//! alone and all at once, each checked against a fault-free capture of the same
 //! seed (the lab's values come from per-point, per-sensor random streams,
 //! so a value the rig accepted under faults must equal the fault-free one).
 

@@ -1,4 +1,4 @@
-//! Issue 6 through the instruments: a calibration captured on the virtual
+//! The self-calibration through the instruments: a calibration captured on the virtual
 //! lab's pseudo-terminals without the total station, self-calibrated from
 //! the field alone (`rig calibrate --method self`), localizes the trajectory
 //! within 1.2× the bound that includes the calibration's own uncertainty.

@@ -45,7 +45,7 @@ pub enum Command {
 pub enum SimCommand {
     /// Serve the scenario's instruments on pseudo-terminals and write DIR/rig.toml naming them.
     Serve(ServeArgs),
-    /// Capture through the virtual lab under each fault of issue 4 alone and all at once,
+    /// Capture through the virtual lab under each fault of docs/reliability.md alone and all at once,
     /// compare with a fault-free capture of the same seed, and print the table.
     FaultsReport(FaultsReportArgs),
 }

@@ -447,7 +447,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?.file;
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
-    // The same field data with every reference ignored (issue 6).
+    // The same field data with every reference ignored: the self-calibration.
     let selfcal = pipeline::calibrate_with(
         &config,
         &cal_capture,

@@ -62,7 +62,7 @@ pub struct DevicesConfig {
 }
 
 /// `[capture]`: timeouts, retries and what a capture may recover from
-/// (issue 4). Every key is optional; the defaults suit the lab's radio.
+/// (docs/reliability.md). Every key is optional; the defaults suit the lab's radio.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CaptureConfig {

@@ -1,4 +1,4 @@
-//! `rig sim faults-report`: every fault of issue 4 alone, at a modest rate,
+//! `rig sim faults-report`: every fault of docs/reliability.md alone, at a modest rate,
 //! and all at once, each injected by the virtual lab on pseudo-terminals
 //! (`fixtures::serve`) while the rig's own capture path
 //! ([`crate::capture::commands::run_capture`]: the drivers, the port
@@ -78,7 +78,7 @@ pub enum FaultsReportError {
     #[error("cannot write the report as JSON: {0}")]
     Json(#[from] serde_json::Error),
     #[error(
-        "{0} of the rows broke a guarantee of issue 4 (a point lost, a wrong value accepted, \
+        "{0} of the rows broke a guarantee of docs/reliability.md (a point lost, a wrong value accepted, \
          a point not whole or the capture not complete); see the table"
     )]
     Failed(usize),
@@ -135,7 +135,7 @@ fn at(n: u32, fraction: f64) -> u32 {
 }
 
 /// The cases of the report for `n` points of `scenario`: each fault of
-/// issue 4 alone at a modest rate, a port drop of each device within the
+/// docs/reliability.md alone at a modest rate, a port drop of each device within the
 /// grace time and one beyond it, a silent node, and all at once.
 pub fn cases(scenario: &Scenario, n: u32) -> Vec<Case> {
     let addresses: Vec<u8> = scenario.sensors.iter().map(|s| s.address.0).collect();
@@ -507,7 +507,7 @@ pub struct Row {
 }
 
 impl Row {
-    /// The guarantees of issue 4 hold for this row: nothing lost, no
+    /// The guarantees of docs/reliability.md hold for this row: nothing lost, no
     /// wrong value, every point whole and once, the capture complete.
     pub fn holds(&self) -> bool {
         let c = &self.comparison;

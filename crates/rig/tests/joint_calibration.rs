@@ -1,4 +1,4 @@
-//! Issue 5's claims at the level of the rig: the joint calibration on the
+//! The joint calibration's claims at the level of the rig: the joint calibration on the
 //! virtual office (ADC included), against the bound that includes the
 //! calibration's own uncertainty, and with a mis-sighted calibration point.
 
@@ -136,7 +136,7 @@ fn a_mis_sighted_point_is_named_and_does_no_harm() {
 }
 
 /// At the phasor level (eq. 31 exactly, no ADC) the joint calibration of the
-/// office gets within 2× the σ-only Cramér-Rao bound, as issue 5 expects;
+/// office gets within 2× the σ-only Cramér-Rao bound;
 /// with the ADC of model.md's signal chain that bound is out of reach even
 /// for the true G (see `joint_calibration_reaches_what_the_data_allow`).
 #[test]

@@ -1,6 +1,6 @@
-//! The paper's experiment in the virtual lab, end to end (issue 2's "What
-//! must hold"): the offline simulation of the office, the paper's
-//! calibration, the localization, the errors against the truth, the bound.
+//! The paper's experiment in the virtual lab, end to end: the offline
+//! simulation of the office, the paper's calibration, the localization, the
+//! errors against the truth, the bound.
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;

@@ -1,4 +1,4 @@
-//! Issue 6's anchors at the level of the rig: `rig calibrate --method self
+//! The self-calibration's anchors at the level of the rig: `rig calibrate --method self
 //! --anchors` on the virtual office (ADC included) with only four of the
 //! calibration points sighted by the tachymeter.
 

@@ -565,7 +565,7 @@ fn report_numbers() {
     );
 }
 
-/// The core as issue 6's self-calibration will use it: no prisms at all
+/// The core as the self-calibration uses it: no prisms at all
 /// (the field alone, the sensors' positions and the moment fix everything
 /// but each G's phase), a heavy-tailed loss per (sensor, point), the poses
 /// started from elsewhere.

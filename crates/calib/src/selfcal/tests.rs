@@ -148,7 +148,7 @@ fn show(seed: u64, cal: &SelfCalibration, r: &Evaluation, gerr: f64) -> String {
     )
 }
 
-/// Issue 6: office, nominal G 70 % off, every reference removed: converges
+/// The office, nominal G 70 % off, every reference removed: converges
 /// on each seed and localizes the trajectory within 1.2× the bound that
 /// includes the calibration's uncertainty (σ-only: no ADC here).
 #[test]
@@ -163,7 +163,7 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
             r.error.0 < 1.2 * r.total.0 && r.error.1 < 1.2 * r.total.1,
             "seed {seed}"
         );
-        // About 0.02 cm, about 1.4× the CRB (issue 6).
+        // About 0.02 cm, about 1.4× the CRB.
         assert!(
             r.total.0 < 1.6 * r.crb.0 && r.total.0 > r.crb.0,
             "seed {seed}"
@@ -176,7 +176,7 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
     }
 }
 
-/// Issue 6: with 100 calibration points, within 1.2× model.md's CRB.
+/// With 100 calibration points, within 1.2× model.md's CRB.
 #[test]
 fn hundred_points_are_within_1_2_times_the_crb() {
     for seed in [1u64, 2] {
@@ -303,7 +303,7 @@ fn anchored(seed: u64, n: usize, anchors: usize) -> (SyntheticSetup, Vec<TruePos
     (setup, poses, capture)
 }
 
-/// Issue 6: four anchors (references, their prisms unused) make a single
+/// Four anchors (references, their prisms unused) make a single
 /// solve enough: G starts from the paper's calibration at them, and one
 /// round of the loop passes the χ² test, on every seed, within 1.2× the
 /// bound with the calibration's uncertainty.

@@ -1,5 +1,5 @@
-//! Capturing through the instruments (issue 3) and recovering from their
-//! faults (issue 4).
+//! Capturing through the instruments and recovering from their faults
+//! (docs/reliability.md).
 //!
 //! - [`link`]: how a port is reached (serial, recorded, replayed) and a
 //!   [`link::Device`] that reopens a port that vanished and came back;
