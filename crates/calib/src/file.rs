@@ -28,6 +28,7 @@ use localize::{CMatrix3, SensorAddress};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use vocab::{TomlDocument, TomlError};
 
 pub const CALIBRATION_FORMAT: &str = "mlps-calibration";
 
@@ -203,61 +204,8 @@ pub enum CalibrationFileError {
         file: PathBuf,
         source: std::io::Error,
     },
-    #[error("{file}:{line}:{column}: {message}", file = .file.display())]
-    Parse {
-        file: PathBuf,
-        line: usize,
-        column: usize,
-        message: String,
-    },
-    #[error("{file}:{line}: key `{key}`: {message}", file = .file.display())]
-    Invalid {
-        file: PathBuf,
-        line: usize,
-        key: String,
-        message: String,
-    },
-}
-
-/// 1-based line and column of a byte offset.
-fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let before = &text[..offset.min(text.len())];
-    let line = before.matches('\n').count() + 1;
-    let column = before
-        .rfind('\n')
-        .map_or(before.len(), |nl| before.len() - nl - 1)
-        + 1;
-    (line, column)
-}
-
-/// The line where `key` is set: at the top level (`table = None`), or in
-/// the `index`-th `[[table]]` (from 0); 1 when the file does not set it.
-fn line_of_key(text: &str, table: Option<(&str, usize)>, key: &str) -> usize {
-    let mut in_scope = table.is_none();
-    let mut seen = 0usize;
-    for (i, line) in text.lines().enumerate() {
-        let t = line.trim_start();
-        if t.starts_with('[') {
-            in_scope = match table {
-                None => false,
-                Some((name, index)) => {
-                    let here = t.starts_with(&format!("[[{name}]]"));
-                    if here {
-                        seen += 1;
-                    }
-                    here && seen == index + 1
-                }
-            };
-            continue;
-        }
-        let is_key = t
-            .strip_prefix(key)
-            .is_some_and(|rest| rest.trim_start().starts_with('='));
-        if in_scope && is_key {
-            return i + 1;
-        }
-    }
-    1
+    #[error(transparent)]
+    Invalid(#[from] TomlError),
 }
 
 impl CalibrationFile {
@@ -294,32 +242,19 @@ impl CalibrationFile {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, CalibrationFileError> {
-        let parsed: CalibrationFile = toml::from_str(text).map_err(|e| {
-            let (line, column) = line_col(text, e.span().map_or(0, |s| s.start));
-            CalibrationFileError::Parse {
-                file: path.into(),
-                line,
-                column,
-                message: e.message().trim().to_owned(),
-            }
-        })?;
-        let invalid = |line: usize, key: String, message: String| CalibrationFileError::Invalid {
-            file: path.into(),
-            line,
-            key,
-            message,
-        };
+        let doc = TomlDocument::parse(text, path)?;
+        let parsed: CalibrationFile = doc.deserialize()?;
+        let invalid =
+            |key: &str, message: String| CalibrationFileError::from(doc.error_at(key, message));
         if parsed.format != CALIBRATION_FORMAT {
             return Err(invalid(
-                line_of_key(text, None, "format"),
-                "format".into(),
+                "format",
                 format!("{:?} is not {CALIBRATION_FORMAT:?}", parsed.format),
             ));
         }
         if parsed.version != 1 {
             return Err(invalid(
-                line_of_key(text, None, "version"),
-                "version".into(),
+                "version",
                 format!("version {} is not supported (expected 1)", parsed.version),
             ));
         }
@@ -327,8 +262,7 @@ impl CalibrationFile {
         for (i, s) in parsed.sensors.iter().enumerate() {
             if let Some(first) = seen.insert(s.address, i) {
                 return Err(invalid(
-                    line_of_key(text, Some(("sensor", i)), "address"),
-                    format!("sensor[{i}].address"),
+                    &format!("sensor[{i}].address"),
                     format!(
                         "sensor {} is calibrated twice (also sensor[{first}])",
                         s.address
@@ -337,25 +271,19 @@ impl CalibrationFile {
             }
             if s.g.iter().flatten().flatten().any(|v| !v.is_finite()) {
                 return Err(invalid(
-                    line_of_key(text, Some(("sensor", i)), "g"),
-                    format!("sensor[{i}].g"),
+                    &format!("sensor[{i}].g"),
                     format!("sensor {}: g has a non-finite entry", s.address),
                 ));
             }
         }
         if let Some(record) = &parsed.g_covariance {
-            let line = text
-                .lines()
-                .position(|l| l.trim_start().starts_with("[g_covariance"))
-                .map_or(1, |i| i + 1);
             record
                 .to_covariance()
-                .map_err(|m| invalid(line, "g_covariance".into(), m))?;
+                .map_err(|m| invalid("g_covariance", m))?;
             for a in &record.sensors {
                 if parsed.sensor(*a).is_none() {
                     return Err(invalid(
-                        line,
-                        "g_covariance.sensors".into(),
+                        "g_covariance.sensors",
                         format!("names sensor {a}, which has no [[sensor]] table"),
                     ));
                 }
@@ -402,7 +330,7 @@ mod tests {
         let err = CalibrationFile::parse(&f.to_toml(), Path::new("c.toml"))
             .unwrap_err()
             .to_string();
-        insta::assert_snapshot!(err, @"c.toml:12: key `sensor[1].address`: sensor 3 is calibrated twice (also sensor[0])");
+        insta::assert_snapshot!(err, @"c.toml:12:1: sensor[1].address: sensor 3 is calibrated twice (also sensor[0])");
     }
 
     fn one_sensor() -> String {

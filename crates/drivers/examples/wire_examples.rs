@@ -3,8 +3,8 @@
 //! wire_examples`).
 
 use drivers::sensornet::{
-    Coil, CoilResult, DftLength, Frame, Identity, NodeErrorCode, Path, PathMode, PointResult,
-    RawChunk, Reply, Request, Status, message::kind,
+    Coil, CoilResult, DftLength, Frame, Identity, NodeErrorCode, PathMode, PointResult, RawChunk,
+    Reply, Request, SignalPath, Status, message::kind,
 };
 use drivers::transport::to_hex;
 
@@ -93,9 +93,9 @@ fn main() {
                 point: 42,
                 dft_length: DftLength::N1024,
                 coils: [
-                    coil(0.5, -0.25, Path::Amp, false, 1200),
-                    coil(0.125, 0.0, Path::Amp, false, 310),
-                    coil(-1.0, 2.0, Path::At, true, 2048),
+                    coil(0.5, -0.25, SignalPath::Amp, false, 1200),
+                    coil(0.125, 0.0, SignalPath::Amp, false, 310),
+                    coil(-1.0, 2.0, SignalPath::At, true, 2048),
                 ],
             }),
             11,
@@ -128,7 +128,7 @@ fn main() {
             Reply::Raw(RawChunk {
                 point: 42,
                 coil: Coil::Y,
-                path: Path::Amp,
+                path: SignalPath::Amp,
                 offset: 100,
                 total: DftLength::N1024,
                 samples: vec![-2048, -1, 0, 2047],

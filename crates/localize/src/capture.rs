@@ -18,22 +18,7 @@ pub const CAPTURE_FORMAT: &str = "mlps-capture";
 /// The `version` this crate reads and writes.
 pub const CAPTURE_VERSION: u32 = 1;
 
-/// What a capture was taken for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CaptureKind {
-    Calibration,
-    Trajectory,
-}
-
-impl std::fmt::Display for CaptureKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::Calibration => "calibration",
-            Self::Trajectory => "trajectory",
-        })
-    }
-}
+pub use vocab::{CaptureKind, SignalPath};
 
 /// A sensor as the capture header names it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,16 +52,6 @@ impl CaptureHeader {
             extra: serde_json::Map::new(),
         }
     }
-}
-
-/// The signal path a coil was read through (Section V).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SignalPath {
-    /// Amplifier, gain 10.
-    Amp,
-    /// Divider, gain 0.1.
-    At,
 }
 
 /// The tachymeter's reference pose of a point.

@@ -3,19 +3,8 @@
 
 use crate::CMatrix3;
 use nalgebra::{Rotation3, Vector3};
-use serde::{Deserialize, Serialize};
-use std::fmt;
 
-/// The coding-switch address of a sensor node (1 to 254).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
-pub struct SensorAddress(pub u8);
-
-impl fmt::Display for SensorAddress {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.0)
-    }
-}
+pub use vocab::SensorAddress;
 
 /// A sensor with the matrix that turns its coil voltages into the field in
 /// the navigation frame: `G·V_RX = (H + w)·e^{jα}`.

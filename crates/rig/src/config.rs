@@ -6,12 +6,13 @@
 //!
 //! Every error names the file, the line, the key and what was expected.
 
-use crate::tomlpath::{Seg, line_col, path_at, render, span_of};
 use localize::sensor_model::{Coil, SensorElectronics, g_from_model};
 use localize::{CMatrix3, Complex64, SensorAddress};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+pub use vocab::PathMode;
+use vocab::{TomlDocument, TomlError};
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -150,15 +151,6 @@ pub struct RoomConfig {
     pub size_m: [f64; 3],
 }
 
-/// How a node chooses the signal path of each coil.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PathMode {
-    Auto,
-    Amp,
-    At,
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NodeConfig {
@@ -167,7 +159,7 @@ pub struct NodeConfig {
     /// The amp path's peak, as a fraction of full scale, above which a coil
     /// is read through the divider.
     pub mux_threshold: f64,
-    #[serde(default = "default_path_mode")]
+    #[serde(default)]
     pub path_mode: PathMode,
     /// ADC resolution, bits (the node's data sheet).
     pub adc_bits: u32,
@@ -190,10 +182,6 @@ impl NodeConfig {
     pub fn lsb_v(&self) -> f64 {
         2.0 * self.adc_full_scale_v / 2f64.powi(self.adc_bits as i32)
     }
-}
-
-fn default_path_mode() -> PathMode {
-    PathMode::Auto
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -278,14 +266,8 @@ pub enum ConfigError {
         file: PathBuf,
         source: std::io::Error,
     },
-    #[error("{file}:{line}:{column}: key `{key}`: {message}", file = .file.display())]
-    Invalid {
-        file: PathBuf,
-        line: usize,
-        column: usize,
-        key: String,
-        message: String,
-    },
+    #[error(transparent)]
+    Invalid(#[from] TomlError),
 }
 
 impl RigConfig {
@@ -298,42 +280,18 @@ impl RigConfig {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: RigConfig = toml::from_str(text).map_err(|e| {
-            let span = e.span().unwrap_or(0..0);
-            let offset = span.start;
-            let (line, column) = line_col(text, offset);
-            let key = missing_key(text, &span, e.message())
-                .unwrap_or_else(|| render(&path_at(text, offset)));
-            ConfigError::Invalid {
-                file: path.into(),
-                line,
-                column,
-                key: if key.is_empty() {
-                    "(top level)".into()
-                } else {
-                    key
-                },
-                message: e.message().trim().to_owned(),
-            }
-        })?;
+        let doc = TomlDocument::parse(text, path)?;
+        let config: RigConfig = doc.deserialize()?;
         if let Some((key, message)) = config.problem() {
-            let span = span_of(text, &key).unwrap_or(0..0);
-            let (line, column) = line_col(text, span.start);
-            return Err(ConfigError::Invalid {
-                file: path.into(),
-                line,
-                column,
-                key: render(&key),
-                message,
-            });
+            return Err(doc.error_at(&key, message).into());
         }
         Ok(config)
     }
 
     /// The first value that parses but cannot be right, with its key.
-    fn problem(&self) -> Option<(Vec<Seg>, String)> {
-        let key = |k: &str| vec![Seg::Key(k.into())];
-        let sub = |a: &str, b: &str| vec![Seg::Key(a.into()), Seg::Key(b.into())];
+    fn problem(&self) -> Option<(String, String)> {
+        let key = |k: &str| k.to_owned();
+        let sub = |a: &str, b: &str| format!("{a}.{b}");
         let positive = |v: f64| v.is_finite() && v > 0.0;
         if !positive(self.frequency_hz) {
             return Some((
@@ -462,7 +420,7 @@ impl RigConfig {
             return Some((key("sensor"), "expected at least one [[sensor]]".into()));
         }
         for (i, s) in self.sensors.iter().enumerate() {
-            let at = |k: &str| vec![Seg::Key("sensor".into()), Seg::Index(i), Seg::Key(k.into())];
+            let at = |k: &str| format!("sensor[{i}].{k}");
             if s.address == 0 || s.address == 255 {
                 return Some((
                     at("address"),
@@ -496,10 +454,8 @@ impl RigConfig {
                 .iter()
                 .all(|&v| positive(v))
                 {
-                    let mut p = at("coils");
-                    p.push(Seg::Index(c));
                     return Some((
-                        p,
+                        format!("sensor[{i}].coils[{c}]"),
                         "expected positive area_m2, inductance_h, resistance_ohm, capacitance_f"
                             .into(),
                     ));
@@ -587,24 +543,6 @@ impl RigConfig {
                 .collect(),
         }
     }
-}
-
-/// For a missing field, the key it should have had: the field's name in the
-/// table the error's span covers (the whole document for the top level).
-fn missing_key(text: &str, span: &std::ops::Range<usize>, message: &str) -> Option<String> {
-    let name = message.strip_prefix("missing field `")?.split('`').next()?;
-    // toml gives an empty span at 0 for the top level, the header's span for a table.
-    let whole = span.start == 0 && (span.end == 0 || span.end >= text.trim_end().len());
-    let table = if whole {
-        String::new()
-    } else {
-        render(&path_at(text, span.start))
-    };
-    Some(if table.is_empty() {
-        name.to_owned()
-    } else {
-        format!("{table}.{name}")
-    })
 }
 
 /// A header that says what the file is, before the generated TOML.

@@ -11,4 +11,3 @@ pub mod faults_report;
 pub mod pipeline;
 pub mod report;
 pub mod serve;
-pub mod tomlpath;

@@ -470,7 +470,7 @@ fn the_joint_file_round_trips_and_keeps_the_keys_of_model_md() {
         .to_string();
     assert_eq!(
         err,
-        "j.toml:499: key `g_covariance`: g_covariance.upper[3] has 140 entries, expected 141"
+        "j.toml:499:2: g_covariance: g_covariance.upper[3] has 140 entries, expected 141"
     );
 }
 

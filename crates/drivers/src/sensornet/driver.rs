@@ -140,7 +140,7 @@ pub enum ResultPoll {
 pub struct RawCapture {
     pub point: u32,
     pub coil: Coil,
-    pub path: super::message::Path,
+    pub path: super::message::SignalPath,
     pub samples: Vec<i16>,
 }
 

@@ -11,6 +11,7 @@
 use std::fmt;
 
 use super::frame::{Frame, FrameError};
+pub use vocab::{PathMode, SignalPath};
 
 /// Message type bytes. Requests have the high bit clear, replies set.
 pub mod kind {
@@ -88,71 +89,20 @@ impl fmt::Display for DftLength {
     }
 }
 
-/// How a node chooses the signal path of each coil.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum PathMode {
-    /// A trial acquisition picks amp or at per coil by the MUX threshold.
-    Auto,
-    /// Always the amplifier path.
-    Amp,
-    /// Always the divider path.
-    At,
-}
-
-impl PathMode {
-    pub fn code(self) -> u8 {
-        match self {
-            PathMode::Auto => 0,
-            PathMode::Amp => 1,
-            PathMode::At => 2,
-        }
-    }
-    pub fn from_code(code: u8) -> Option<PathMode> {
-        match code {
-            0 => Some(PathMode::Auto),
-            1 => Some(PathMode::Amp),
-            2 => Some(PathMode::At),
-            _ => None,
-        }
-    }
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PathMode::Auto => "auto",
-            PathMode::Amp => "amp",
-            PathMode::At => "at",
-        }
+// The wire codes of the shared path words: a mode byte is 0 auto, 1 amp,
+// 2 at; a path byte 1 amp, 2 at (auto is a mode, never a path).
+fn mode_code(mode: PathMode) -> u8 {
+    match mode {
+        PathMode::Auto => 0,
+        PathMode::Amp => 1,
+        PathMode::At => 2,
     }
 }
 
-/// The signal path a coil was actually measured through.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Path {
-    /// The amplifier, gain 10.
-    Amp,
-    /// The divider, gain 0.1.
-    At,
-}
-
-impl Path {
-    pub fn code(self) -> u8 {
-        match self {
-            Path::Amp => 1,
-            Path::At => 2,
-        }
-    }
-    pub fn from_code(code: u8) -> Option<Path> {
-        match code {
-            1 => Some(Path::Amp),
-            2 => Some(Path::At),
-            _ => None,
-        }
-    }
-    /// The name used in capture files.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Path::Amp => "amp",
-            Path::At => "at",
-        }
+fn path_code(path: SignalPath) -> u8 {
+    match path {
+        SignalPath::Amp => 1,
+        SignalPath::At => 2,
     }
 }
 
@@ -290,7 +240,7 @@ pub struct CoilResult {
     pub re: f32,
     /// Imaginary part of the phasor at the ADC input, V.
     pub im: f32,
-    pub path: Path,
+    pub path: SignalPath,
     /// The samples clipped: the value must not be used.
     pub saturated: bool,
     /// Largest |ADC code| of the acquisition, 0..=2048.
@@ -312,7 +262,7 @@ pub struct RawChunk {
     /// The point of the acquisition the samples come from.
     pub point: u32,
     pub coil: Coil,
-    pub path: Path,
+    pub path: SignalPath,
     /// Index of the first sample in this chunk.
     pub offset: u16,
     /// Samples in the whole acquisition (its DFT length).
@@ -484,15 +434,26 @@ fn dft_length(n: u16) -> Result<DftLength, DecodeError> {
 }
 
 fn path_mode(code: u8) -> Result<PathMode, DecodeError> {
-    PathMode::from_code(code).ok_or(DecodeError::OutOfRange {
+    let mode = match code {
+        0 => Some(PathMode::Auto),
+        1 => Some(PathMode::Amp),
+        2 => Some(PathMode::At),
+        _ => None,
+    };
+    mode.ok_or(DecodeError::OutOfRange {
         field: "path mode",
         value: code.to_string(),
         allowed: "0 auto, 1 amp, 2 at",
     })
 }
 
-fn path(code: u8) -> Result<Path, DecodeError> {
-    Path::from_code(code).ok_or(DecodeError::OutOfRange {
+fn path(code: u8) -> Result<SignalPath, DecodeError> {
+    let path = match code {
+        1 => Some(SignalPath::Amp),
+        2 => Some(SignalPath::At),
+        _ => None,
+    };
+    path.ok_or(DecodeError::OutOfRange {
         field: "path",
         value: code.to_string(),
         allowed: "1 amp, 2 at",
@@ -564,7 +525,7 @@ impl Request {
             | Request::GetPathMode => Vec::new(),
             Request::SetMuxThreshold(v) => v.to_le_bytes().to_vec(),
             Request::SetDftLength(d) => d.samples().to_le_bytes().to_vec(),
-            Request::SetPathMode(m) => vec![m.code()],
+            Request::SetPathMode(m) => vec![mode_code(m)],
             Request::Trigger { point } | Request::ReadResult { point } => {
                 point.to_le_bytes().to_vec()
             }
@@ -717,7 +678,7 @@ impl Reply {
             }
             Reply::MuxThreshold(v) => v.to_le_bytes().to_vec(),
             Reply::DftLength(d) => d.samples().to_le_bytes().to_vec(),
-            Reply::PathMode(m) => vec![m.code()],
+            Reply::PathMode(m) => vec![mode_code(*m)],
             Reply::Triggered { point } | Reply::NotReady { point } => point.to_le_bytes().to_vec(),
             Reply::Result(r) => {
                 let mut p = Vec::with_capacity(RESULT_LEN);
@@ -726,7 +687,7 @@ impl Reply {
                 for c in &r.coils {
                     p.extend_from_slice(&c.re.to_le_bytes());
                     p.extend_from_slice(&c.im.to_le_bytes());
-                    p.push(c.path.code());
+                    p.push(path_code(c.path));
                     p.push(u8::from(c.saturated));
                     p.extend_from_slice(&c.peak.to_le_bytes());
                 }
@@ -741,7 +702,7 @@ impl Reply {
                 let mut p = Vec::with_capacity(RAW_HEADER_LEN + 2 * chunk.samples.len());
                 p.extend_from_slice(&chunk.point.to_le_bytes());
                 p.push(chunk.coil.index() as u8);
-                p.push(chunk.path.code());
+                p.push(path_code(chunk.path));
                 p.extend_from_slice(&chunk.offset.to_le_bytes());
                 p.extend_from_slice(&chunk.total.samples().to_le_bytes());
                 p.push(chunk.samples.len() as u8);
@@ -818,7 +779,7 @@ impl Reply {
                 let mut coils = [CoilResult {
                     re: 0.0,
                     im: 0.0,
-                    path: Path::Amp,
+                    path: SignalPath::Amp,
                     saturated: false,
                     peak: 0,
                 }; 3];
@@ -929,7 +890,7 @@ mod tests {
         (
             -2.0f32..2.0,
             -2.0f32..2.0,
-            prop_oneof![Just(Path::Amp), Just(Path::At)],
+            prop_oneof![Just(SignalPath::Amp), Just(SignalPath::At)],
             any::<bool>(),
             0u16..=ADC_PEAK_MAX,
         )
@@ -980,7 +941,7 @@ mod tests {
         (
             any::<u32>(),
             coil_s(),
-            prop_oneof![Just(Path::Amp), Just(Path::At)],
+            prop_oneof![Just(SignalPath::Amp), Just(SignalPath::At)],
             dft(),
             proptest::collection::vec(-2048i16..=2047, 1..=usize::from(MAX_RAW_SAMPLES)),
         )
@@ -1074,7 +1035,7 @@ mod tests {
             coils: [CoilResult {
                 re: 0.5,
                 im: -0.25,
-                path: Path::Amp,
+                path: SignalPath::Amp,
                 saturated: false,
                 peak: 1000,
             }; 3],

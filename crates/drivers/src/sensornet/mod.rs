@@ -25,8 +25,8 @@ pub use frame::{
     is_node_address,
 };
 pub use message::{
-    Coil, CoilResult, DecodeError, DftLength, Identity, NodeErrorCode, Path, PathMode, PointResult,
-    RawChunk, Reply, Request, Status,
+    Coil, CoilResult, DecodeError, DftLength, Identity, NodeErrorCode, PathMode, PointResult,
+    RawChunk, Reply, Request, SignalPath, Status,
 };
 
 #[cfg(test)]
@@ -92,21 +92,21 @@ mod tests {
                 CoilResult {
                     re: 0.1,
                     im: 0.2,
-                    path: Path::Amp,
+                    path: SignalPath::Amp,
                     saturated: false,
                     peak: 900,
                 },
                 CoilResult {
                     re: -0.3,
                     im: 0.0,
-                    path: Path::At,
+                    path: SignalPath::At,
                     saturated: false,
                     peak: 40,
                 },
                 CoilResult {
                     re: 1.0,
                     im: -1.0,
-                    path: Path::Amp,
+                    path: SignalPath::Amp,
                     saturated: true,
                     peak: 2048,
                 },
@@ -345,7 +345,7 @@ mod tests {
                             &Reply::Raw(RawChunk {
                                 point: 9,
                                 coil,
-                                path: Path::At,
+                                path: SignalPath::At,
                                 offset,
                                 total: DftLength::N1024,
                                 samples: samples[start..end].to_vec(),
@@ -365,7 +365,7 @@ mod tests {
         let raw = n.read_raw_all(6, Coil::Y).unwrap();
         assert_eq!(raw.samples.len(), 1024);
         assert_eq!(raw.samples[1000], -1000);
-        assert_eq!(raw.path, Path::At);
+        assert_eq!(raw.path, SignalPath::At);
         assert_eq!(n.stats().broadcasts, 1);
         drop(n);
         h.join().unwrap();

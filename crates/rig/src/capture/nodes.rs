@@ -10,7 +10,7 @@
 
 use super::error::CaptureError;
 use super::link::LinkFault;
-use crate::config::{PathMode as ConfigPathMode, RigConfig};
+use crate::config::RigConfig;
 use drivers::sensornet::{
     DftLength, Identity, NodeErrorCode, PathMode, PointResult, ResultPoll, SensorNetError,
     SensorNetwork, Status,
@@ -38,11 +38,7 @@ impl NodeSettings {
         Ok(NodeSettings {
             mux_threshold: config.node.mux_threshold as f32,
             dft_length,
-            path_mode: match config.node.path_mode {
-                ConfigPathMode::Auto => PathMode::Auto,
-                ConfigPathMode::Amp => PathMode::Amp,
-                ConfigPathMode::At => PathMode::At,
-            },
+            path_mode: config.node.path_mode,
         })
     }
 }

@@ -17,7 +17,7 @@ use super::progress::Progress;
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
-use drivers::sensornet::{Path as WirePath, PointResult};
+use drivers::sensornet::PointResult;
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, CaptureWriter, HeaderSensor, Reference,
     SensorReading, SignalPath,
@@ -138,10 +138,7 @@ pub fn reading(
     let mut path = [SignalPath::Amp; 3];
     let mut saturated = [false; 3];
     for (i, c) in r.coils.iter().enumerate() {
-        let p = match c.path {
-            WirePath::Amp => SignalPath::Amp,
-            WirePath::At => SignalPath::At,
-        };
+        let p = c.path;
         let v = Complex64::new(f64::from(c.re), f64::from(c.im)) / sensor.path_gain(p, i);
         if !(v.re.is_finite() && v.im.is_finite()) {
             return Err(CaptureError::Setup(format!(
