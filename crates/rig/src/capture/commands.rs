@@ -5,7 +5,7 @@
 use super::error::CaptureError;
 use super::instruments::Instruments;
 use super::link::LinkMode;
-use super::nodes::{self, NodeReport, NodeSettings};
+use super::nodes::{self, NodeReport, WireSettings};
 use super::progress::Progress;
 use super::session::{self, CaptureRequest, CaptureSummary};
 use crate::config::{DevicesConfig, RigConfig};
@@ -215,7 +215,7 @@ pub fn devices_report(config: &RigConfig, mode: &LinkMode) -> Result<DevicesRepo
 /// first node that does not take them is an error naming its address.
 pub fn configure(config: &RigConfig, mode: &LinkMode) -> Result<Vec<NodeReport>, CaptureError> {
     let addresses: Vec<u8> = config.sensors.iter().map(|s| s.address).collect();
-    let settings = NodeSettings::from_config(config)?;
+    let settings = WireSettings::from_config(config)?;
     with_instruments(config, mode, async move |inst| {
         inst.gateway
             .run(move |net| {

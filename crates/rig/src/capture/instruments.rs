@@ -4,7 +4,7 @@
 //! a replayed transcript: only the [`LinkMode`] differs.
 
 use super::error::CaptureError;
-use super::link::{Device, LinkFault, LinkMode, PortSpec, SharedReplay, open_link};
+use super::link::{LinkFault, LinkMode, PortSpec, Reconnecting, SharedReplay, open_link};
 use crate::config::{CaptureConfig, DevicesConfig, PortConfig};
 use drivers::geocom::{GeoCom, GeoComConfig};
 use drivers::port::PortWorker;
@@ -17,12 +17,12 @@ use std::time::Duration;
 
 pub type Gateway = SensorNetwork<BoxTransport>;
 pub type Tx = TxBoard<BoxTransport>;
-pub type Tachymeter = GeoCom<BoxTransport>;
+pub type TachymeterDriver = GeoCom<BoxTransport>;
 pub type Stage = Positioner<BoxTransport>;
 
 /// One instrument on its worker thread.
 pub struct Instrument<D> {
-    worker: PortWorker<Device<D>>,
+    worker: PortWorker<Reconnecting<D>>,
     label: String,
 }
 
@@ -41,7 +41,7 @@ impl<D: Send + 'static> Instrument<D> {
     }
 
     /// Runs `f` on the driver on its thread, reopening the port if it
-    /// vanished (see [`Device::run`]).
+    /// vanished (see [`Reconnecting::run`]).
     pub async fn run<R, E>(
         &self,
         f: impl FnMut(&mut D) -> Result<R, E> + Send + 'static,
@@ -69,7 +69,7 @@ impl<D: Send + 'static> Instrument<D> {
 pub struct Instruments {
     pub gateway: Instrument<Gateway>,
     pub tx: Instrument<Tx>,
-    pub tachymeter: Option<Instrument<Tachymeter>>,
+    pub tachymeter: Option<Instrument<TachymeterDriver>>,
     pub positioner: Option<Instrument<Stage>>,
     replays: Arc<Mutex<Vec<SharedReplay>>>,
     mode: LinkMode,
@@ -102,7 +102,7 @@ fn spawn<D: Send + 'static>(
         Ok(t)
     });
     let grace = Duration::from_secs_f64(settings.port_grace_s.max(0.0));
-    let device = Device::new(label.clone(), open, Box::new(build), grace)?;
+    let device = Reconnecting::new(label.clone(), open, Box::new(build), grace)?;
     let worker = PortWorker::spawn(role, device)?;
     Ok(Instrument { worker, label })
 }

@@ -1,6 +1,6 @@
 //! Links to the instruments: how a port is opened (a serial port by path,
 //! optionally recorded into a transcript, or a transcript replayed), and a
-//! [`Device`] that owns one driver on its port's worker thread and reopens
+//! [`Reconnecting`] that owns one driver on its port's worker thread and reopens
 //! the port when it vanishes and comes back within the grace time.
 //!
 //! The capture code never knows which kind of link it drives: a real USB
@@ -220,7 +220,7 @@ type Builder<D> = Box<dyn Fn(BoxTransport) -> D + Send>;
 
 /// One instrument's driver with what it takes to reopen its port. Lives on
 /// the port's worker thread.
-pub struct Device<D> {
+pub struct Reconnecting<D> {
     label: String,
     driver: Option<D>,
     open: Opener,
@@ -230,9 +230,9 @@ pub struct Device<D> {
     reopens: u32,
 }
 
-impl<D> std::fmt::Debug for Device<D> {
+impl<D> std::fmt::Debug for Reconnecting<D> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Device")
+        f.debug_struct("Reconnecting")
             .field("label", &self.label)
             .field("open", &self.driver.is_some())
             .field("reopens", &self.reopens)
@@ -240,7 +240,7 @@ impl<D> std::fmt::Debug for Device<D> {
     }
 }
 
-impl<D> Device<D> {
+impl<D> Reconnecting<D> {
     /// Opens the port now and keeps `open` for reopening it.
     pub fn new(
         label: String,
@@ -249,7 +249,7 @@ impl<D> Device<D> {
         grace: Duration,
     ) -> Result<Self, CaptureError> {
         let transport = open(0)?;
-        Ok(Device {
+        Ok(Reconnecting {
             label,
             driver: Some(build(transport)),
             open,

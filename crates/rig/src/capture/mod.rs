@@ -2,7 +2,7 @@
 //! (docs/reliability.md).
 //!
 //! - [`link`]: how a port is reached (serial, recorded, replayed) and a
-//!   [`link::Device`] that reopens a port that vanished and came back;
+//!   [`link::Reconnecting`] that reopens a port that vanished and came back;
 //! - [`instruments`]: the four drivers of `[devices]`, each on its own
 //!   worker thread, bridged to tokio;
 //! - [`nodes`]: settings, reboot detection, trigger and reading of the

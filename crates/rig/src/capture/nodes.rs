@@ -21,13 +21,13 @@ use std::time::Duration;
 
 /// The node settings of rig.toml, as the wire carries them.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NodeSettings {
+pub struct WireSettings {
     pub mux_threshold: f32,
     pub dft_length: DftLength,
     pub path_mode: PathMode,
 }
 
-impl NodeSettings {
+impl WireSettings {
     pub fn from_config(config: &RigConfig) -> Result<Self, CaptureError> {
         let dft_length = DftLength::from_samples(config.node.dft_length).ok_or_else(|| {
             CaptureError::Setup(format!(
@@ -35,7 +35,7 @@ impl NodeSettings {
                 config.node.dft_length
             ))
         })?;
-        Ok(NodeSettings {
+        Ok(WireSettings {
             mux_threshold: config.node.mux_threshold as f32,
             dft_length,
             path_mode: config.node.path_mode,
@@ -74,7 +74,7 @@ pub fn describe<T: Transport>(
 pub fn apply_settings<T: Transport>(
     net: &mut SensorNetwork<T>,
     address: u8,
-    s: &NodeSettings,
+    s: &WireSettings,
 ) -> Result<(), CaptureError> {
     let device = net.transport().name().to_owned();
     let mismatch = |setting, wanted: String, got: String| CaptureError::SettingMismatch {
@@ -131,7 +131,7 @@ pub struct AcquireParams {
     pub addresses: Vec<u8>,
     /// The point number sent in the trigger and asked for in the reads.
     pub trigger: u32,
-    pub settings: NodeSettings,
+    pub settings: WireSettings,
     /// How long an acquisition takes (trial and measurement), waited once
     /// after the trigger before the first read.
     pub acquisition: Duration,
@@ -161,7 +161,7 @@ pub struct Acquisition {
 pub fn check_reboot<T: Transport>(
     net: &mut SensorNetwork<T>,
     address: u8,
-    settings: &NodeSettings,
+    settings: &WireSettings,
     health: &mut NodeHealth,
 ) -> Result<bool, CaptureError> {
     let status = net.status(address)?;

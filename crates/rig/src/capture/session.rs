@@ -12,7 +12,7 @@
 use super::aim::{self, AimError, AimParams, Prior};
 use super::error::CaptureError;
 use super::instruments::Instruments;
-use super::nodes::{self, AcquireParams, Acquisition, NodeHealth, NodeSettings};
+use super::nodes::{self, AcquireParams, Acquisition, NodeHealth, WireSettings};
 use super::progress::Progress;
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
@@ -161,7 +161,7 @@ pub fn reading(
 struct Session<'a> {
     config: &'a RigConfig,
     settings: CaptureConfig,
-    node_settings: NodeSettings,
+    node_settings: WireSettings,
     inst: &'a Instruments,
     kind: CaptureKind,
     addresses: Vec<u8>,
@@ -208,7 +208,7 @@ pub async fn capture(
     }
     let mut s = Session {
         config,
-        node_settings: NodeSettings::from_config(config)?,
+        node_settings: WireSettings::from_config(config)?,
         inst,
         kind: req.kind,
         addresses: config.sensors.iter().map(|s| s.address).collect(),
