@@ -199,7 +199,7 @@ pub struct CalibrationFile {
 
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrationFileError {
-    #[error("{file}: {source}", file = .file.display())]
+    #[error("{file}", file = .file.display())]
     Io {
         file: PathBuf,
         source: std::io::Error,

@@ -184,7 +184,7 @@ pub struct JointCalibration {
 /// Why a joint calibration could not be done.
 #[derive(Debug, PartialEq, thiserror::Error)]
 pub enum JointError {
-    #[error("the start (the paper's calibration): {0}")]
+    #[error("the start (the paper's calibration)")]
     Start(#[from] CalibrateError),
     #[error("the prism offsets {0:?} are collinear: they do not determine the TX rotation")]
     CollinearPrisms([[f64; 3]; 3]),
@@ -194,7 +194,7 @@ pub enum JointError {
         "the capture has no point with a reference pose; the joint calibration needs the tachymeter's prisms"
     )]
     NoReferences,
-    #[error("joint solve: {0}")]
+    #[error("joint solve")]
     Solve(#[from] SolveError),
 }
 

@@ -230,7 +230,7 @@ pub enum SelfCalError {
         address: SensorAddress,
         points: usize,
     },
-    #[error("joint solve in round {round}: {source}")]
+    #[error("joint solve in round {round}")]
     Solve { round: u32, source: SolveError },
     #[error(
         "the self-calibration is inconsistent with the noise: χ² = {chi2:.0} for {dof:.0} degrees of freedom (p = {p:.1e}, the nearer tail); {hint}"

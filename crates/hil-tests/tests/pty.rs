@@ -173,7 +173,7 @@ fn a_port_that_stays_away_stops_the_capture_naming_it() {
         },
         |c| c.capture.get_or_insert_with(Default::default).port_grace_s = 0.5,
     );
-    let e = r.unwrap_err().to_string();
+    let e = vocab::error_chain(&r.unwrap_err());
     assert!(e.contains("tx (") && e.contains("k=2"), "{e}");
     let c = c.unwrap();
     assert_eq!(ks(&c), vec![0, 1]);
@@ -202,7 +202,7 @@ fn a_silent_node_stops_the_capture_naming_address_and_point() {
             .get_or_insert_with(Default::default)
             .reply_timeout_ms = 50;
     });
-    let e = r.unwrap_err().to_string();
+    let e = vocab::error_chain(&r.unwrap_err());
     assert!(e.contains("node 5") && e.contains("k=3"), "{e}");
     assert_eq!(ks(&c.unwrap()), vec![0, 1, 2]);
     // Allowed by rig.toml: written, marked, and the rest whole.

@@ -33,7 +33,7 @@ pub struct PoseRow {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PosesError {
-    #[error("{file}: {source}", file = .file.display())]
+    #[error("{file}", file = .file.display())]
     Io {
         file: PathBuf,
         source: std::io::Error,

@@ -58,12 +58,12 @@ pub struct Truth {
 
 #[derive(Debug, thiserror::Error)]
 pub enum TruthError {
-    #[error("{file}: {source}", file = .file.display())]
+    #[error("{file}", file = .file.display())]
     Io {
         file: PathBuf,
         source: std::io::Error,
     },
-    #[error("{file}: {source}", file = .file.display())]
+    #[error("{file}", file = .file.display())]
     Json {
         file: PathBuf,
         source: serde_json::Error,

@@ -261,7 +261,7 @@ impl SensorConfig {
 /// A configuration that could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{file}: {source}", file = .file.display())]
+    #[error("{file}", file = .file.display())]
     Io {
         file: PathBuf,
         source: std::io::Error,

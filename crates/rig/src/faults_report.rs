@@ -56,26 +56,26 @@ pub enum FaultsReportError {
         "--points must be at least {MIN_POINTS} (the faults are placed between the points), found {0}"
     )]
     Points(u32),
-    #[error("{case}: the virtual lab: {source}")]
+    #[error("{case}: the virtual lab")]
     Serve { case: String, source: ServeError },
-    #[error("{case}: {source}")]
+    #[error("{case}")]
     Capture {
         case: String,
         source: Box<CaptureError>,
     },
-    #[error("{case}: {source}")]
+    #[error("{case}")]
     Read {
         case: String,
         source: localize::capture::CaptureError,
     },
-    #[error("{case}: {source}")]
+    #[error("{case}")]
     Truth { case: String, source: TruthError },
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write the report as JSON: {0}")]
+    #[error("cannot write the report as JSON")]
     Json(#[from] serde_json::Error),
     #[error(
         "{0} of the rows broke a guarantee of docs/reliability.md (a point lost, a wrong value accepted, \
@@ -786,7 +786,7 @@ pub fn run(
                 Ending::Complete
             }
             Err(e) => {
-                let error = e.to_string();
+                let error = vocab::error_chain(&e);
                 if let Some(s) = &first.summary {
                     recoveries.add(s);
                 }
@@ -818,7 +818,7 @@ pub fn run(
                         Ending::Resumed {
                             error,
                             resumed_from: 0,
-                            resume_error: Some(e2.to_string()),
+                            resume_error: Some(vocab::error_chain(&e2)),
                         }
                     }
                 }

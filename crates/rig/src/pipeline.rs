@@ -28,15 +28,15 @@ pub enum PipelineError {
     SensorNotCaptured { address: SensorAddress },
     #[error("sensor {address} has no entry in the calibration file")]
     SensorNotCalibrated { address: SensorAddress },
-    #[error("calibration: {0}")]
+    #[error("calibration")]
     Calibrate(#[from] calib::CalibrateError),
-    #[error("joint calibration: {0}")]
+    #[error("joint calibration")]
     Joint(#[from] calib::joint::JointError),
-    #[error("self-calibration: {0}")]
+    #[error("self-calibration")]
     SelfCal(#[from] calib::selfcal::SelfCalError),
     #[error("the joint calibration needs the prisms: rig.toml has no [tachymeter] table")]
     NoTachymeter,
-    #[error("localization: {0}")]
+    #[error("localization")]
     Localize(#[from] localize::localizer::LocalizeError),
     #[error("point k={k} has neither a truth nor a reference pose to compare with")]
     NoReference { k: u32 },

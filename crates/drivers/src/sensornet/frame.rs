@@ -60,7 +60,7 @@ pub struct Frame {
 /// Why a segment between delimiters is not a frame.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum FrameError {
-    #[error("byte stuffing: {0}")]
+    #[error("byte stuffing")]
     Cobs(#[from] CobsError),
     #[error("frame of {len} bytes is shorter than header and CRC")]
     TooShort { len: usize },

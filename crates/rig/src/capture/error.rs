@@ -30,7 +30,7 @@ pub enum CaptureError {
     #[error(transparent)]
     File(#[from] localize::capture::CaptureError),
 
-    #[error("{path}: {source}", path = .path.display())]
+    #[error("{path}", path = .path.display())]
     Io {
         path: PathBuf,
         source: std::io::Error,
@@ -105,7 +105,7 @@ pub enum CaptureError {
     },
 
     /// Any other device error, with the point it happened at.
-    #[error("{kind} point k={k}: {source}")]
+    #[error("{kind} point k={k}")]
     AtPoint {
         kind: CaptureKind,
         k: u32,

@@ -221,7 +221,7 @@ pub async fn capture(
                 .map(|f| (f.rotation, f.pose.position_m))
         }),
         localizer: crate::pipeline::localizer(config, req.calibration.as_ref())
-            .map_err(|e| CaptureError::Setup(e.to_string()))?,
+            .map_err(|e| CaptureError::Setup(vocab::error_chain(&e)))?,
         aim: inst.tachymeter.as_ref().and(tachymeter).map(|t| AimParams {
             station_m: Vector3::from(t.station_m),
             prisms_body_m: t.prisms_m.map(Vector3::from),
