@@ -41,7 +41,7 @@ sim SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/lab" SPEED="1":
 
 # Re-record the replayed session of the hil-tests (after a deliberate change of the rig's traffic).
 record:
-    bash -c 'set -e; rm -rf out/rec-lab crates/fixtures/recordings/office-calibration-4; cargo build --release -p rig; (sleep 60 | target/release/rig sim serve --scenario crates/fixtures/scenarios/office.toml --out out/rec-lab --speed 0 &); sleep 2; D=crates/fixtures/recordings/office-calibration-4; mkdir -p $D; target/release/rig capture-calibration --config out/rec-lab/rig.toml --out $D/calibration.jsonl --points 4 --record $D; cp out/rec-lab/rig.toml $D/'
+    bash -c 'set -e; rm -rf out/rec-lab crates/fixtures/recordings/office-calibration-4; cargo build --release -p rig; (sleep 60 | target/release/rig sim serve --scenario crates/fixtures/scenarios/office.toml --out out/rec-lab --speed 0 --stop-at-eof &); sleep 2; D=crates/fixtures/recordings/office-calibration-4; mkdir -p $D; target/release/rig capture-calibration --config out/rec-lab/rig.toml --out $D/calibration.jsonl --points 4 --record $D; cp out/rec-lab/rig.toml $D/'
 
 # Capture throughput through the pseudo-terminals, points per second.
 bench-capture:

@@ -86,6 +86,10 @@ pub struct ServeArgs {
     /// No field noise and no tachymeter noise (the ADC still quantises).
     #[arg(long)]
     pub noise_free: bool,
+    /// Also stop when standard input ends, not only on SIGINT or SIGTERM
+    /// (for a test or script that holds a pipe to the server).
+    #[arg(long)]
+    pub stop_at_eof: bool,
 }
 
 /// How the instruments are reached, shared by every instrument subcommand.

@@ -54,14 +54,16 @@ pub fn start(scenario: &Scenario, out: &Path, options: ServeOptions) -> Result<S
     })
 }
 
-/// Waits for SIGINT, SIGTERM or, when stdin is not a terminal, its end
-/// (a parent process that goes away closes it).
-async fn stopped() -> Result<&'static str> {
+/// Waits for SIGINT, SIGTERM or, with `stop_at_eof`, the end of stdin (a
+/// parent that goes away closes its pipe). A server started in the
+/// background reads /dev/null, whose end is immediate: that alone must not
+/// stop it.
+async fn stopped(stop_at_eof: bool) -> Result<&'static str> {
     use tokio::signal::unix::{SignalKind, signal};
     let mut term = signal(SignalKind::terminate()).context("cannot watch SIGTERM")?;
     let mut int = signal(SignalKind::interrupt()).context("cannot watch SIGINT")?;
     let stdin_eof = async {
-        if std::io::stdin().is_terminal() {
+        if !stop_at_eof || std::io::stdin().is_terminal() {
             std::future::pending::<()>().await;
         }
         // Reading stdin blocks; a thread of its own reports its end.
@@ -96,12 +98,17 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     println!("tx         {}", p.tx.display());
     println!("tachymeter {}", p.tachymeter.display());
     println!("positioner {}", p.positioner.display());
-    println!("wrote {}; stop with Ctrl-C", lab.config_path.display());
+    let stop = if a.stop_at_eof {
+        "Ctrl-C, SIGTERM or the end of standard input"
+    } else {
+        "Ctrl-C or SIGTERM"
+    };
+    println!("wrote {}; stop with {stop}", lab.config_path.display());
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("cannot start the runtime")?;
-    let why = rt.block_on(stopped())?;
+    let why = rt.block_on(stopped(a.stop_at_eof))?;
     // The blocking stdin reader may still be parked; do not wait for it.
     rt.shutdown_background();
     let stats = lab
