@@ -27,7 +27,7 @@
 //! sums the lab's counters of what it injected.
 
 use crate::capture::commands::run_capture;
-use crate::capture::progress::Progress;
+use crate::capture::progress::{CaptureEvent, Progress};
 use crate::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
 use crate::cli::FaultsReportArgs;
 use crate::config::RigConfig;
@@ -629,7 +629,7 @@ struct Counters(Option<CaptureSummary>);
 impl Progress for Counters {
     fn start(&mut self, _: &str, _: u32, _: u32) {}
     fn point(&mut self, _: u32) {}
-    fn note(&mut self, _: &str) {}
+    fn event(&mut self, _: &CaptureEvent) {}
     fn finish(&mut self) {}
     fn ended(&mut self, summary: &CaptureSummary) {
         self.0 = Some(summary.clone());

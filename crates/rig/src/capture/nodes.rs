@@ -150,6 +150,59 @@ pub struct AcquireParams {
     pub resample: bool,
 }
 
+/// A recovery of the sensor network worth telling the operator.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum NodeEvent {
+    /// Its uptime went back before the trigger: rebooted since the last
+    /// point; its settings were applied again.
+    Rebooted { address: u8 },
+    /// Rebooted between the trigger and its read; settings applied again.
+    RebootedDuring { address: u8, point: u32 },
+    /// Its result came with another DFT length than rig.toml's (it lost its
+    /// settings); the result was dropped and the settings applied again.
+    SettingsLost { address: u8, dft_length: DftLength },
+    /// It had not sampled the point (missed the broadcast): triggered alone.
+    Retriggered { address: u8, point: u32 },
+}
+
+impl NodeEvent {
+    /// Whether it tells of a reboot the host saw (by the uptime).
+    pub fn is_reboot(&self) -> bool {
+        matches!(
+            self,
+            NodeEvent::Rebooted { .. } | NodeEvent::RebootedDuring { .. }
+        )
+    }
+}
+
+impl std::fmt::Display for NodeEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NodeEvent::Rebooted { address } => {
+                write!(
+                    f,
+                    "node {address} had rebooted; its settings were applied again"
+                )
+            }
+            NodeEvent::RebootedDuring { address, point } => write!(
+                f,
+                "node {address} rebooted during point {point}; settings applied again"
+            ),
+            NodeEvent::SettingsLost {
+                address,
+                dft_length,
+            } => write!(
+                f,
+                "node {address} measured with DFT length {dft_length}; settings applied again"
+            ),
+            NodeEvent::Retriggered { address, point } => write!(
+                f,
+                "node {address} missed the trigger of point {point}; triggered alone"
+            ),
+        }
+    }
+}
+
 /// The sensor network's result of one point.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Acquisition {
@@ -157,7 +210,7 @@ pub struct Acquisition {
     /// Nodes without a result, with the last reason.
     pub missing: BTreeMap<u8, String>,
     /// Recoveries worth telling the operator (reboots, re-triggers).
-    pub events: Vec<String>,
+    pub events: Vec<NodeEvent>,
 }
 
 /// Reads a node's status and re-applies the settings if it rebooted.
@@ -204,9 +257,7 @@ pub fn acquire<T: Transport>(
     if p.check_status {
         for &a in &pending {
             match check_reboot(net, a, &p.settings, health.entry(a).or_default()) {
-                Ok(true) => out.events.push(format!(
-                    "node {a} had rebooted; its settings were applied again"
-                )),
+                Ok(true) => out.events.push(NodeEvent::Rebooted { address: a }),
                 Ok(false) => {}
                 Err(e) if is_link_error(&e) => return Err(e),
                 // A node that does not answer now may still deliver below;
@@ -264,7 +315,7 @@ fn read_node<T: Transport>(
     address: u8,
     p: &AcquireParams,
     health: &mut NodeHealth,
-    events: &mut Vec<String>,
+    events: &mut Vec<NodeEvent>,
 ) -> Result<Result<PointResult, String>, CaptureError> {
     let mut polls = 0u32;
     let mut retriggers = 0u32;
@@ -278,9 +329,10 @@ fn read_node<T: Transport>(
                     // value to keep; put the settings back.
                     let got = r.dft_length;
                     apply_settings(net, address, &p.settings)?;
-                    events.push(format!(
-                        "node {address} measured with DFT length {got}; settings applied again"
-                    ));
+                    events.push(NodeEvent::SettingsLost {
+                        address,
+                        dft_length: got,
+                    });
                     return Ok(Err(format!(
                         "measured point {} with DFT length {got} instead of {} (settings lost)",
                         p.trigger, p.settings.dft_length
@@ -316,10 +368,10 @@ fn read_node<T: Transport>(
                 // Missed the broadcast, or rebooted since (then its settings
                 // are defaults and must be put back before it samples).
                 match check_reboot(net, address, &p.settings, health) {
-                    Ok(true) => events.push(format!(
-                        "node {address} rebooted during point {}; settings applied again",
-                        p.trigger
-                    )),
+                    Ok(true) => events.push(NodeEvent::RebootedDuring {
+                        address,
+                        point: p.trigger,
+                    }),
                     Ok(false) => {}
                     Err(e) if is_link_error(&e) => return Err(e),
                     Err(e) => return Ok(Err(e.to_string())),
@@ -331,10 +383,10 @@ fn read_node<T: Transport>(
                     }
                     return Ok(Err(e.to_string()));
                 }
-                events.push(format!(
-                    "node {address} missed the trigger of point {}; triggered alone",
-                    p.trigger
-                ));
+                events.push(NodeEvent::Retriggered {
+                    address,
+                    point: p.trigger,
+                });
                 std::thread::sleep(p.acquisition);
             }
             Err(e) => {

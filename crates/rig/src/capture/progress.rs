@@ -2,15 +2,89 @@
 //! and ETA on a terminal, plain lines otherwise (logs, CI). Notes about
 //! recoveries go through the bar so the two do not garble each other.
 
+use super::nodes::NodeEvent;
 use indicatif::{ProgressBar, ProgressStyle};
+use localize::capture::CaptureKind;
 use std::io::IsTerminal;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+/// What happened during a capture that the operator should know: typed, so
+/// that the counters and the tests need not read it back from text.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CaptureEvent {
+    /// A recovery of the sensor network during point `k`.
+    Node { k: u32, event: NodeEvent },
+    /// The TX had tripped (over-current, or its output was found off) and
+    /// was switched on again.
+    TxSwitchedOn {
+        k: u32,
+        device: String,
+        over_current: bool,
+    },
+    /// An over-current during the acquisition: every node samples the
+    /// point again.
+    TxTrippedDuringAcquisition { k: u32 },
+    /// A point written without some sensors (rig.toml allows it).
+    MarkedMissing { k: u32, addresses: Vec<u8> },
+    /// A node left out at set-up (rig.toml allows missing sensors).
+    NodeLeftOut { reason: String },
+    /// The capture resumed ends in a torn line, which is cut off.
+    TornTail { path: PathBuf },
+    /// The TX could not be switched off at the end (no data is lost).
+    TxNotSwitchedOff { reason: String },
+    /// No positioner: the operator moves the TX and presses Enter.
+    MoveTx { kind: CaptureKind, k: u32 },
+}
+
+impl std::fmt::Display for CaptureEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CaptureEvent::Node { k, event } => write!(f, "note: point k={k}: {event}"),
+            CaptureEvent::TxSwitchedOn {
+                k,
+                device,
+                over_current,
+            } => {
+                let why = if *over_current {
+                    "over-current (the board switched its output off)"
+                } else {
+                    "output found off"
+                };
+                write!(f, "note: {device}: {why} at point k={k}; switched on again")
+            }
+            CaptureEvent::TxTrippedDuringAcquisition { k } => write!(
+                f,
+                "note: point k={k}: the TX tripped during the acquisition; every node samples \
+                 the point again"
+            ),
+            CaptureEvent::MarkedMissing { k, addresses } => write!(
+                f,
+                "warning: point k={k} written without sensor(s) {addresses:?} (allow_missing_sensors)"
+            ),
+            CaptureEvent::NodeLeftOut { reason } => write!(f, "warning: {reason}"),
+            CaptureEvent::TornTail { path } => write!(
+                f,
+                "warning: {}: the last line was incomplete (a write cut short) and is cut off; \
+                 that point is taken again",
+                path.display()
+            ),
+            CaptureEvent::TxNotSwitchedOff { reason } => {
+                write!(f, "warning: could not switch the TX off: {reason}")
+            }
+            CaptureEvent::MoveTx { kind, k } => write!(
+                f,
+                "{kind} point k={k}: put the TX at its next pose, then press Enter"
+            ),
+        }
+    }
+}
 
 /// Where progress goes.
 pub trait Progress: Send {
     fn start(&mut self, label: &str, total: u32, done: u32);
     fn point(&mut self, k: u32);
-    fn note(&mut self, message: &str);
+    fn event(&mut self, event: &CaptureEvent);
     fn finish(&mut self);
     /// The capture's counters as it ends, completed or stopped by an error
     /// (which returns the error, not the counters): for a report of the
@@ -34,7 +108,7 @@ pub struct Quiet;
 impl Progress for Quiet {
     fn start(&mut self, _: &str, _: u32, _: u32) {}
     fn point(&mut self, _: u32) {}
-    fn note(&mut self, _: &str) {}
+    fn event(&mut self, _: &CaptureEvent) {}
     fn finish(&mut self) {}
 }
 
@@ -60,10 +134,10 @@ impl Progress for Bar {
             b.inc(1);
         }
     }
-    fn note(&mut self, message: &str) {
+    fn event(&mut self, event: &CaptureEvent) {
         match &self.0 {
-            Some(b) => b.suspend(|| eprintln!("{message}")),
-            None => eprintln!("{message}"),
+            Some(b) => b.suspend(|| eprintln!("{event}")),
+            None => eprintln!("{event}"),
         }
     }
     fn finish(&mut self) {
@@ -102,8 +176,8 @@ impl Progress for Lines {
             self.label, self.done, self.total
         );
     }
-    fn note(&mut self, message: &str) {
-        eprintln!("{message}");
+    fn event(&mut self, event: &CaptureEvent) {
+        eprintln!("{event}");
     }
     fn finish(&mut self) {}
 }

@@ -12,8 +12,8 @@
 use super::aim::{self, AimError, AimParams, Prior};
 use super::error::CaptureError;
 use super::instruments::Instruments;
-use super::nodes::{self, AcquireParams, Acquisition, NodeHealth, NodeSettings};
-use super::progress::Progress;
+use super::nodes::{self, AcquireParams, Acquisition, NodeEvent, NodeHealth, NodeSettings};
+use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
@@ -189,7 +189,7 @@ pub async fn capture(
     let started = Instant::now();
     let settings = config.capture_settings();
     let header = header(config, req.kind);
-    let (mut writer, done, last_reference) = open_output(&header, req)?;
+    let (mut writer, done, last_reference) = open_output(&header, req, progress)?;
     let total = match (req.points, &inst.positioner) {
         (Some(n), _) => n,
         (None, Some(p)) => {
@@ -269,6 +269,7 @@ pub async fn capture(
 fn open_output(
     header: &CaptureHeader,
     req: &CaptureRequest,
+    progress: &mut dyn Progress,
 ) -> Result<(CaptureWriter, u32, Option<Reference>), CaptureError> {
     let exists = req.out.exists();
     if exists && !req.resume {
@@ -313,11 +314,9 @@ fn open_output(
         }
     }
     if existing.torn {
-        eprintln!(
-            "warning: {}: the last line was incomplete (a write cut short) and is cut off; \
-             that point is taken again",
-            req.out.display()
-        );
+        progress.event(&CaptureEvent::TornTail {
+            path: req.out.clone(),
+        });
     }
     let done = existing.capture.records.len() as u32;
     let last = existing
@@ -341,7 +340,7 @@ impl Session<'_> {
         writer: &mut CaptureWriter,
         progress: &mut dyn Progress,
     ) -> Result<(), CaptureError> {
-        self.set_up().await?;
+        self.set_up(progress).await?;
         for k in from..to {
             let record = self
                 .point(k, progress)
@@ -353,7 +352,9 @@ impl Session<'_> {
         }
         // Leave the coil cold; a failure here costs no data.
         if let Err(e) = self.inst.tx.run(|t| t.set_output(false)).await {
-            progress.note(&format!("warning: could not switch the TX off: {e}"));
+            progress.event(&CaptureEvent::TxNotSwitchedOff {
+                reason: e.to_string(),
+            });
         }
         Ok(())
     }
@@ -377,15 +378,16 @@ impl Session<'_> {
 
     /// Node settings pushed and read back, TX on at the configured
     /// frequency, the station set up.
-    async fn set_up(&mut self) -> Result<(), CaptureError> {
+    async fn set_up(&mut self, progress: &mut dyn Progress) -> Result<(), CaptureError> {
         let addresses = self.addresses.clone();
         let ns = self.node_settings;
         let allow = self.settings.allow_missing_sensors;
-        let health = self
+        let (health, left_out) = self
             .inst
             .gateway
             .run(move |net| {
                 let mut health = BTreeMap::new();
+                let mut left_out = Vec::new();
                 for &a in &addresses {
                     let r = net
                         .identify(a)
@@ -402,15 +404,16 @@ impl Session<'_> {
                                 },
                             );
                         }
-                        Err(e) if allow && !is_fatal(&e) => {
-                            eprintln!("warning: {e}");
-                        }
+                        Err(e) if allow && !is_fatal(&e) => left_out.push(e.to_string()),
                         Err(e) => return Err(e),
                     }
                 }
-                Ok::<_, CaptureError>(health)
+                Ok::<_, CaptureError>((health, left_out))
             })
             .await?;
+        for reason in left_out {
+            progress.event(&CaptureEvent::NodeLeftOut { reason });
+        }
         self.health = health;
         let freq = self.config.frequency_hz;
         self.inst
@@ -431,7 +434,11 @@ impl Session<'_> {
 
     /// Checks that the TX drives the coil. `Ok(false)` when it had tripped
     /// (over-current, output off) and was switched on again.
-    async fn check_tx(&mut self, k: u32) -> Result<bool, CaptureError> {
+    async fn check_tx(
+        &mut self,
+        k: u32,
+        progress: &mut dyn Progress,
+    ) -> Result<bool, CaptureError> {
         let min = self.settings.min_tx_current_a;
         let (over, on) = self
             .inst
@@ -439,12 +446,6 @@ impl Session<'_> {
             .run(|t| Ok::<_, TxBoardError>((t.over_current()?, t.output()?)))
             .await?;
         if over || !on {
-            let label = self.inst.tx.label().to_owned();
-            let why = if over {
-                "over-current (the board switched its output off)"
-            } else {
-                "output found off"
-            };
             self.summary.tx_recoveries += 1;
             // *CLS empties the error queue (the -300 entry) so that the
             // setter's error check sees only its own result.
@@ -455,7 +456,11 @@ impl Session<'_> {
                     t.set_output(true)
                 })
                 .await?;
-            eprintln!("note: {label}: {why} at point k={k}; switched on again");
+            progress.event(&CaptureEvent::TxSwitchedOn {
+                k,
+                device: self.inst.tx.label().to_owned(),
+                over_current: over,
+            });
             return Ok(false);
         }
         let current = self.inst.tx.run(|t| t.current_a()).await?;
@@ -472,19 +477,15 @@ impl Session<'_> {
         Ok(true)
     }
 
-    async fn move_to(&mut self, k: u32) -> Result<(), CaptureError> {
+    async fn move_to(&mut self, k: u32, progress: &mut dyn Progress) -> Result<(), CaptureError> {
         match &self.inst.positioner {
             Some(p) => {
                 let plan = plan(self.kind);
                 p.run(move |s| s.move_to(plan, k)).await
             }
             None => {
-                let prompt = format!(
-                    "{} point k={k}: put the TX at its next pose, then press Enter",
-                    self.kind
-                );
+                progress.event(&CaptureEvent::MoveTx { kind: self.kind, k });
                 tokio::task::spawn_blocking(move || {
-                    eprintln!("{prompt}");
                     let mut line = String::new();
                     match std::io::stdin().read_line(&mut line) {
                         Ok(0) | Err(_) => Err(CaptureError::Interrupted),
@@ -533,12 +534,12 @@ impl Session<'_> {
         k: u32,
         progress: &mut dyn Progress,
     ) -> Result<CaptureRecord, CaptureError> {
-        self.move_to(k).await?;
+        self.move_to(k, progress).await?;
         let mut attempt = 0u32;
         let acq = loop {
             // A TX that tripped before the trigger is switched on again and
             // checked once more before anything is sampled.
-            if !self.check_tx(k).await? && !self.check_tx(k).await? {
+            if !self.check_tx(k, progress).await? && !self.check_tx(k, progress).await? {
                 return Err(CaptureError::TxFault {
                     kind: self.kind,
                     k,
@@ -553,7 +554,7 @@ impl Session<'_> {
             // Sampled with the coil driven throughout? An over-current in
             // between latches the questionable register, which tells; the
             // values of that acquisition are dropped, never written.
-            if self.check_tx(k).await? {
+            if self.check_tx(k, progress).await? {
                 break acq;
             }
             attempt += 1;
@@ -568,10 +569,7 @@ impl Session<'_> {
                     ),
                 });
             }
-            progress.note(&format!(
-                "note: point k={k}: the TX tripped during the acquisition; every node samples \
-                 the point again"
-            ));
+            progress.event(&CaptureEvent::TxTrippedDuringAcquisition { k });
         };
         if !acq.missing.is_empty() && !self.settings.allow_missing_sensors {
             if let Some((&address, reason)) = acq.missing.iter().next() {
@@ -602,10 +600,10 @@ impl Session<'_> {
                 "missing".into(),
                 serde_json::Value::from(acq.missing.keys().copied().collect::<Vec<u8>>()),
             );
-            progress.note(&format!(
-                "warning: point k={k} written without sensor(s) {:?} (allow_missing_sensors)",
-                acq.missing.keys().collect::<Vec<_>>()
-            ));
+            progress.event(&CaptureEvent::MarkedMissing {
+                k,
+                addresses: acq.missing.keys().copied().collect(),
+            });
         }
         if self.aim.is_some() {
             record.reference = Some(self.reference(k, &record).await?);
@@ -618,14 +616,17 @@ impl Session<'_> {
 
     /// Tells the operator of an acquisition's recoveries and counts them.
     fn note_events(&mut self, k: u32, acq: &Acquisition, progress: &mut dyn Progress) {
-        for e in &acq.events {
-            progress.note(&format!("note: point k={k}: {e}"));
-            if e.contains("reboot") {
+        for event in &acq.events {
+            if event.is_reboot() {
                 self.summary.node_reboots += 1;
             }
-            if e.contains("triggered alone") {
+            if matches!(event, NodeEvent::Retriggered { .. }) {
                 self.summary.retriggers += 1;
             }
+            progress.event(&CaptureEvent::Node {
+                k,
+                event: event.clone(),
+            });
         }
     }
 
