@@ -20,6 +20,7 @@ pub mod phase;
 pub mod pose;
 pub mod poses_csv;
 pub mod prisms;
+pub mod room;
 pub mod rotation;
 pub mod sensor;
 pub mod sensor_model;
