@@ -11,6 +11,7 @@
 pub mod bound;
 pub mod capture;
 pub mod chi2;
+pub mod design;
 pub mod dipole;
 pub mod lm;
 pub mod localizer;
