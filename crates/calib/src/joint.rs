@@ -32,31 +32,38 @@
 //! calibration that ignores it weighs those coils as if they were a hundred
 //! times better than they are.
 //!
-//! The solver itself is in [`core`]: a Levenberg-Marquardt with the poses
-//! eliminated by the Schur complement. [`bound`] turns the G covariance into
-//! the bound of a trajectory pose that includes the calibration's
-//! uncertainty.
+//! The joint problem is in [`problem`], its residual blocks and χ² test in
+//! [`residuals`], and the solver in [`sparse_lm`]: a Levenberg-Marquardt
+//! (`localize::lm`) with the poses eliminated by the Schur complement.
+//! [`bound`] turns the G covariance into the bound of a trajectory pose that
+//! includes the calibration's uncertainty. The self-calibration solves the
+//! same problem without prisms and reports its sensors through
+//! [`SolvedSensors`], [`in_reported_gauge`] and [`sensors_file`].
 
 pub mod bound;
 pub mod chi2;
-pub mod core;
+pub mod problem;
+pub mod residuals;
+pub mod sparse_lm;
 pub mod synthetic;
 
 pub use bound::{BoundError, BoundSensor, CalibratedBound, GCovariance, bound_with_calibration};
-pub use core::{
-    ConsistencyTest, FieldReading, JointProblem, JointState, Loss, PointData, PoseState,
-    SolveError, SolveOptions, SolveReport,
+pub use problem::{
+    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, SolveError, SolveOptions,
+    SolveReport,
 };
+pub use residuals::{BlockResiduals, ConsistencyTest};
 
 use crate::file::{
     CalibrationFile, CovarianceRecord, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration,
 };
 use crate::paper::{CalibrateError, PaperOptions, SensorStart, calibrate_capture};
-use core::{G_PARAMS, Mat18, block_residuals};
 use localize::capture::Capture;
 use localize::prisms::fit_reference;
 use localize::{CMatrix3, Pose, SensorAddress};
 use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3};
+use problem::{G_PARAMS, Mat18};
+use residuals::block_residuals;
 
 /// Settings of the joint calibration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -212,55 +219,69 @@ impl From<&JointSensor> for BoundSensor {
 
 /// Every G in its sensor's gauge `Im tr(G_startᴴ G) = 0`, `Re > 0`, as the
 /// joint and the self-calibration report them.
-pub(crate) fn fix_gauges(g: &mut [CMatrix3], sensors: &[SensorStart]) {
+pub fn in_reported_gauge(g: &mut [CMatrix3], sensors: &[SensorStart]) {
     for (g, s) in g.iter_mut().zip(sensors) {
         *g = crate::paper::fix_gauge(g, &s.g_start);
     }
 }
 
-/// Each sensor's result of a solved joint problem (the joint or the
-/// self-calibration): its G, its block of `g_covariance`, its field cost
-/// `Σ‖f‖²` and points from `residuals`, and the points `saturated` left
-/// out; and the covariance of all G, sensor after sensor.
-pub(crate) fn solved_sensors(
-    problem: &JointProblem,
-    g: &[CMatrix3],
-    residuals: &core::BlockResiduals,
-    g_covariance: nalgebra::DMatrix<f64>,
-    sensors: &[SensorStart],
-    saturated: &[usize],
-) -> (Vec<JointSensor>, GCovariance) {
-    let mut cost = vec![0.0; sensors.len()];
-    let mut points = vec![0usize; sensors.len()];
-    for (point, costs) in problem.points.iter().zip(&residuals.field) {
-        for (r, c) in point.readings.iter().zip(costs) {
-            cost[r.sensor] += c;
-            points[r.sensor] += 1;
+/// The sensors of a solved joint problem as a calibration reports them (the
+/// joint or the self-calibration): each sensor's G, its block of the
+/// covariance, its field cost and points; and the covariance of all G,
+/// sensor after sensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolvedSensors {
+    pub sensors: Vec<JointSensor>,
+    pub covariance: GCovariance,
+}
+
+impl SolvedSensors {
+    /// From the solution `g` (in the reported gauge, [`in_reported_gauge`]),
+    /// its `residuals` and `g_covariance`; `saturated` counts the points each
+    /// sensor left out.
+    pub fn new(
+        problem: &JointProblem,
+        g: &[CMatrix3],
+        residuals: &BlockResiduals,
+        g_covariance: nalgebra::DMatrix<f64>,
+        sensors: &[SensorStart],
+        saturated: &[usize],
+    ) -> Self {
+        let mut cost = vec![0.0; sensors.len()];
+        let mut points = vec![0usize; sensors.len()];
+        for (point, costs) in problem.points.iter().zip(&residuals.field) {
+            for (r, c) in point.readings.iter().zip(costs) {
+                cost[r.sensor] += c;
+                points[r.sensor] += 1;
+            }
+        }
+        let covariance = GCovariance {
+            addresses: sensors.iter().map(|s| s.address).collect(),
+            matrix: g_covariance,
+        };
+        let sensors = sensors
+            .iter()
+            .enumerate()
+            .map(|(i, s)| JointSensor {
+                address: s.address,
+                position_m: s.position_m,
+                g: g[i],
+                covariance: covariance.block(i, i),
+                residual: cost[i],
+                points: points[i],
+                saturated_points: saturated[i],
+            })
+            .collect();
+        Self {
+            sensors,
+            covariance,
         }
     }
-    let covariance = GCovariance {
-        addresses: sensors.iter().map(|s| s.address).collect(),
-        matrix: g_covariance,
-    };
-    let out = sensors
-        .iter()
-        .enumerate()
-        .map(|(i, s)| JointSensor {
-            address: s.address,
-            position_m: s.position_m,
-            g: g[i],
-            covariance: covariance.block(i, i),
-            residual: cost[i],
-            points: points[i],
-            saturated_points: saturated[i],
-        })
-        .collect();
-    (out, covariance)
 }
 
 /// A calibration file of `method` with each sensor's G and the covariance
 /// of all G; the joint and the self-calibration add their own tables.
-pub(crate) fn file_with_sensors(
+pub fn sensors_file(
     method: &str,
     sensors: &[JointSensor],
     covariance: &GCovariance,
@@ -296,7 +317,7 @@ impl JointCalibration {
     /// The calibration file (method `joint`) with the refined poses, the
     /// flagged points and the G covariance.
     pub fn to_file(&self) -> CalibrationFile {
-        let mut file = file_with_sensors("joint", &self.sensors, &self.covariance);
+        let mut file = sensors_file("joint", &self.sensors, &self.covariance);
         file.poses = self
             .poses
             .iter()
@@ -446,7 +467,7 @@ pub fn calibrate_joint(
         poses: starts.clone(),
     };
     let threshold = chi2::quantile_upper(options.false_alarm_probability, 9.0);
-    let mut report = core::solve(&problem, &mut state, &options.solver)?;
+    let mut report = sparse_lm::solve(&problem, &mut state, &options.solver)?;
     let mut iterations = report.iterations;
     problem.prism_loss = Loss::Squared;
     let mut solved_plain = false;
@@ -473,19 +494,19 @@ pub fn calibrate_joint(
         if !any && solved_plain {
             break;
         }
-        report = core::solve(&problem, &mut state, &options.solver)?;
+        report = sparse_lm::solve(&problem, &mut state, &options.solver)?;
         iterations += report.iterations;
         solved_plain = true;
     }
-    fix_gauges(&mut state.g, sensors);
+    in_reported_gauge(&mut state.g, sensors);
     flagged.sort_by_key(|f| f.k);
 
-    let cov = core::covariance(&problem, &state)?;
+    let cov = sparse_lm::covariance(&problem, &state)?;
     let residuals = block_residuals(&problem, &state);
     let prism_cost: f64 = residuals.prisms.iter().flatten().sum();
     // The χ² test of the whole fit: `2·field cost + prism cost` against its
     // degrees of freedom.
-    let consistency = core::consistency(&problem, &residuals);
+    let consistency = residuals::consistency(&problem, &residuals);
 
     let refined = problem
         .points
@@ -524,15 +545,17 @@ pub fn calibrate_joint(
                 roll_rad: roll,
                 rotation,
                 moved_m: (ps.position_m - start.position_m).norm(),
-                turned_rad: core::rotation_angle(&start.rotation, &ps.rotation),
+                turned_rad: problem::rotation_angle(&start.rotation, &ps.rotation),
                 prisms_used: point.prisms_m.is_some(),
                 prism_chi2,
                 covariance: cov.poses[i],
             }
         })
         .collect();
-    let (joint_sensors, covariance) =
-        solved_sensors(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
+    let SolvedSensors {
+        sensors: joint_sensors,
+        covariance,
+    } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
     let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
     debug_assert_eq!(covariance.matrix.nrows(), G_PARAMS * sensors.len());
     Ok(JointCalibration {

@@ -6,7 +6,7 @@
 //! known (measured once, when they are mounted) and the TX moment known, the
 //! field data alone determine every G and every calibration pose up to each
 //! G's phase (eq. 37) and the TX roll, which the field cannot see: the joint
-//! problem of [`crate::joint::core`] without prisms. A common scale of the
+//! problem of [`crate::joint`] without prisms. A common scale of the
 //! moment and all G would be free, but the known moment fixes it, and the
 //! known field σ makes a wrong moment visible in the χ² (the residuals scale
 //! with it while σ does not).
@@ -44,7 +44,7 @@
 //! 3. search every point's basin again with that better G;
 //! 4. polish in plain least squares (the maximum-likelihood estimate: a
 //!    solve started from the truth ends at the same cost and G);
-//! 5. the χ² test of the polished fit ([`crate::joint::core::consistency`]),
+//! 5. the χ² test of the polished fit ([`crate::joint::residuals::consistency`]),
 //!    two-sided (a moment too small, or σ too large, makes every residual
 //!    too small): the loop stops when it passes.
 //!
@@ -74,12 +74,12 @@
 
 use crate::file::{CalibrationFile, ConsistencyRecord, PoseCalibration};
 use crate::joint::bound::{BoundError, BoundSensor, CalibratedBound, GCovariance};
-use crate::joint::core::{
-    self, ConsistencyTest, FieldReading, JointProblem, JointState, Loss, PointData, PoseState,
-    SolveError, SolveOptions,
+use crate::joint::residuals::{self, BlockResiduals, ConsistencyTest};
+use crate::joint::sparse_lm;
+use crate::joint::{
+    FieldReading, JointProblem, JointSensor, JointState, Loss, PointData, PoseState, SolveError,
+    SolveOptions, SolvedSensors, bound_with_calibration, in_reported_gauge, sensors_file,
 };
-use crate::joint::{JointSensor, bound_with_calibration};
-use crate::joint::{file_with_sensors, fix_gauges, solved_sensors};
 use crate::paper::{CalibrationPoint, PaperOptions, SensorStart, calibrate_sensor};
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
@@ -270,7 +270,7 @@ impl SelfCalibration {
     /// pose), `prisms_used` marks the anchors, `roll_rad` is 0 and
     /// `prism_chi2` 0 where no prisms were used.
     pub fn to_file(&self) -> CalibrationFile {
-        let mut file = file_with_sensors("self", &self.sensors, &self.covariance);
+        let mut file = sensors_file("self", &self.sensors, &self.covariance);
         file.poses = self
             .poses
             .iter()
@@ -439,7 +439,7 @@ fn observations(problem: &JointProblem, point: &PointData, g: &[CMatrix3]) -> Ve
                 position_m: problem.sensors_m[r.sensor],
                 field: g * r.v_rx,
                 whitening: (r.floor_v != Vector3::zeros())
-                    .then(|| core::whitening(g, problem.sigma_a_per_m, &r.floor_v)),
+                    .then(|| residuals::whitening(g, problem.sigma_a_per_m, &r.floor_v)),
             }
         })
         .collect()
@@ -514,7 +514,7 @@ fn solve_tolerant(
             g: state.g.clone(),
             poses: keep.iter().map(|&i| state.poses[i]).collect(),
         };
-        let result = core::solve(&sub, &mut sub_state, options);
+        let result = sparse_lm::solve(&sub, &mut sub_state, options);
         // The state the solve reached, also when it stopped on an error.
         state.g = sub_state.g;
         for (&i, p) in keep.iter().zip(sub_state.poses) {
@@ -1015,7 +1015,7 @@ fn calibrate_self_once(
     let mut passed = false;
     let mut test = ConsistencyTest {
         statistic: f64::NAN,
-        dof: core::degrees_of_freedom(&problem),
+        dof: residuals::degrees_of_freedom(&problem),
         p_value: 0.0,
     };
     for round in 1..=options.max_rounds.max(1) {
@@ -1033,7 +1033,7 @@ fn calibrate_self_once(
         // Graduated: the Cauchy scale starts at the median block's cost, so
         // that half the blocks weigh fully while G is far off, and shrinks to
         // `field_loss_scale` as the blocks come in.
-        let mut costs: Vec<f64> = core::block_residuals(&problem, &state)
+        let mut costs: Vec<f64> = residuals::block_residuals(&problem, &state)
             .field
             .into_iter()
             .flatten()
@@ -1083,7 +1083,7 @@ fn calibrate_self_once(
         );
         iterations += robust + plain;
         let last = test;
-        test = core::consistency(&problem, &core::block_residuals(&problem, &state));
+        test = residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
         history.push(RoundReport {
             round,
             relocalized_max_m: moved,
@@ -1106,8 +1106,8 @@ fn calibrate_self_once(
         }
         previous = Some(state.poses.clone());
     }
-    fix_gauges(&mut state.g, sensors);
-    let residuals = core::block_residuals(&problem, &state);
+    in_reported_gauge(&mut state.g, sensors);
+    let residuals = residuals::block_residuals(&problem, &state);
     if !passed {
         let (hint, fitting_moment_am2) = hint(
             &problem,
@@ -1128,7 +1128,7 @@ fn calibrate_self_once(
         });
     }
 
-    let cov = core::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
+    let cov = sparse_lm::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
         round: history.len() as u32,
         source,
     })?;
@@ -1154,8 +1154,10 @@ fn calibrate_self_once(
             }
         })
         .collect();
-    let (out_sensors, covariance) =
-        solved_sensors(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
+    let SolvedSensors {
+        sensors: out_sensors,
+        covariance,
+    } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
     Ok(SelfCalibration {
         sensors: out_sensors,
         poses,
@@ -1191,7 +1193,8 @@ fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option
         for (g, g0) in scaled_state.g.iter_mut().zip(&state.g) {
             *g = g0.unscale(c);
         }
-        core::consistency(&scaled, &core::block_residuals(&scaled, &scaled_state)).statistic
+        residuals::consistency(&scaled, &residuals::block_residuals(&scaled, &scaled_state))
+            .statistic
     };
     // χ²(c) falls as c grows.
     let (mut lo, mut hi) = (0.25f64, 4.0f64);
@@ -1211,7 +1214,7 @@ fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option
 
 /// Each sensor's χ² share: `(2·Σ‖f‖², dof)` with the pose's five degrees of
 /// freedom spread over the readings of its point.
-fn sensor_shares(problem: &JointProblem, residuals: &core::BlockResiduals) -> Vec<(f64, f64)> {
+fn sensor_shares(problem: &JointProblem, residuals: &BlockResiduals) -> Vec<(f64, f64)> {
     let mut out = vec![(0.0, -17.0); problem.sensors_m.len()];
     for (point, costs) in problem.points.iter().zip(&residuals.field) {
         let n = point.readings.len() as f64;
@@ -1230,7 +1233,7 @@ fn hint(
     problem: &JointProblem,
     state: &JointState,
     sensors: &[SensorStart],
-    residuals: &core::BlockResiduals,
+    residuals: &BlockResiduals,
     test: &ConsistencyTest,
     rounds: u32,
     options: &SelfCalOptions,

@@ -11,7 +11,8 @@
 //! over all sensors: the joint fit correlates the sensors through the
 //! shared calibration poses.
 
-use super::core::{G_PARAMS, Mat18, field_block};
+use super::problem::{G_PARAMS, Mat18};
+use super::residuals::field_block;
 use localize::bound::PoseBound;
 use localize::dipole::field_with_jacobian;
 use localize::{CMatrix3, Complex64, Pose, Sensor, SensorAddress};
@@ -26,7 +27,7 @@ pub struct BoundSensor {
     pub g: CMatrix3,
     /// `W` with `W·C·Wᴴ = I`, `C` the covariance of `G·V` (with the ADC
     /// floors of the paths the coils would be read through,
-    /// [`super::core::whitening`]); `None` is `I/σ`, model.md's bound.
+    /// [`super::residuals::whitening`]); `None` is `I/σ`, model.md's bound.
     pub whitening: Option<CMatrix3>,
 }
 

@@ -173,7 +173,7 @@ fn noise_free_start_off_by_the_tachymeter_converges_to_the_truth() {
         .map(|(g, s)| g_relative_error(g, &s.g_true))
         .fold(0.0, f64::max);
     assert!(worst_start > 1e-3, "the start is too good: {worst_start}");
-    let report = core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let report = sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
     assert!(report.converged, "{report:?}");
     for (g, s) in state.g.iter().zip(&setup.sensors) {
         let err = g_relative_error(g, &s.g_true);
@@ -183,7 +183,7 @@ fn noise_free_start_off_by_the_tachymeter_converges_to_the_truth() {
     }
     for (ps, tp) in state.poses.iter().zip(&poses) {
         assert!((ps.position_m - tp.position_m).norm() < 1e-6);
-        let turned = core::rotation_angle(
+        let turned = problem::rotation_angle(
             &ps.rotation,
             &UnitQuaternion::from_rotation_matrix(&tp.rotation),
         );
@@ -205,7 +205,7 @@ fn noise_free_capture_is_recovered_exactly() {
     }
     for (rp, tp) in result.poses.iter().zip(&poses) {
         let moved = (rp.pose.position_m - tp.position_m).norm();
-        let turned = core::rotation_angle(
+        let turned = problem::rotation_angle(
             &UnitQuaternion::from_rotation_matrix(&rp.rotation),
             &UnitQuaternion::from_rotation_matrix(&tp.rotation),
         );
@@ -226,7 +226,7 @@ fn g_error_mahalanobis(setup: &SyntheticSetup, cal: &JointCalibration) -> f64 {
         .zip(&setup.sensors)
         .flat_map(|(js, s)| {
             let truth = fix_gauge(&s.g_true, &s.g_start);
-            (core::g_to_params(&js.g) - core::g_to_params(&truth))
+            (problem::g_to_params(&js.g) - problem::g_to_params(&truth))
                 .iter()
                 .copied()
                 .collect::<Vec<_>>()
@@ -565,12 +565,12 @@ fn report_numbers() {
     );
 }
 
-/// The core as issue 6's self-calibration will use it: no prisms at all
+/// The solver as the self-calibration uses it: no prisms at all
 /// (the field alone, the sensors' positions and the moment fix everything
 /// but each G's phase), a heavy-tailed loss per (sensor, point), the poses
 /// started from elsewhere.
 #[test]
-fn the_core_solves_a_self_calibration_without_prisms() {
+fn the_solver_solves_a_self_calibration_without_prisms() {
     let setup = SyntheticSetup::office(21, 0.7);
     let mut rng = Rng::new(77);
     let poses = setup.random_poses(40, &mut rng);
@@ -604,7 +604,7 @@ fn the_core_solves_a_self_calibration_without_prisms() {
         g: paper_g(&setup, &start_capture),
         poses: starts,
     };
-    let report = core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let report = sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
     assert!(report.converged, "{report:?}");
     for (g, s) in state.g.iter().zip(&setup.sensors) {
         let err = g_relative_error(g, &s.g_true);
@@ -618,13 +618,13 @@ fn the_core_solves_a_self_calibration_without_prisms() {
         let tol = if k == 13 { 1e-5 } else { 2e-6 };
         assert!(moved < tol && tilt < tol, "k={k}: {moved} m, {tilt} rad");
     }
-    let residuals = core::block_residuals(&problem, &state);
+    let residuals = residuals::block_residuals(&problem, &state);
     assert!(
         residuals.field[13][4] > 1e4,
         "the spoiled reading stands out"
     );
     // Every pose's covariance is finite, the roll (unseen) held.
-    let cov = core::covariance(&problem, &state).unwrap();
+    let cov = sparse_lm::covariance(&problem, &state).unwrap();
     assert!(
         cov.poses
             .iter()

@@ -476,9 +476,10 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
             })
             .collect(),
     };
-    let at_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
-    core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
-    let from_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
+    let at_truth = residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
+    sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let from_truth =
+        residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
     println!(
         "χ² at the truth {:.1}, solved from the truth {:.1}, the loop {:.1}",
         at_truth.statistic, from_truth.statistic, cal.consistency.statistic

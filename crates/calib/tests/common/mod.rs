@@ -5,7 +5,7 @@
 #![allow(dead_code)]
 
 use calib::joint::{
-    BoundSensor, GCovariance, JointSensor, bound_with_calibration, core::whitening,
+    BoundSensor, GCovariance, JointSensor, bound_with_calibration, residuals::whitening,
 };
 use calib::paper::SensorStart;
 use fixtures::Scenario;
