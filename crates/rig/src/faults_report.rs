@@ -430,6 +430,8 @@ pub struct Recoveries {
     pub retriggers: u64,
     pub settings_reapplied: u64,
     pub prism_searches: u64,
+    pub prisms_aimed_from_two: u64,
+    pub prism_rounds: u64,
     pub tx_restarts: u64,
     pub port_reopens: u64,
 }
@@ -440,6 +442,8 @@ impl Recoveries {
         self.retriggers += u64::from(s.retriggers);
         self.settings_reapplied += u64::from(s.node_reboots);
         self.prism_searches += u64::from(s.prism_searches);
+        self.prisms_aimed_from_two += u64::from(s.prisms_aimed_from_two);
+        self.prism_rounds += u64::from(s.prism_rounds);
         self.tx_restarts += u64::from(s.tx_recoveries);
         self.port_reopens += u64::from(s.port_reopens);
     }
@@ -450,6 +454,8 @@ impl Recoveries {
             (self.retriggers, "re-triggers"),
             (self.settings_reapplied, "settings re-applied"),
             (self.prism_searches, "prism searches"),
+            (self.prisms_aimed_from_two, "third prisms aimed from two"),
+            (self.prism_rounds, "prisms measured again"),
             (self.tx_restarts, "TX restarts"),
             (self.port_reopens, "port reopens"),
         ])

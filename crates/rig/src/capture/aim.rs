@@ -65,6 +65,10 @@ pub struct PrismMeasurement {
     pub fit: PrismFit,
     /// Searches needed because a prism was not found where it was aimed at.
     pub searches: u32,
+    /// Whether the last prism was found by aiming where the two found
+    /// first and the prior's normal put it (it was missed on the ring).
+    /// Its coordinates are measured all the same; only the aim was derived.
+    pub third_from_two: bool,
     /// Where the prisms were not named by a prediction: the mirror-image
     /// labelling (normal flipped, 2·0.08 m along it), for the caller to
     /// decide between with what else it knows (the field).
@@ -302,6 +306,7 @@ fn named<T: Transport>(
         prisms_m: found,
         fit,
         searches: *searches,
+        third_from_two: false,
         mirror: None,
     }))
 }
@@ -364,6 +369,48 @@ fn unnamed<T: Transport>(
             }
         }
     }
+    let mut third_from_two = false;
+    if found.len() == 2 {
+        // Missed on the ring (a lock that failed where it was): two prisms
+        // and the normal leave the third almost at a point. Aim there and
+        // search, as for a named prism; what is found is measured.
+        for c in third_candidates(&a.prisms_body_m, found[0], found[1], &n) {
+            let d = (c - a.station_m).norm().max(0.1);
+            let fine = a.fine_adjust_rad.min(0.4 * spacing / d);
+            if let Some(p) = lock_and_measure(geo, a, &c, fine, true, &mut searches)? {
+                if (p - c).norm() < 0.5 * spacing
+                    && found.iter().all(|f| (f - p).norm() > 0.5 * spacing)
+                {
+                    found.push(p);
+                    third_from_two = true;
+                    break;
+                }
+            }
+        }
+    }
+    if found.len() == 2 {
+        // Not there either: the field's normal is poor (the nominal G can be
+        // tens of degrees off). The third prism is still on a circle about
+        // the line through the two; probe along it, nearest the prediction
+        // first, with windows that leave the two found prisms out.
+        'circle: for c in third_circle(&a.prisms_body_m, found[0], found[1], &n) {
+            let dist = (c - a.station_m).norm().max(0.1);
+            let (hz, v) = direction(&a.station_m, &c);
+            let half = (0.3 * spacing / dist).max(1e-4);
+            let sin_v = v.sin().abs().max(0.05);
+            if let Some(p) =
+                lock_and_measure_dir(geo, a, (hz, v), (half / sin_v, half), false, &mut searches)?
+            {
+                if (p - c).norm() < 0.5 * spacing
+                    && found.iter().all(|f| (f - p).norm() > 0.5 * spacing)
+                {
+                    found.push(p);
+                    third_from_two = true;
+                    break 'circle;
+                }
+            }
+        }
+    }
     if found.len() < 3 {
         return Err(AimError::NotFound {
             prism: found.len(),
@@ -392,8 +439,90 @@ fn unnamed<T: Transport>(
         prisms_m,
         fit,
         searches,
+        third_from_two,
         mirror,
     })
+}
+
+/// Points on the circles the third prism can lie on given two measured
+/// ones (any normal): every 20° about the line through the two, ordered by
+/// the angle from the nearest of [`third_candidates`]'s predictions.
+pub fn third_circle(
+    body: &[Vector3<f64>; 3],
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    normal: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    let Some(axis) = (b - a).try_normalize(1e-9) else {
+        return Vec::new();
+    };
+    let mut points: Vec<(f64, Vector3<f64>)> = Vec::new();
+    for c in third_candidates(body, a, b, normal) {
+        // The circle's centre: the foot of the prediction on the line.
+        let centre = a + axis * (c - a).dot(&axis);
+        let d0 = c - centre;
+        let side = axis.cross(&d0);
+        for step in 1..18 {
+            let phi = f64::from(step) * 20f64.to_radians();
+            let p = centre + d0 * phi.cos() + side * phi.sin();
+            points.push((phi.min(TAU - phi), p));
+        }
+    }
+    points.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let spacing = min_spacing(body);
+    let mut out: Vec<Vector3<f64>> = Vec::new();
+    for (_, p) in points {
+        if out.iter().all(|o| (o - p).norm() > spacing / 6.0) {
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// Where the third prism can be, given two measured ones (names unknown)
+/// and the TX normal (sign unknown): for every pair of body offsets as long
+/// as the measured pair, both orders and both signs of the normal, the
+/// third offset placed by the frame the pair and the normal span. Points
+/// within a third of the prism spacing of each other are one candidate.
+pub fn third_candidates(
+    body: &[Vector3<f64>; 3],
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    normal: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    let spacing = min_spacing(body);
+    let ab = b - a;
+    let Some(e1) = ab.try_normalize(1e-9) else {
+        return Vec::new();
+    };
+    let mut out: Vec<Vector3<f64>> = Vec::new();
+    for i in 0..3 {
+        for j in 0..3 {
+            if i == j || ((body[j] - body[i]).norm() - ab.norm()).abs() > 0.25 * spacing {
+                continue;
+            }
+            let k = 3 - i - j;
+            let Some(f1) = (body[j] - body[i]).try_normalize(1e-9) else {
+                continue;
+            };
+            // The body offsets lie in a plane normal to the body z axis.
+            let f3 = Vector3::z();
+            let f2 = f3.cross(&f1);
+            for sign in [1.0, -1.0] {
+                let n = sign * normal;
+                let Some(e3) = (n - e1 * n.dot(&e1)).try_normalize(1e-9) else {
+                    continue;
+                };
+                let e2 = e3.cross(&e1);
+                let local = body[k] - body[i];
+                let c = a + e1 * local.dot(&f1) + e2 * local.dot(&f2) + e3 * local.dot(&f3);
+                if out.iter().all(|o| (o - c).norm() > spacing / 3.0) {
+                    out.push(c);
+                }
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -418,6 +547,44 @@ mod tests {
         assert!((hz - PI / 2.0).abs() < 1e-12);
         let (hz, v) = direction(&s, &Vector3::new(0.0, 1.0, 2.0));
         assert!((hz - 1.5 * PI).abs() < 1e-12 && (v - PI / 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn two_prisms_and_the_normal_put_the_third_at_one_of_two_points() {
+        let r = tx_body_rotation(0.7, -0.4, 1.9);
+        let t = Vector3::new(3.0, 2.0, 1.2);
+        let truth = body().map(|b| t + r * b);
+        // The normal as the field gives it: a few degrees off, either sign.
+        let tilt = Rotation3::from_axis_angle(&Vector3::x_axis(), 0.08);
+        for normal in [tilt * r * Vector3::z(), -(tilt * r * Vector3::z())] {
+            for (a, b, c) in [(0, 1, 2), (2, 0, 1), (1, 2, 0), (1, 0, 2)] {
+                let cands = third_candidates(&body(), truth[a], truth[b], &normal);
+                assert_eq!(cands.len(), 2, "{cands:?}");
+                let nearest = cands
+                    .iter()
+                    .map(|p| (p - truth[c]).norm())
+                    .fold(f64::INFINITY, f64::min);
+                // A normal 0.08 rad off moves the point by about that much
+                // of the triangle's height (0.18 m).
+                assert!(nearest < 0.02, "{nearest}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_circle_about_two_prisms_passes_the_third_whatever_the_normal() {
+        let r = tx_body_rotation(0.7, -0.4, 1.9);
+        let t = Vector3::new(3.0, 2.0, 1.2);
+        let truth = body().map(|b| t + r * b);
+        let off = Rotation3::from_axis_angle(&Vector3::y_axis(), 1.0) * r * Vector3::z();
+        let points = third_circle(&body(), truth[0], truth[1], &off);
+        // 20° steps on a circle of 0.18 m: within 0.032 m of any point on it.
+        let nearest = points
+            .iter()
+            .map(|p| (p - truth[2]).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(nearest < 0.035, "{nearest}");
+        assert!(points.len() >= 16 && points.len() <= 18, "{}", points.len());
     }
 
     #[test]

@@ -33,6 +33,9 @@ pub enum CaptureEvent {
     TornTail { path: PathBuf },
     /// The TX could not be switched off at the end (no data is lost).
     TxNotSwitchedOff { reason: String },
+    /// The prisms of point `k` could not all be measured; the whole
+    /// measurement is taken again.
+    PrismsMeasuredAgain { k: u32, reason: String },
     /// No positioner: the operator moves the TX and presses Enter.
     MoveTx { kind: CaptureKind, k: u32 },
 }
@@ -72,6 +75,10 @@ impl std::fmt::Display for CaptureEvent {
             CaptureEvent::TxNotSwitchedOff { reason } => {
                 write!(f, "warning: could not switch the TX off: {reason}")
             }
+            CaptureEvent::PrismsMeasuredAgain { k, reason } => write!(
+                f,
+                "note: point k={k}: {reason}; the prisms are measured again"
+            ),
             CaptureEvent::MoveTx { kind, k } => write!(
                 f,
                 "{kind} point k={k}: put the TX at its next pose, then press Enter"

@@ -28,6 +28,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// How often a point's prisms are measured before the capture stops: a
+/// failed round is dropped whole and the prisms are measured again.
+const PRISM_ROUNDS: u32 = 3;
+
 /// The record key holding the other labelling of the prisms where the
 /// prism mount's symmetry leaves it open.
 pub const MIRROR_KEY: &str = "prisms_mirror_m";
@@ -59,6 +63,11 @@ pub struct CaptureSummary {
     pub retriggers: u32,
     pub point_rounds: u32,
     pub prism_searches: u32,
+    /// Points whose last prism was found by aiming where the other two and
+    /// the field's normal put it (measured there, never computed).
+    pub prisms_aimed_from_two: u32,
+    /// Prism measurements taken again from the start after one failed.
+    pub prism_rounds: u32,
     pub tx_recoveries: u32,
     pub port_reopens: u32,
     /// Radio requests the gateway's driver sent again (a lost or corrupted
@@ -606,7 +615,7 @@ impl Session<'_> {
             });
         }
         if self.aim.is_some() {
-            record.reference = Some(self.reference(k, &record).await?);
+            record.reference = Some(self.reference(k, &record, progress).await?);
             if let Some(m) = self.pending_mirror.take() {
                 record.extra.insert(MIRROR_KEY.into(), serde_json::json!(m));
             }
@@ -650,6 +659,7 @@ impl Session<'_> {
         &mut self,
         k: u32,
         record: &CaptureRecord,
+        progress: &mut dyn Progress,
     ) -> Result<Reference, CaptureError> {
         let (Some(geo), Some(params)) = (&self.inst.tachymeter, self.aim.clone()) else {
             return Err(CaptureError::Setup("no tachymeter".into()));
@@ -679,13 +689,37 @@ impl Session<'_> {
             },
         };
         let label = geo.label().to_owned();
-        let m = geo
-            .run(move |g| match aim::measure_prisms(g, &params, &prior) {
-                Ok(m) => Ok(Ok(m)),
-                Err(AimError::Device(e)) => Err(*e),
-                Err(other) => Ok(Err(other)),
-            })
-            .await?;
+        let mut round = 0;
+        let m = loop {
+            let params = params.clone();
+            let m = geo
+                .run(move |g| match aim::measure_prisms(g, &params, &prior) {
+                    Ok(m) => Ok(Ok(m)),
+                    Err(AimError::Device(e)) => Err(*e),
+                    Err(other) => Ok(Err(other)),
+                })
+                .await?;
+            round += 1;
+            match m {
+                // A prism missed at every aim (a lock that failed where it
+                // was, a reflection taken for it): the whole measurement is
+                // taken again, nothing of the failed round kept.
+                Err(e @ (AimError::NotFound { .. } | AimError::Degenerate { .. }))
+                    if round < PRISM_ROUNDS =>
+                {
+                    self.summary.prism_rounds += 1;
+                    progress.event(&CaptureEvent::PrismsMeasuredAgain {
+                        k,
+                        reason: match &e {
+                            AimError::NotFound { reason, .. }
+                            | AimError::Degenerate { reason, .. } => reason.clone(),
+                            AimError::Device(d) => d.to_string(),
+                        },
+                    });
+                }
+                m => break m,
+            }
+        };
         let m = match m {
             Ok(m) => m,
             Err(AimError::NotFound { prism, reason }) => {
@@ -709,6 +743,9 @@ impl Session<'_> {
             Err(AimError::Device(e)) => return Err(*e),
         };
         self.summary.prism_searches += m.searches;
+        if m.third_from_two {
+            self.summary.prisms_aimed_from_two += 1;
+        }
         let mut m = m;
         let mut mirror_m = None;
         if let Some((mirror_prisms, mirror_fit)) = m.mirror.take() {
