@@ -25,6 +25,7 @@ pub mod sensor;
 pub mod sensor_model;
 pub mod solver;
 pub mod testkit;
+pub mod track;
 pub mod truth;
 
 pub use nalgebra::{Matrix3, Rotation3, Vector3};

@@ -90,7 +90,7 @@ fn apply(w: &CMatrix3, x: &Vector3<f64>) -> CVector3 {
 /// `W(z·e^{-jα} − h)` of one sensor, and their derivative with respect to
 /// `(x, y, z, a, b)`, α following eq. (42): `α = arg((Wh)ᴴ(Wz))`.
 #[inline]
-fn sensor_terms(
+pub(crate) fn sensor_terms(
     obs: &Observation,
     pose: &Pose,
     basis: &(Vector3<f64>, Vector3<f64>),

@@ -1,0 +1,35 @@
+//! One filter update from eight sensors, the step the tracker takes every
+//! epoch (the walk's prior: 1 mm and 0.1° from the pose, rates known).
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use localize::Pose;
+use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::track::{TimedObservation, TrackState};
+use nalgebra::{Matrix5, Vector3};
+use std::hint::black_box;
+
+fn bench(c: &mut Criterion) {
+    let sensors = office_sensor_positions();
+    let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
+    let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
+    let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &[]);
+    let timed: Vec<_> = obs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| TimedObservation {
+            t_s: 1e-3 * i as f64,
+            observation: *o,
+        })
+        .collect();
+    let start = Pose::new(
+        truth.position_m + Vector3::new(1e-3, -5e-4, 5e-4),
+        truth.normal.into_inner() + Vector3::new(1e-3, 0.0, -1e-3),
+    );
+    let prior = TrackState::new(0.0, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1);
+    c.bench_function("filter_update_8_sensors", |b| {
+        b.iter(|| black_box(&prior).update(black_box(&timed), OFFICE_MOMENT_AM2, office_sigma()))
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,361 @@
+//! The tracking filter: an iterated extended Kalman filter over the 5-DoF
+//! pose and its rates, updated from each sensor's field estimate itself.
+//!
+//! The state is the position `p`, its velocity `v`, the unit normal `n` and
+//! its rate `ṅ` (a vector in the tangent plane of `n`), with a constant
+//! velocity model driven by white acceleration. Its error coordinates are
+//! `(δp, δa, δb, δv, δȧ, δḃ)`, the normal moved in its tangent plane as the
+//! pose fit moves it (`n' = normalize(n + δa·u + δb·v)`).
+//!
+//! A sensor's measurement enters through the same phase-projected residual
+//! as the fit of eq. (38): its unknown phase α is removed analytically by
+//! eq. (42) at every linearisation, so the filter never needs a phase model.
+//! Each sensor carries its own time `t_η`, and its residual is taken at the
+//! pose the state predicts for that time, `p + v·(t_η − t)`,
+//! `normalize(n + ṅ·(t_η − t))`: sensors of one epoch acquired at different
+//! moments each inform the pose where it was, and a sensor that is missing
+//! just makes the update smaller.
+//!
+//! Whitened residuals have variance ½ per real component, so the update
+//! minimises `½·δᵀP⁻¹δ + Σ‖r(δ)‖²` by Gauss-Newton (the iterated EKF), and
+//! twice its minimum is the innovations' χ² with `5·N` degrees of freedom
+//! (six real residuals less one phase per sensor).
+
+use crate::pose::tangent_basis;
+use crate::solver::{Observation, sensor_terms};
+use crate::{Pose, chi2};
+use nalgebra::{Matrix2, SMatrix, SVector, Unit, Vector3};
+
+/// Error-state dimension: position 3, normal 2, velocity 3, normal rate 2.
+pub const DIM: usize = 10;
+/// Error-state vector.
+pub type StateVector = SVector<f64, DIM>;
+/// Error-state covariance.
+pub type StateMatrix = SMatrix<f64, DIM, DIM>;
+
+/// How fast the TX may change its motion: the spectral densities of the
+/// white acceleration that drives the constant-velocity model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcessNoise {
+    /// Of the position's acceleration, m²/s³.
+    pub position_m2_per_s3: f64,
+    /// Of the normal's angular acceleration, rad²/s³.
+    pub normal_rad2_per_s3: f64,
+}
+
+impl ProcessNoise {
+    /// A TX carried by hand: a walker's velocity wanders by about 0.7 m/s
+    /// and a hand turns the TX at about 1.4 rad/s within a second
+    /// (`sqrt(q·1 s)`), so `q = 0.5 m²/s³` and `q = 2 rad²/s³`.
+    pub const HAND_CARRIED: Self = Self {
+        position_m2_per_s3: 0.5,
+        normal_rad2_per_s3: 2.0,
+    };
+
+    /// A TX that keeps its motion (standing, or carried steadily): the
+    /// velocity wanders by 3 µm/s and the normal's rate by 3 µrad/s
+    /// within a second. The tracker falls back to [`Self::HAND_CARRIED`]
+    /// at the first epoch whose innovations this does not explain.
+    pub const QUIET: Self = Self {
+        position_m2_per_s3: 1e-11,
+        normal_rad2_per_s3: 1e-11,
+    };
+}
+
+impl Default for ProcessNoise {
+    fn default() -> Self {
+        Self::HAND_CARRIED
+    }
+}
+
+/// One sensor's field estimate with the time its acquisition window was
+/// centred on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedObservation {
+    pub t_s: f64,
+    pub observation: Observation,
+}
+
+/// The filter's estimate at one time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackState {
+    pub t_s: f64,
+    pub pose: Pose,
+    pub velocity_m_s: Vector3<f64>,
+    /// `ṅ`, rad/s, orthogonal to the normal.
+    pub normal_rate: Vector3<f64>,
+    /// Covariance of the error coordinates in `tangent_basis(pose.normal)`.
+    pub covariance: StateMatrix,
+}
+
+/// What one update found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateOutcome {
+    /// Twice the minimum of the update's objective: χ² of the innovations.
+    pub chi2: f64,
+    /// Its degrees of freedom, `5·N`.
+    pub dof: f64,
+    /// `P(χ² ≥ chi2)`.
+    pub p_value: f64,
+    pub sensors: usize,
+    pub iterations: u32,
+}
+
+/// The 2×2 map from tangent coordinates at `from` to those at `to`.
+pub fn basis_change(from: &Vector3<f64>, to: &Vector3<f64>) -> Matrix2<f64> {
+    let (u, v) = tangent_basis(from);
+    let (u2, v2) = tangent_basis(to);
+    Matrix2::new(u2.dot(&u), u2.dot(&v), v2.dot(&u), v2.dot(&v))
+}
+
+/// `blockdiag(I₃, T, I₃, T)`.
+pub(crate) fn rotate_blocks(t: &Matrix2<f64>) -> StateMatrix {
+    let mut m = StateMatrix::identity();
+    m.fixed_view_mut::<2, 2>(3, 3).copy_from(t);
+    m.fixed_view_mut::<2, 2>(8, 8).copy_from(t);
+    m
+}
+
+fn project(w: &Vector3<f64>, n: &Vector3<f64>) -> Vector3<f64> {
+    w - n * n.dot(w)
+}
+
+impl TrackState {
+    /// A state at a pose with the given pose covariance (in the pose's
+    /// tangent basis, as the bound gives it) and rates unknown to within
+    /// `velocity_sigma_m_s` and `normal_rate_sigma_rad_s`.
+    pub fn new(
+        t_s: f64,
+        pose: Pose,
+        pose_covariance: &SMatrix<f64, 5, 5>,
+        velocity_sigma_m_s: f64,
+        normal_rate_sigma_rad_s: f64,
+    ) -> Self {
+        let mut covariance = StateMatrix::zeros();
+        covariance
+            .fixed_view_mut::<5, 5>(0, 0)
+            .copy_from(pose_covariance);
+        for i in 5..8 {
+            covariance[(i, i)] = velocity_sigma_m_s * velocity_sigma_m_s;
+        }
+        for i in 8..10 {
+            covariance[(i, i)] = normal_rate_sigma_rad_s * normal_rate_sigma_rad_s;
+        }
+        Self {
+            t_s,
+            pose,
+            velocity_m_s: Vector3::zeros(),
+            normal_rate: Vector3::zeros(),
+            covariance,
+        }
+    }
+
+    /// The state moved by error coordinates `d` (in this state's basis).
+    pub fn retract(&self, d: &StateVector) -> Self {
+        let (u, v) = tangent_basis(&self.pose.normal);
+        let n = Unit::new_normalize(self.pose.normal.into_inner() + u * d[3] + v * d[4]);
+        let rate = self.normal_rate + u * d[8] + v * d[9];
+        Self {
+            t_s: self.t_s,
+            pose: Pose {
+                position_m: self.pose.position_m + Vector3::new(d[0], d[1], d[2]),
+                normal: n,
+            },
+            velocity_m_s: self.velocity_m_s + Vector3::new(d[5], d[6], d[7]),
+            normal_rate: project(&rate, &n),
+            covariance: self.covariance,
+        }
+    }
+
+    /// Error coordinates of `other` relative to this state, in this state's
+    /// basis (the inverse of [`Self::retract`]).
+    pub fn difference(&self, other: &Self) -> StateVector {
+        let n = self.pose.normal.into_inner();
+        let (u, v) = tangent_basis(&n);
+        let nb = other.pose.normal.into_inner();
+        let w = nb / n.dot(&nb) - n;
+        let dp = other.pose.position_m - self.pose.position_m;
+        let dv = other.velocity_m_s - self.velocity_m_s;
+        let dr = other.normal_rate - self.normal_rate;
+        StateVector::from_column_slice(&[
+            dp.x,
+            dp.y,
+            dp.z,
+            w.dot(&u),
+            w.dot(&v),
+            dv.x,
+            dv.y,
+            dv.z,
+            dr.dot(&u),
+            dr.dot(&v),
+        ])
+    }
+
+    /// The pose block of the covariance, `(x, y, z, a, b)`.
+    pub fn pose_covariance(&self) -> SMatrix<f64, 5, 5> {
+        self.covariance.fixed_view::<5, 5>(0, 0).into_owned()
+    }
+
+    /// `sqrt(tr)` of the position covariance, m.
+    pub fn position_sigma_m(&self) -> f64 {
+        (self.covariance[(0, 0)] + self.covariance[(1, 1)] + self.covariance[(2, 2)]).sqrt()
+    }
+
+    /// `sqrt(tr)` of the normal covariance, rad.
+    pub fn angle_sigma_rad(&self) -> f64 {
+        (self.covariance[(3, 3)] + self.covariance[(4, 4)]).sqrt()
+    }
+
+    /// The state at `t_s` by the motion model, with the transition matrix
+    /// from this state's error coordinates to the prediction's.
+    pub fn predict(&self, t_s: f64, noise: &ProcessNoise) -> (Self, StateMatrix) {
+        let dt = t_s - self.t_s;
+        let n0 = self.pose.normal.into_inner();
+        let n1 = Unit::new_normalize(n0 + self.normal_rate * dt);
+        let mut f = StateMatrix::identity();
+        for i in 0..5 {
+            f[(i, i + 5)] = dt;
+        }
+        let f = rotate_blocks(&basis_change(&n0, &n1)) * f;
+        let mut q = StateMatrix::zeros();
+        let (dt2, dt3) = (dt * dt / 2.0, dt * dt * dt / 3.0);
+        for (i, qi) in [
+            (0, noise.position_m2_per_s3),
+            (1, noise.position_m2_per_s3),
+            (2, noise.position_m2_per_s3),
+            (3, noise.normal_rad2_per_s3),
+            (4, noise.normal_rad2_per_s3),
+        ] {
+            let qi = qi * dt.signum();
+            q[(i, i)] = qi * dt3;
+            q[(i, i + 5)] = qi * dt2;
+            q[(i + 5, i)] = qi * dt2;
+            q[(i + 5, i + 5)] = qi * dt;
+        }
+        let state = Self {
+            t_s,
+            pose: Pose {
+                position_m: self.pose.position_m + self.velocity_m_s * dt,
+                normal: n1,
+            },
+            velocity_m_s: self.velocity_m_s,
+            normal_rate: project(&self.normal_rate, &n1),
+            covariance: f * self.covariance * f.transpose() + q,
+        };
+        (state, f)
+    }
+
+    /// The state with `measurements` taken into account, each at its own
+    /// time; `None` where the covariance broke down (never for a positive
+    /// definite prior).
+    pub fn update(
+        &self,
+        measurements: &[TimedObservation],
+        moment_am2: f64,
+        sigma_a_per_m: f64,
+    ) -> Option<(Self, UpdateOutcome)> {
+        const MAX_ITERATIONS: u32 = 4;
+        let prior_info = self.covariance.cholesky()?.inverse();
+        let inv_sigma = sigma_a_per_m.recip();
+        let n0 = self.pose.normal.into_inner();
+        let (u0, v0) = tangent_basis(&n0);
+        let mut d = StateVector::zeros();
+        let mut iterations = 0;
+        loop {
+            iterations += 1;
+            let x = self.retract(&d);
+            let n = x.pose.normal.into_inner();
+            // Sums of JᵀJ·dtᵏ and Jᵀr·dtᵏ over the sensors: the rates enter
+            // each sensor's predicted pose multiplied by its time offset.
+            let mut s0 = SMatrix::<f64, 5, 5>::zeros();
+            let mut s1 = SMatrix::<f64, 5, 5>::zeros();
+            let mut s2 = SMatrix::<f64, 5, 5>::zeros();
+            let mut g0 = SVector::<f64, 5>::zeros();
+            let mut g1 = SVector::<f64, 5>::zeros();
+            let mut cost = 0.0;
+            for m in measurements {
+                let dt = m.t_s - self.t_s;
+                let nt = Unit::new_normalize(n + x.normal_rate * dt);
+                let pose = Pose {
+                    position_m: x.pose.position_m + x.velocity_m_s * dt,
+                    normal: nt,
+                };
+                // The prior's tangent directions as they move the normal at
+                // this sensor's time.
+                let basis = (project(&u0, &nt), project(&v0, &nt));
+                let (r, j) = sensor_terms(&m.observation, &pose, &basis, moment_am2, inv_sigma);
+                cost += r.norm_squared();
+                let jtj = j.tr_mul(&j);
+                let jtr = j.tr_mul(&r);
+                s0 += jtj;
+                s1 += jtj * dt;
+                s2 += jtj * (dt * dt);
+                g0 += jtr;
+                g1 += jtr * dt;
+            }
+            let mut info = prior_info * 0.5;
+            {
+                let mut a = info.fixed_view_mut::<5, 5>(0, 0);
+                a += s0;
+            }
+            {
+                let mut a = info.fixed_view_mut::<5, 5>(0, 5);
+                a += s1;
+            }
+            {
+                let mut a = info.fixed_view_mut::<5, 5>(5, 0);
+                a += s1;
+            }
+            {
+                let mut a = info.fixed_view_mut::<5, 5>(5, 5);
+                a += s2;
+            }
+            let mut grad = prior_info * d * 0.5;
+            {
+                let mut a = grad.fixed_rows_mut::<5>(0);
+                a += g0;
+            }
+            {
+                let mut a = grad.fixed_rows_mut::<5>(5);
+                a += g1;
+            }
+            // `info` is half the Gauss-Newton Hessian of the objective.
+            let chol = info.cholesky()?;
+            let objective = 0.5 * d.dot(&(prior_info * d)) + cost;
+            let step = -chol.solve(&grad);
+            // The field is smooth on the scale of metres, so a step of a few
+            // millimetres from the linearisation point lands where a second
+            // linearisation would (the plain EKF); larger steps, as after a
+            // search or a change of motion, are iterated.
+            let small =
+                step.fixed_rows::<3>(0).norm() < 5e-3 && step.fixed_rows::<2>(3).norm() < 5e-3;
+            if small || iterations >= MAX_ITERATIONS {
+                let dof = 5.0 * measurements.len() as f64;
+                // The objective is quadratic to this step: its minimum is
+                // `objective + gradᵀ·step`.
+                let chi2 = 2.0 * (objective + grad.dot(&step)).max(0.0);
+                d += step;
+                let mut post = self.retract(&d);
+                // Half the Hessian is the information in the prior's basis.
+                let t = rotate_blocks(&basis_change(&n0, &post.pose.normal));
+                post.covariance = t * chol.inverse() * t.transpose() * 0.5;
+                post.covariance = (post.covariance + post.covariance.transpose()) * 0.5;
+                return Some((
+                    post,
+                    UpdateOutcome {
+                        chi2,
+                        dof,
+                        p_value: if dof > 0.0 {
+                            chi2::survival(chi2, dof)
+                        } else {
+                            f64::NAN
+                        },
+                        sensors: measurements.len(),
+                        iterations,
+                    },
+                ));
+            }
+            d += step;
+        }
+    }
+}
