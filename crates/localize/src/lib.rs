@@ -27,6 +27,7 @@ pub mod sensor;
 pub mod sensor_model;
 pub mod solver;
 pub mod testkit;
+pub mod track;
 pub mod truth;
 
 pub use nalgebra::{Matrix3, Rotation3, Vector3};
