@@ -1,11 +1,17 @@
 //! Tests of the self-calibration on synthetic phasor-level office data
 //! (`joint::synthetic`, no ADC), held against model.md's σ-only bounds.
 
+use super::start::read_points;
 use super::*;
+use crate::joint::residuals;
+use crate::joint::sparse_lm;
 use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
+use crate::joint::{JointState, PoseState};
 use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
+use localize::solver::{FitProblem, Observation, fit_pose};
+use nalgebra::UnitQuaternion;
 
 /// The office, true G 70 % off nominal, `n` calibration points with every
 /// reference removed.

@@ -1,0 +1,228 @@
+//! The verdict of the self-calibration: the two-sided χ² test of the
+//! polished fit decides (the parent module's doc, step 5); a calibration
+//! that passes is assembled with its covariance (the inverse Fisher
+//! information), one that does not is [`SelfCalError::Inconsistent`] with a
+//! hint of what to check, never a silent bad G.
+
+use super::rounds::Rounds;
+use super::start::Begun;
+use super::{SelfCalError, SelfCalOptions, SelfCalPose, SelfCalibration};
+use crate::joint::residuals::{self, BlockResiduals, ConsistencyTest};
+use crate::joint::sparse_lm;
+use crate::joint::{JointProblem, JointState, SolvedSensors, in_reported_gauge};
+use crate::paper::SensorStart;
+
+/// The calibration of a loop that passed, or the error of one that did not.
+pub(super) fn conclude(
+    begun: Begun,
+    rounds: Rounds,
+    sensors: &[SensorStart],
+    options: &SelfCalOptions,
+) -> Result<SelfCalibration, SelfCalError> {
+    let Begun {
+        problem,
+        mut state,
+        started_from_anchors,
+        saturated,
+        skipped,
+        ..
+    } = begun;
+    let Rounds {
+        history,
+        iterations,
+        first,
+        test,
+        passed,
+    } = rounds;
+    in_reported_gauge(&mut state.g, sensors);
+    let residuals = residuals::block_residuals(&problem, &state);
+    if !passed {
+        let (hint, fitting_moment_am2) = hint(
+            &problem,
+            &state,
+            sensors,
+            &residuals,
+            &test,
+            history.len() as u32,
+            options,
+        );
+        return Err(SelfCalError::Inconsistent {
+            chi2: test.statistic,
+            dof: test.dof,
+            // The tail that failed: too large a χ², or too small.
+            p: test.p_value.min(1.0 - test.p_value),
+            hint,
+            fitting_moment_am2,
+        });
+    }
+
+    let cov = sparse_lm::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
+        round: history.len() as u32,
+        source,
+    })?;
+    let first = first.unwrap_or_else(|| state.poses.clone());
+    let poses = problem
+        .points
+        .iter()
+        .zip(&state.poses)
+        .zip(&first)
+        .enumerate()
+        .map(|(i, ((point, ps), start))| {
+            let pose = ps.pose();
+            let cos = pose.normal.dot(&start.pose().normal).abs().min(1.0);
+            SelfCalPose {
+                k: point.k,
+                pose,
+                roll_rad: point.prisms_m.map(|_| ps.angles().2),
+                moved_m: (ps.position_m - start.position_m).norm(),
+                turned_rad: cos.acos(),
+                anchored: point.prisms_m.is_some(),
+                prism_chi2: residuals.prisms[i],
+                covariance: cov.poses[i],
+            }
+        })
+        .collect();
+    let SolvedSensors {
+        sensors: out_sensors,
+        covariance,
+    } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
+    Ok(SelfCalibration {
+        sensors: out_sensors,
+        poses,
+        covariance,
+        consistency: test,
+        rounds: history.len() as u32,
+        iterations,
+        history,
+        anchors_used: problem
+            .points
+            .iter()
+            .filter(|p| p.prisms_m.is_some())
+            .count(),
+        started_from_anchors,
+        skipped_points: skipped,
+    })
+}
+
+/// The two-sided χ² test: neither tail below `significance`.
+pub(super) fn passes(test: &ConsistencyTest, significance: f64) -> bool {
+    test.p_value >= significance && 1.0 - test.p_value >= significance
+}
+
+/// The factor `c` by which the moment is off if σ is right: with the moment
+/// divided by `c` (and every G with it, which the field cannot tell apart)
+/// every residual shrinks by `c`, and `c` is where the χ² meets its degrees
+/// of freedom. Where there are ADC floors, they do not scale, so `c` is
+/// found by bisection on the whitened χ² rather than as `√(χ²/dof)`.
+fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option<f64> {
+    let (mut scaled, mut scaled_state) = (problem.clone(), state.clone());
+    let mut chi2 = |c: f64| {
+        scaled.moment_am2 = problem.moment_am2 / c;
+        for (g, g0) in scaled_state.g.iter_mut().zip(&state.g) {
+            *g = g0.unscale(c);
+        }
+        residuals::consistency(&scaled, &residuals::block_residuals(&scaled, &scaled_state))
+            .statistic
+    };
+    // χ²(c) falls as c grows.
+    let (mut lo, mut hi) = (0.25f64, 4.0f64);
+    if !(chi2(lo) >= dof && chi2(hi) <= dof) {
+        return None;
+    }
+    for _ in 0..50 {
+        let mid = (lo * hi).sqrt();
+        if chi2(mid) > dof {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some((lo * hi).sqrt())
+}
+
+/// Each sensor's χ² share: `(2·Σ‖f‖², dof)` with the pose's five degrees of
+/// freedom spread over the readings of its point.
+fn sensor_shares(problem: &JointProblem, residuals: &BlockResiduals) -> Vec<(f64, f64)> {
+    let mut out = vec![(0.0, -17.0); problem.sensors_m.len()];
+    for (point, costs) in problem.points.iter().zip(&residuals.field) {
+        let n = point.readings.len() as f64;
+        for (r, c) in point.readings.iter().zip(costs) {
+            out[r.sensor].0 += 2.0 * c;
+            out[r.sensor].1 += 5.0 - 5.0 / n;
+        }
+    }
+    out
+}
+
+/// What to do about a failed test: a sensor that stands out (its position
+/// or rotation, or its node), residuals high everywhere (the moment or σ),
+/// or a loop that did not settle (more points, anchors).
+fn hint(
+    problem: &JointProblem,
+    state: &JointState,
+    sensors: &[SensorStart],
+    residuals: &BlockResiduals,
+    test: &ConsistencyTest,
+    rounds: u32,
+    options: &SelfCalOptions,
+) -> (String, Option<f64>) {
+    let shares = sensor_shares(problem, residuals);
+    let ratios: Vec<f64> = shares.iter().map(|(c, d)| c / d.max(1.0)).collect();
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let (worst, worst_ratio) = ratios
+        .iter()
+        .copied()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((0, f64::NAN));
+    let overall = test.statistic / test.dof.max(1.0);
+    let settle = if options.anchors {
+        "add calibration points spread through the room, or more anchors (references with prisms)"
+    } else {
+        "add calibration points spread through the room, or give 4 or more anchors (references with prisms, --anchors)"
+    };
+    let stands_out = worst_ratio > 3.0 * median.max(1.0);
+    let sensor = format!(
+        "sensor {}'s residual is {worst_ratio:.1}× its expectation while the median sensor's is {median:.1}×: check its position_m and rotation_deg in rig.toml (a sensor 10 cm off its configured position looks like this) and its node",
+        sensors[worst].address
+    );
+    if overall < 3.0 {
+        // A settled fit whose residuals are a little too large: one sensor
+        // stands out, or they all are (the moment scales every residual, G
+        // following it, while σ stays).
+        if stands_out {
+            (format!("{sensor}; if they are right, {settle}"), None)
+        } else {
+            let c = moment_factor(problem, state, test.dof);
+            let fits = c.map_or_else(String::new, |c| {
+                format!(
+                    "; with σ right, the moment that fits is {:.4} A·m² ({:.3}× the configured one)",
+                    problem.moment_am2 / c,
+                    1.0 / c
+                )
+            });
+            (
+                format!(
+                    "the residual is {overall:.2}× what σ allows, spread over every sensor ({:.2}× to {worst_ratio:.2}×): check the TX moment (a wrong moment scales every residual while σ stays) and σ in rig.toml{fits}; if they are right, {settle}",
+                    sorted[0]
+                ),
+                c.map(|c| problem.moment_am2 / c),
+            )
+        }
+    } else {
+        // The loop found no consistent calibration: a wrong sensor pose or
+        // moment leaves none to find, and too few points leave the start
+        // too far.
+        let text = format!(
+            "{}the residual is {overall:.0}× what σ allows after {rounds} rounds: check the TX moment and σ, and the sensors' positions and rotations in rig.toml; if they are right, {settle}",
+            if stands_out {
+                format!("{sensor}; ")
+            } else {
+                String::new()
+            }
+        );
+        (text, None)
+    }
+}
