@@ -66,7 +66,8 @@ fn sensor_network_over_a_pseudo_terminal_records_and_replays() {
     let recorder = Recorder::create(port, &transcript).unwrap();
     let config = SensorNetConfig {
         timeout: Duration::from_millis(500),
-        retries: 2,
+        budget: Duration::from_millis(1500),
+        backoff: Duration::ZERO,
         broadcast_repeats: 1,
     };
     let mut net = SensorNetwork::new(recorder, config.clone());

@@ -11,10 +11,12 @@ use rig::faults_report::{CaptureTweak, Ending, MIN_POINTS, run};
 fn reduced_faults_report_loses_nothing_and_accepts_nothing_unmeasured() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = office();
-    // 50 ms reply timeouts instead of 200: a lossy radio and a silent node
-    // cost a quarter of the wall time, and the recovery is the same.
+    // 50 ms reply timeouts instead of 200 and a radio budget of 0.5 s
+    // instead of 4: a lossy radio and a silent node cost a fraction of the
+    // wall time, and the recovery is the same.
     let tweak = CaptureTweak {
         reply_timeout_ms: Some(50),
+        radio_budget_ms: Some(500),
         ..CaptureTweak::default()
     };
     let report = run(
@@ -56,6 +58,10 @@ fn reduced_faults_report_loses_nothing_and_accepts_nothing_unmeasured() {
         let (i, rec) = (&r.injected, &r.recoveries);
         if i.frames_lost + i.frames_corrupted > 0 {
             assert!(rec.radio_retries > 0, "{what}: {rec:?}");
+            // The link quality the rig reports saw them too.
+            let link = r.link.total();
+            assert!(link.retries >= rec.radio_retries, "{what}: {link:?}");
+            assert!(link.success_rate() < 1.0, "{what}: {link:?}");
         }
         if i.reboots > 0 {
             assert!(rec.settings_reapplied > 0, "{what}: {rec:?}");

@@ -94,7 +94,7 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
     let s = instrument::run_capture(&config, &link_mode(&a.link), &req, bar.as_mut())
         .with_context(|| format!("capture {} stopped; --resume continues it", a.out.display()))?;
     println!(
-        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches, {} TX restarts, {} port reopens; {} points marked with missing sensors",
+        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches ({} third prisms aimed from two, {} measured again), {} TX restarts, {} port reopens; {} points marked with missing sensors",
         s.points,
         a.out.display(),
         s.written,
@@ -103,10 +103,21 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
         s.node_reboots,
         s.retriggers,
         s.prism_searches,
+        s.prisms_aimed_from_two,
+        s.prism_rounds,
         s.tx_recoveries,
         s.port_reopens,
         s.marked_missing
     );
+    let t = s.link_total();
+    println!(
+        "radio link: {} frames sent, {} retries, {} requests lost, {:.1} % of frames answered",
+        t.frames_sent,
+        t.retries,
+        t.lost,
+        100.0 * t.success_rate()
+    );
+    print!("{}", s.link_report());
     Ok(())
 }
 

@@ -68,8 +68,14 @@ pub struct DevicesConfig {
 pub struct CaptureConfig {
     /// Wait for one sensor-network reply, ms.
     pub reply_timeout_ms: u64,
-    /// Sensor-network attempts after the first before a node counts as silent.
-    pub retries: u32,
+    /// How long one sensor-network request keeps trying (reply timeouts and
+    /// the pauses between attempts together) before the node counts as
+    /// silent, ms: a budget in time holds at any loss rate, where a count of
+    /// tries suits one.
+    pub radio_budget_ms: u64,
+    /// The first pause after a failed radio attempt, ms; it doubles up to
+    /// `reply_timeout_ms`.
+    pub radio_backoff_ms: u64,
     /// Times a broadcast trigger is sent (it cannot be acknowledged).
     pub broadcast_repeats: u32,
     /// `read result` polls of one node while it answers "not ready". A count,
@@ -114,7 +120,8 @@ impl Default for CaptureConfig {
     fn default() -> Self {
         CaptureConfig {
             reply_timeout_ms: 200,
-            retries: 4,
+            radio_budget_ms: 4000,
+            radio_backoff_ms: 5,
             broadcast_repeats: 2,
             result_polls: 400,
             poll_interval_ms: 2,
@@ -401,11 +408,16 @@ impl RigConfig {
             }
         }
         if let Some(c) = &self.capture {
-            let checks: [(&str, bool, &str); 9] = [
+            let checks: [(&str, bool, &str); 10] = [
                 (
                     "reply_timeout_ms",
                     c.reply_timeout_ms > 0,
                     "expected a positive time in ms",
+                ),
+                (
+                    "radio_budget_ms",
+                    c.radio_budget_ms >= c.reply_timeout_ms,
+                    "expected at least reply_timeout_ms (one attempt)",
                 ),
                 (
                     "result_polls",

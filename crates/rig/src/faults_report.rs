@@ -31,13 +31,14 @@ use crate::capture::progress::{CaptureEvent, Progress};
 use crate::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
 use crate::cli::FaultsReportArgs;
 use crate::config::RigConfig;
+use drivers::sensornet::NodeLinkStats;
 use fixtures::faults::{Device, Faults, PlanFilter, PortDrop, RebootNode, SilentNode, TxFault};
 use fixtures::scenario::{Scenario, ScenarioError};
 use fixtures::serve::{ServeError, ServeOptions, ServeStats, VirtualLabServer};
 use localize::capture::{Capture, CaptureKind};
 use localize::truth::{Truth, TruthError};
 use serde::Serialize;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -94,6 +95,10 @@ pub struct CaptureTweak {
     /// cheaper in wall time: the reduced report of the test suite).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reply_timeout_ms: Option<u64>,
+    /// `[capture] radio_budget_ms` (with a shorter reply timeout, a silent
+    /// node is given up on sooner).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub radio_budget_ms: Option<u64>,
 }
 
 impl CaptureTweak {
@@ -105,6 +110,9 @@ impl CaptureTweak {
         if let Some(t) = self.reply_timeout_ms {
             c.reply_timeout_ms = t;
         }
+        if let Some(b) = self.radio_budget_ms {
+            c.radio_budget_ms = b;
+        }
     }
 
     /// `self` with what `over` sets.
@@ -112,6 +120,7 @@ impl CaptureTweak {
         CaptureTweak {
             port_grace_s: over.port_grace_s.or(self.port_grace_s),
             reply_timeout_ms: over.reply_timeout_ms.or(self.reply_timeout_ms),
+            radio_budget_ms: over.radio_budget_ms.or(self.radio_budget_ms),
         }
     }
 }
@@ -475,6 +484,51 @@ fn list(items: &[(u64, &str)]) -> String {
     }
 }
 
+/// The link quality the rig saw over a row's runs, per node address.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct LinkQuality {
+    pub nodes: BTreeMap<u8, NodeLinkStats>,
+}
+
+impl LinkQuality {
+    fn add(&mut self, s: &CaptureSummary) {
+        for (a, n) in &s.link {
+            self.nodes.entry(*a).or_default().add(n);
+        }
+    }
+
+    /// Every node summed.
+    pub fn total(&self) -> NodeLinkStats {
+        let mut t = NodeLinkStats::default();
+        for n in self.nodes.values() {
+            t.add(n);
+        }
+        t
+    }
+
+    /// The node with the lowest fraction of frames answered.
+    pub fn worst(&self) -> Option<(u8, NodeLinkStats)> {
+        self.nodes
+            .iter()
+            .min_by(|a, b| a.1.success_rate().total_cmp(&b.1.success_rate()))
+            .map(|(a, n)| (*a, *n))
+    }
+
+    fn describe(&self) -> String {
+        let t = self.total();
+        let worst = self.worst().map_or_else(String::new, |(a, n)| {
+            format!(" (node {a}: {:.0} %)", 100.0 * n.success_rate())
+        });
+        format!(
+            "{} frames, {} retries, {} lost, {:.0} % answered{worst}",
+            t.frames_sent,
+            t.retries,
+            t.lost,
+            100.0 * t.success_rate()
+        )
+    }
+}
+
 /// How a row's capture ended.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "ended", rename_all = "snake_case")]
@@ -505,6 +559,8 @@ pub struct Row {
     pub comparison: Comparison,
     pub injected: Injected,
     pub recoveries: Recoveries,
+    /// The radio link the rig saw (every run of the row, stopped or not).
+    pub link: LinkQuality,
     /// Wall time of the capture runs (lab start and restart excluded).
     pub wall_s: f64,
     /// `wall_s` less the fault-free capture's.
@@ -570,9 +626,9 @@ impl Report {
         let _ = writeln!(s);
         let _ = writeln!(
             s,
-            "| fault | setting | asked | captured | lost | wrong values | injected (lab) | recoveries (rig) | time lost | ended |"
+            "| fault | setting | asked | captured | lost | wrong values | injected (lab) | recoveries (rig) | radio link (rig) | time lost | ended |"
         );
-        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---|---|---:|---|");
+        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---|---|---|---:|---|");
         let mut notes = Vec::new();
         for r in &self.rows {
             let ended = match &r.ending {
@@ -598,7 +654,7 @@ impl Report {
             let flag = if r.holds() { "" } else { " **FAILED**" };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {:+.2} s | {ended}{flag} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:+.2} s | {ended}{flag} |",
                 r.fault,
                 r.setting,
                 r.asked,
@@ -607,6 +663,7 @@ impl Report {
                 r.comparison.wrong_values,
                 r.injected.describe(),
                 r.recoveries.describe(),
+                r.link.describe(),
                 r.time_lost_s,
             );
         }
@@ -784,6 +841,10 @@ pub fn run(
         let mut injected = Injected::default();
         injected.add(&first.stats);
         let mut recoveries = Recoveries::default();
+        let mut link = LinkQuality::default();
+        if let Some(s) = &first.summary {
+            link.add(s);
+        }
         let mut triggered = first.triggered.clone();
         let mut wall_s = first.wall_s;
         let ending = match first.result {
@@ -806,6 +867,9 @@ pub fn run(
                     &request(path.clone(), points, true),
                 )?;
                 injected.add(&again.stats);
+                if let Some(s) = &again.summary {
+                    link.add(s);
+                }
                 triggered.extend(&again.triggered);
                 wall_s += again.wall_s;
                 match again.result {
@@ -854,6 +918,7 @@ pub fn run(
             comparison,
             injected,
             recoveries,
+            link,
             wall_s,
             time_lost_s: wall_s - baseline_s,
             ending,

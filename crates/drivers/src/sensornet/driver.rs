@@ -7,6 +7,15 @@
 //! silent through every retry, a node that answers with an error, or a
 //! reply that fails validation becomes an error, and every error names the
 //! node address and the request.
+//!
+//! How long a request keeps trying is a budget in time, not a count of
+//! tries: a count is tuned to one loss rate, a time budget holds at any
+//! (more tries where each is cheap). Each failed attempt is charged its
+//! full reply timeout and the pause after it, whatever the wall clock
+//! says, so that a replayed session (whose timeouts are instant) gives up
+//! exactly where the recorded one did. The pause doubles from
+//! [`SensorNetConfig::backoff`] up to the reply timeout: a node busy for a
+//! moment (rebooting, a full radio queue) is asked less often.
 
 use std::time::{Duration, Instant};
 
@@ -22,8 +31,13 @@ use crate::transport::{Transport, TransportError};
 pub struct SensorNetConfig {
     /// How long to wait for the reply to one attempt.
     pub timeout: Duration,
-    /// Attempts after the first one before a node counts as silent.
-    pub retries: u32,
+    /// How long one request may take, its attempts' timeouts and the pauses
+    /// between them together, before the node counts as silent. At least
+    /// one attempt is always made.
+    pub budget: Duration,
+    /// The first pause after a failed attempt; each further one doubles,
+    /// up to `timeout`.
+    pub backoff: Duration,
     /// How many times a broadcast trigger is sent (it cannot be
     /// acknowledged; repeats are harmless because triggers are idempotent).
     pub broadcast_repeats: u32,
@@ -33,8 +47,49 @@ impl Default for SensorNetConfig {
     fn default() -> Self {
         SensorNetConfig {
             timeout: Duration::from_millis(200),
-            retries: 4,
+            budget: Duration::from_secs(4),
+            backoff: Duration::from_millis(5),
             broadcast_repeats: 2,
+        }
+    }
+}
+
+/// One node's share of the link: what the host sent it and what came back.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct NodeLinkStats {
+    /// Requests (each counted once, however many attempts it took).
+    pub requests: u64,
+    /// Request frames sent: first attempts and retries.
+    pub frames_sent: u64,
+    /// Attempts beyond the first.
+    pub retries: u64,
+    /// Requests that got no reply within the budget.
+    pub lost: u64,
+}
+
+impl NodeLinkStats {
+    /// The fraction of request frames that drew a usable reply.
+    pub fn success_rate(&self) -> f64 {
+        if self.frames_sent == 0 {
+            return 1.0;
+        }
+        (self.requests - self.lost) as f64 / self.frames_sent as f64
+    }
+
+    pub fn add(&mut self, o: &NodeLinkStats) {
+        self.requests += o.requests;
+        self.frames_sent += o.frames_sent;
+        self.retries += o.retries;
+        self.lost += o.lost;
+    }
+
+    /// What happened since `earlier` (a snapshot of the same counters).
+    pub fn since(&self, earlier: &NodeLinkStats) -> NodeLinkStats {
+        NodeLinkStats {
+            requests: self.requests.saturating_sub(earlier.requests),
+            frames_sent: self.frames_sent.saturating_sub(earlier.frames_sent),
+            retries: self.retries.saturating_sub(earlier.retries),
+            lost: self.lost.saturating_sub(earlier.lost),
         }
     }
 }
@@ -42,6 +97,8 @@ impl Default for SensorNetConfig {
 /// Counters of everything the link absorbed without an error.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct LinkStats {
+    /// Per node address: requests, frames, retries, requests lost.
+    pub nodes: std::collections::BTreeMap<u8, NodeLinkStats>,
     /// Requests sent (first attempts, unicast).
     pub requests: u64,
     /// Attempts beyond the first.
@@ -73,7 +130,7 @@ pub enum SensorNetError {
     Transport(#[from] TransportError),
 
     #[error(
-        "{device}: node {address} did not answer {request} ({attempts} attempts, {timeout:?} each)"
+        "{device}: node {address} did not answer {request} ({attempts} attempts in {budget:?}, {timeout:?} each)"
     )]
     NoReply {
         device: String,
@@ -81,6 +138,7 @@ pub enum SensorNetError {
         request: &'static str,
         attempts: u32,
         timeout: Duration,
+        budget: Duration,
     },
 
     #[error("{device}: node {address} refused {request}: {code}")]
@@ -419,12 +477,27 @@ impl<T: Transport> SensorNetwork<T> {
         let frame = request.to_frame(address, HOST_ADDRESS, seq);
         let wire = self.encode(&frame, address)?;
         self.stats.requests += 1;
-        let attempts = self.config.retries.saturating_add(1);
+        self.stats.nodes.entry(address).or_default().requests += 1;
         let mut last_decode_error = None;
-        for attempt in 0..attempts {
-            if attempt > 0 {
+        let (timeout, budget) = (self.config.timeout, self.config.budget);
+        let mut charged = Duration::ZERO;
+        let mut pause = self.config.backoff.min(timeout);
+        let mut attempts = 0u32;
+        loop {
+            if attempts > 0 {
+                // Charged, not measured: see the module's doc.
+                if charged + pause + timeout > budget {
+                    break;
+                }
+                charged += pause;
+                std::thread::sleep(pause);
+                pause = (pause * 2).min(timeout);
                 self.stats.retries += 1;
+                self.stats.nodes.entry(address).or_default().retries += 1;
             }
+            attempts += 1;
+            charged += timeout;
+            self.stats.nodes.entry(address).or_default().frames_sent += 1;
             self.transport.write_all(&wire)?;
             let deadline = Instant::now() + self.config.timeout;
             loop {
@@ -478,6 +551,7 @@ impl<T: Transport> SensorNetwork<T> {
             }
         }
         let device = self.device();
+        self.stats.nodes.entry(address).or_default().lost += 1;
         Err(match last_decode_error {
             Some(source) => SensorNetError::Decode {
                 device,
@@ -490,7 +564,8 @@ impl<T: Transport> SensorNetwork<T> {
                 address,
                 request: name,
                 attempts,
-                timeout: self.config.timeout,
+                timeout,
+                budget,
             },
         })
     }

@@ -18,7 +18,8 @@ pub mod frame;
 pub mod message;
 
 pub use driver::{
-    LinkStats, RawCapture, ResultPoll, SensorNetConfig, SensorNetError, SensorNetwork,
+    LinkStats, NodeLinkStats, RawCapture, ResultPoll, SensorNetConfig, SensorNetError,
+    SensorNetwork,
 };
 pub use frame::{
     BROADCAST_ADDRESS, CRC16, Frame, FrameDecoder, FrameError, HOST_ADDRESS, MAX_PAYLOAD,
@@ -73,12 +74,15 @@ mod tests {
             .unwrap()
     }
 
+    /// A driver whose budget holds `retries` retries after the first
+    /// attempt (60 ms each, no pauses).
     fn net(end: MemoryTransport, retries: u32) -> SensorNetwork<MemoryTransport> {
         SensorNetwork::new(
             end,
             SensorNetConfig {
                 timeout: Duration::from_millis(60),
-                retries,
+                budget: Duration::from_millis(60 * u64::from(retries + 1)),
+                backoff: Duration::ZERO,
                 broadcast_repeats: 1,
             },
         )
@@ -190,6 +194,43 @@ mod tests {
         assert_eq!(r, sample_result(11));
         assert_eq!(n.stats().retries, 2);
         assert_eq!(n.stats().timeouts, 2);
+        drop(n);
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn the_budget_is_time_with_doubling_pauses_and_each_node_is_counted() {
+        let (host, dev) = MemoryTransport::pair("gateway", "dev");
+        let h = device(dev, Box::new(|_, _| Vec::new()));
+        let mut n = SensorNetwork::new(
+            host,
+            SensorNetConfig {
+                timeout: Duration::from_millis(60),
+                budget: Duration::from_millis(400),
+                backoff: Duration::from_millis(10),
+                broadcast_repeats: 1,
+            },
+        );
+        // 60, +10+60, +20+60, +40+60 = 310 ms; one more (+60+60) would
+        // pass 400.
+        let started = std::time::Instant::now();
+        let err = n.status(7).unwrap_err();
+        let SensorNetError::NoReply { attempts, .. } = err else {
+            panic!("unexpected {err:?}")
+        };
+        assert_eq!(attempts, 4);
+        assert!(started.elapsed() >= Duration::from_millis(310));
+        let node = n.stats().nodes[&7];
+        assert_eq!(
+            node,
+            NodeLinkStats {
+                requests: 1,
+                frames_sent: 4,
+                retries: 3,
+                lost: 1
+            }
+        );
+        assert_eq!(node.success_rate(), 0.0);
         drop(n);
         h.join().unwrap();
     }

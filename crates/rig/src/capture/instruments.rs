@@ -118,7 +118,8 @@ impl Instruments {
         let replays = Arc::new(Mutex::new(Vec::new()));
         let net_cfg = SensorNetConfig {
             timeout: Duration::from_millis(settings.reply_timeout_ms),
-            retries: settings.retries,
+            budget: Duration::from_millis(settings.radio_budget_ms),
+            backoff: Duration::from_millis(settings.radio_backoff_ms),
             broadcast_repeats: settings.broadcast_repeats.max(1),
         };
         let gateway = spawn("gateway", &devices.gateway, settings, mode, &replays, {

@@ -17,7 +17,7 @@ use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
-use drivers::sensornet::{Path as WirePath, PointResult};
+use drivers::sensornet::{NodeLinkStats, Path as WirePath, PointResult, SensorNetError};
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, CaptureWriter, HeaderSensor, Reference,
     SensorReading, SignalPath,
@@ -31,6 +31,10 @@ use std::time::{Duration, Instant};
 /// How often a point's prisms are measured before the capture stops: a
 /// failed round is dropped whole and the prisms are measured again.
 const PRISM_ROUNDS: u32 = 3;
+
+/// How often a node's set-up (identify, settings, status) is tried when it
+/// does not answer within the radio budget.
+const SETUP_ROUNDS: u32 = 3;
 
 /// The record key holding the other labelling of the prisms where the
 /// prism mount's symmetry leaves it open.
@@ -73,6 +77,9 @@ pub struct CaptureSummary {
     /// Radio requests the gateway's driver sent again (a lost or corrupted
     /// frame) while acquiring the points.
     pub radio_retries: u64,
+    /// The link quality the rig saw, per node address: requests, frames
+    /// sent, retries, requests lost (set-up and points, this run).
+    pub link: BTreeMap<u8, NodeLinkStats>,
     /// Points written with a sensor missing (allowed by rig.toml).
     pub marked_missing: u32,
     pub elapsed_s: f64,
@@ -82,6 +89,49 @@ impl CaptureSummary {
     pub fn points_per_second(&self) -> f64 {
         f64::from(self.written) / self.elapsed_s.max(1e-9)
     }
+
+    /// Every node's link summed: what the gateway carried.
+    pub fn link_total(&self) -> NodeLinkStats {
+        let mut t = NodeLinkStats::default();
+        for n in self.link.values() {
+            t.add(n);
+        }
+        t
+    }
+
+    /// One line per node: frames sent, retries, requests lost, and the
+    /// fraction of frames answered.
+    pub fn link_report(&self) -> String {
+        let mut s = String::new();
+        for (a, n) in &self.link {
+            s.push_str(&format!(
+                "  node {a:>3}: {} requests, {} frames sent, {} retries, {} lost, {:.1} % of frames answered\n",
+                n.requests,
+                n.frames_sent,
+                n.retries,
+                n.lost,
+                100.0 * n.success_rate()
+            ));
+        }
+        s
+    }
+
+    fn add_link(&mut self, delta: BTreeMap<u8, NodeLinkStats>) {
+        for (a, d) in delta {
+            self.link.entry(a).or_default().add(&d);
+        }
+    }
+}
+
+/// Each node's link counters since `before` (the driver counts since its
+/// port was opened; a reopened port starts from zero).
+fn link_since(
+    before: &BTreeMap<u8, NodeLinkStats>,
+    now: &BTreeMap<u8, NodeLinkStats>,
+) -> BTreeMap<u8, NodeLinkStats> {
+    now.iter()
+        .map(|(a, n)| (*a, n.since(&before.get(a).copied().unwrap_or_default())))
+        .collect()
 }
 
 fn plan(kind: CaptureKind) -> Plan {
@@ -391,18 +441,31 @@ impl Session<'_> {
         let addresses = self.addresses.clone();
         let ns = self.node_settings;
         let allow = self.settings.allow_missing_sensors;
-        let (health, left_out) = self
+        let (health, left_out, link) = self
             .inst
             .gateway
             .run(move |net| {
+                let before = net.stats().nodes.clone();
                 let mut health = BTreeMap::new();
                 let mut left_out = Vec::new();
                 for &a in &addresses {
-                    let r = net
-                        .identify(a)
-                        .map_err(CaptureError::from)
-                        .and_then(|_| nodes::apply_settings(net, a, &ns))
-                        .and_then(|()| Ok(net.status(a)?));
+                    // A node that stays silent through one request's budget
+                    // on a poor link is asked again: nothing is measured
+                    // yet, and stopping here costs a whole session.
+                    let mut round = 0;
+                    let r = loop {
+                        round += 1;
+                        let r = net
+                            .identify(a)
+                            .map_err(CaptureError::from)
+                            .and_then(|_| nodes::apply_settings(net, a, &ns))
+                            .and_then(|()| Ok(net.status(a)?));
+                        match r {
+                            Err(CaptureError::SensorNet(SensorNetError::NoReply { .. }))
+                                if round < SETUP_ROUNDS => {}
+                            r => break r,
+                        }
+                    };
                     match r {
                         Ok(st) => {
                             health.insert(
@@ -417,9 +480,10 @@ impl Session<'_> {
                         Err(e) => return Err(e),
                     }
                 }
-                Ok::<_, CaptureError>((health, left_out))
+                Ok::<_, CaptureError>((health, left_out, link_since(&before, &net.stats().nodes)))
             })
             .await?;
+        self.summary.add_link(link);
         for reason in left_out {
             progress.event(&CaptureEvent::NodeLeftOut { reason });
         }
@@ -520,20 +584,23 @@ impl Session<'_> {
             check_status: self.settings.check_status,
         };
         let mut health = std::mem::take(&mut self.health);
-        let (acq, health, retries) = self
+        let (acq, health, link) = self
             .inst
             .gateway
             .run(move |net| {
                 // The driver counts since its port was opened; the
                 // difference is this point's share.
-                let before = net.stats().retries;
+                let before = net.stats().nodes.clone();
+                // An error goes to the port's recovery (a lost link is
+                // reopened and the job run again); its traffic is not counted.
                 let r = nodes::acquire(net, &params, &mut health)?;
-                let retries = net.stats().retries.saturating_sub(before);
-                Ok::<_, CaptureError>((r, health.clone(), retries))
+                let link = link_since(&before, &net.stats().nodes);
+                Ok::<_, CaptureError>((r, health.clone(), link))
             })
             .await?;
         self.health = health;
-        self.summary.radio_retries += retries;
+        self.summary.radio_retries += link.values().map(|n| n.retries).sum::<u64>();
+        self.summary.add_link(link);
         Ok(acq)
     }
 
