@@ -202,6 +202,17 @@ pub struct LocalizeArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StartArg::Recursive)]
     pub start: StartArg,
+    /// Track the capture with the filter instead of fitting each point alone
+    /// (the bound columns then hold the filter's σ; docs/tracking.md).
+    #[arg(long, conflicts_with = "smooth")]
+    pub filter: bool,
+    /// As --filter, then the fixed-interval smoother over the whole capture.
+    #[arg(long)]
+    pub smooth: bool,
+    /// With --filter/--smooth, the time between points where the capture
+    /// records none, s.
+    #[arg(long, default_value_t = 0.15)]
+    pub interval_s: f64,
     /// Poses file to write (CSV).
     #[arg(long)]
     pub out: PathBuf,

@@ -242,7 +242,11 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
         .as_deref()
         .map(CalibrationFile::read)
         .transpose()?;
-    let rows = pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?;
+    let rows = if a.filter || a.smooth {
+        crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
+    } else {
+        pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?
+    };
     localize::poses_csv::write(&a.out, &rows)?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();

@@ -12,3 +12,4 @@ pub mod pipeline;
 pub mod report;
 pub mod serve;
 pub mod tomlpath;
+pub mod track;

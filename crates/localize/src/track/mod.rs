@@ -6,10 +6,12 @@
 //! filter as the next step; here it is, updated from each sensor's phasor
 //! with its phase removed as in eq. (42), not from a finished pose.
 
+pub mod capture;
 pub mod filter;
 pub mod smoother;
 pub mod tracker;
 
+pub use capture::{TrackOutput, settings_for, track_capture};
 pub use filter::{ProcessNoise, TimedObservation, TrackState, UpdateOutcome};
 pub use smoother::{FilterStep, smooth};
 pub use tracker::{Reacquisition, TrackEpoch, TrackStatus, Tracker, TrackerSettings};
