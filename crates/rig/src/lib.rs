@@ -11,3 +11,4 @@ pub mod faults_report;
 pub mod pipeline;
 pub mod report;
 pub mod serve;
+pub mod track;
