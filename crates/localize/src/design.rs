@@ -23,7 +23,9 @@
 //!    for a candidate while that lowers the RMS bound. Each accepted swap
 //!    lowers it, so the result is never worse than the greedy one and ends
 //!    at a set no single swap improves; the A-criterion has no
-//!    approximation guarantee of its own.
+//!    approximation guarantee of its own. The exchange also runs from a
+//!    second start, greedy on the A-criterion, and the lower of the two
+//!    local optima is kept (still never worse than stage 1's set).
 //!
 //! The bound scales with the TX moment: `F ∝ (m/σ)²`, so at fixed σ every
 //! bound is `∝ 1/m ∝ 1/(I·N)` ([`moment_scale_for_target`]).
@@ -219,6 +221,47 @@ pub fn rms_position_bound(
     (sum / targets.len() as f64).sqrt()
 }
 
+/// One cell of a bound map: the RMS position bound at `(x, y)` of a
+/// horizontal slice over the TX normals along x, y and z, m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapCell {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub position_m: f64,
+}
+
+/// The bound over the horizontal slice `z = z_m` of a room of `room_m`, on
+/// cells of `step_m` (their centres), row after row of increasing y.
+pub fn bound_map(
+    sensors_m: &[Vector3<f64>],
+    room_m: Vector3<f64>,
+    z_m: f64,
+    step_m: f64,
+    moment_am2: f64,
+    sigma_a_per_m: f64,
+) -> Vec<MapCell> {
+    let nx = (room_m.x / step_m).round().max(1.0) as usize;
+    let ny = (room_m.y / step_m).round().max(1.0) as usize;
+    let mut out = Vec::with_capacity(nx * ny);
+    for j in 0..ny {
+        for i in 0..nx {
+            let x = room_m.x * (i as f64 + 0.5) / nx as f64;
+            let y = room_m.y * (j as f64 + 0.5) / ny as f64;
+            let p = Vector3::new(x, y, z_m);
+            let poses: Vec<Pose> = [Vector3::x(), Vector3::y(), Vector3::z()]
+                .into_iter()
+                .map(|n| Pose::new(p, n))
+                .collect();
+            out.push(MapCell {
+                x_m: x,
+                y_m: y,
+                position_m: rms_position_bound(sensors_m, &poses, moment_am2, sigma_a_per_m),
+            });
+        }
+    }
+    out
+}
+
 /// What [`place_sensors`] found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Placement {
@@ -282,48 +325,88 @@ pub fn place_sensors(
     let mean_trace = info.iter().map(|m| m.trace()).sum::<f64>() / info.len() as f64;
     let eps = Matrix5::identity() * (mean_trace * 1e-9).max(f64::MIN_POSITIVE);
 
+    let logdet = |f: &Matrix5<f64>| -> f64 { -(eps + f).determinant().max(0.0).ln() };
+    let a_crit = |f: &Matrix5<f64>| -> f64 { position_variance(&(eps + f)) };
+    let (greedy_chosen, greedy_total) = greedy(&info, np, candidates.len(), count, &logdet);
+    let greedy_var = mean_variance(&greedy_total);
+    let (mut chosen, mut current, mut swaps) =
+        exchange(&info, np, candidates.len(), greedy_chosen, greedy_total);
+    // A second start, greedy on the objective itself: the exchange ends at
+    // a local optimum, and from two starts the better one is kept.
+    let (a_chosen, a_total) = greedy(&info, np, candidates.len(), count, &a_crit);
+    let (a_chosen, a_var, a_swaps) = exchange(&info, np, candidates.len(), a_chosen, a_total);
+    if a_var < current {
+        chosen = a_chosen;
+        current = a_var;
+        swaps = a_swaps;
+    }
+    let greedy = greedy_var;
+    if !current.is_finite() {
+        return Err(DesignError::Undetermined);
+    }
+    Ok(Placement {
+        chosen,
+        greedy_rms_m: greedy.sqrt(),
+        rms_m: current.sqrt(),
+        swaps,
+    })
+}
+
+fn mean_variance(total: &[Matrix5<f64>]) -> f64 {
+    total.iter().map(position_variance).sum::<f64>() / total.len() as f64
+}
+
+/// Add, `count` times, the candidate whose information lowers
+/// `Σ_p cost(F_p)` most. Returns the set and its `F_p`.
+fn greedy(
+    info: &[Matrix5<f64>],
+    np: usize,
+    ncand: usize,
+    count: usize,
+    cost: &dyn Fn(&Matrix5<f64>) -> f64,
+) -> (Vec<usize>, Vec<Matrix5<f64>>) {
     let mut total: Vec<Matrix5<f64>> = vec![Matrix5::zeros(); np];
     let mut chosen: Vec<usize> = Vec::with_capacity(count);
-    for _ in 0..count {
+    for _ in 0..count.min(ncand) {
         let mut best: Option<(usize, f64)> = None;
-        for c in (0..candidates.len()).filter(|c| !chosen.contains(c)) {
-            let gain: f64 = (0..np)
-                .map(|p| {
-                    (eps + total[p] + info[c * np + p])
-                        .determinant()
-                        .max(0.0)
-                        .ln()
-                })
-                .sum();
-            if best.is_none_or(|(_, g)| gain > g) {
-                best = Some((c, gain));
+        for c in (0..ncand).filter(|c| !chosen.contains(c)) {
+            let v: f64 = (0..np).map(|p| cost(&(total[p] + info[c * np + p]))).sum();
+            if best.is_none_or(|(_, b)| v < b) {
+                best = Some((c, v));
             }
         }
-        let (c, _) = best.ok_or(DesignError::TooFewCandidates {
-            count,
-            candidates: candidates.len(),
-        })?;
-        for p in 0..np {
-            total[p] += info[c * np + p];
+        if let Some((c, _)) = best {
+            for p in 0..np {
+                total[p] += info[c * np + p];
+            }
+            chosen.push(c);
         }
-        chosen.push(c);
     }
-    let mean_var = |total: &[Matrix5<f64>]| -> f64 {
-        total.iter().map(position_variance).sum::<f64>() / np as f64
-    };
-    let greedy = mean_var(&total);
-    let mut current = greedy;
+    (chosen, total)
+}
+
+/// Fedorov's exchange on the mean position variance: for each chosen
+/// sensor in turn, the best swap with an unchosen candidate, while any
+/// swap lowers it. Returns the set, its mean variance and the swaps made.
+fn exchange(
+    info: &[Matrix5<f64>],
+    np: usize,
+    ncand: usize,
+    mut chosen: Vec<usize>,
+    mut total: Vec<Matrix5<f64>>,
+) -> (Vec<usize>, f64, usize) {
+    let mut current = mean_variance(&total);
     let mut swaps = 0;
     // Every accepted swap lowers `current` by a relative margin, so the loop
     // ends; the pass limit only bounds the time of a pathological case.
     for _pass in 0..50 {
         let mut improved = false;
-        for slot in 0..count {
+        for slot in 0..chosen.len() {
             let out = chosen[slot];
             let without: Vec<Matrix5<f64>> =
                 (0..np).map(|p| total[p] - info[out * np + p]).collect();
             let mut best: Option<(usize, f64)> = None;
-            for c in (0..candidates.len()).filter(|c| !chosen.contains(c)) {
+            for c in (0..ncand).filter(|c| !chosen.contains(c)) {
                 let v = (0..np)
                     .map(|p| position_variance(&(without[p] + info[c * np + p])))
                     .sum::<f64>()
@@ -346,15 +429,7 @@ pub fn place_sensors(
             break;
         }
     }
-    if !current.is_finite() {
-        return Err(DesignError::Undetermined);
-    }
-    Ok(Placement {
-        chosen,
-        greedy_rms_m: greedy.sqrt(),
-        rms_m: current.sqrt(),
-        swaps,
-    })
+    (chosen, current, swaps)
 }
 
 /// A sensor rotation `[yaw, pitch, roll]`, degrees (`R_nb = Rz·Ry·Rx`,

@@ -28,6 +28,11 @@ pub enum Command {
     Bound(BoundArgs),
     /// The paper's experiment end to end in the virtual lab, with its table.
     Demo(DemoArgs),
+    /// One HTML page with the paper's figures of a demo's or a capture's folder.
+    Report(ReportArgs),
+    /// Plan from the Cramér-Rao bound: the sensors' layout, the TX drive.
+    #[command(subcommand)]
+    Plan(crate::plan::PlanCommand),
     /// The virtual lab: `rig sim serve` serves the instruments on pseudo-terminals.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -231,6 +236,14 @@ pub struct BoundArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The folder (of `rig demo` or `rig simulate` and the steps after it):
+    /// rig.toml, trajectory.jsonl and what else it holds; writes DIR/report.html.
+    #[arg(long)]
+    pub dir: PathBuf,
 }
 
 #[derive(Debug, Args)]

@@ -27,6 +27,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&a),
         Command::Bound(a) => bound(&a),
         Command::Demo(a) => demo(&a),
+        Command::Plan(c) => crate::plan::command(&c),
+        Command::Report(a) => {
+            let path = crate::report::page::write_report(&a.dir)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
         Command::Sim(SimCommand::Serve(a)) => crate::serve::serve(&a),
         Command::Sim(SimCommand::FaultsReport(a)) => Ok(crate::faults_report::command(&a)?),
         Command::Devices(a) => devices(&a),
@@ -594,6 +600,8 @@ fn demo(a: &DemoArgs) -> Result<()> {
         "files in {}: rig.toml, calibration.jsonl, trajectory.jsonl, *.truth.json, calibration.toml, poses.*.csv",
         a.out.display()
     );
+    let page = crate::report::page::write_report(&a.out)?;
+    println!("report: {}", page.display());
     println!("took {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

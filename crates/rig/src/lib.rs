@@ -9,6 +9,7 @@ pub mod commands;
 pub mod config;
 pub mod faults_report;
 pub mod pipeline;
+pub mod plan;
 pub mod report;
 pub mod serve;
 pub mod tomlpath;

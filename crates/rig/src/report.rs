@@ -1,6 +1,9 @@
 //! The demo's table: the paper's comparison of uncalibrated and calibrated
 //! sensors (Section VI), our figures beside the paper's measured ones.
 
+pub mod figures;
+pub mod page;
+
 use std::fmt::Write as _;
 
 /// One row of the table.

@@ -1,0 +1,483 @@
+//! The report's figures as SVG, drawn with plotters' SVG backend (text as
+//! SVG `<text>`, so no font file is read): the room seen from above and
+//! from the side (the paper's Figs. 10-11), the error along the trajectory
+//! with the bound as a band (Fig. 12), the error CDF of each method
+//! (Fig. 13), each sensor's calibration cost and a map of the bound.
+
+use plotters::prelude::*;
+
+/// Why a figure could not be drawn.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot draw the figure {figure}: {message}")]
+pub struct FigureError {
+    pub figure: &'static str,
+    pub message: String,
+}
+
+/// The colours of the methods, in order.
+const COLOURS: [RGBColor; 8] = [
+    RGBColor(228, 26, 28),
+    RGBColor(255, 127, 0),
+    RGBColor(55, 126, 184),
+    RGBColor(77, 175, 74),
+    RGBColor(152, 78, 163),
+    RGBColor(166, 86, 40),
+    RGBColor(247, 129, 191),
+    RGBColor(90, 90, 90),
+];
+
+pub fn colour(i: usize) -> RGBColor {
+    COLOURS[i % COLOURS.len()]
+}
+
+const W: u32 = 720;
+const H: u32 = 440;
+const FONT: (&str, u32) = ("sans-serif", 14);
+const CAPTION: (&str, u32) = ("sans-serif", 17);
+
+/// One method's estimates and errors along the trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    pub name: String,
+    /// Estimated positions, m, in point order.
+    pub positions_m: Vec<[f64; 3]>,
+    /// `(k, position error in cm)` per point.
+    pub errors_cm: Vec<(u32, f64)>,
+}
+
+/// What the room views show.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomView<'a> {
+    pub room_m: [f64; 3],
+    pub sensors_m: &'a [[f64; 3]],
+    pub calibration_m: &'a [[f64; 3]],
+    pub trajectory_m: &'a [[f64; 3]],
+    pub series: &'a [Series],
+}
+
+fn fail(figure: &'static str) -> impl Fn(String) -> FigureError {
+    move |message| FigureError { figure, message }
+}
+
+/// Draw into an SVG string; `draw` gets the root area.
+fn svg(
+    figure: &'static str,
+    draw: impl FnOnce(&DrawingArea<SVGBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<String, FigureError> {
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (W, H)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(|e| format!("{e:?}"))
+            .map_err(fail(figure))?;
+        draw(&root).map_err(fail(figure))?;
+        root.present()
+            .map_err(|e| format!("{e:?}"))
+            .map_err(fail(figure))?;
+    }
+    Ok(out)
+}
+
+fn e<T: std::fmt::Debug>(x: T) -> String {
+    format!("{x:?}")
+}
+
+/// The room from above (`axes = (0, 1)`) or from the side (`(0, 2)`).
+pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, FigureError> {
+    let (a, b) = axes;
+    let name = ["x", "y", "z"];
+    let figure = if b == 1 { "top view" } else { "side view" };
+    svg(figure, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "The room {} ({}–{}): sensors, calibration poses, trajectory, estimates",
+                    if b == 1 {
+                        "from above"
+                    } else {
+                        "from the side"
+                    },
+                    name[a],
+                    name[b]
+                ),
+                CAPTION,
+            )
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(0.0..view.room_m[a], 0.0..view.room_m[b])
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} (m)", name[a]))
+            .y_desc(format!("{} (m)", name[b]))
+            .label_style(FONT)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        let p = |q: &[f64; 3]| (q[a], q[b]);
+        for (i, s) in view.series.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(
+                    s.positions_m
+                        .iter()
+                        .map(|q| Circle::new(p(q), 2, c.filled())),
+                )
+                .map_err(e)?
+                .label(s.name.clone())
+                .legend(move |(x, y)| Circle::new((x + 6, y), 3, c.filled()));
+        }
+        chart
+            .draw_series(LineSeries::new(
+                view.trajectory_m.iter().map(p),
+                BLACK.stroke_width(1),
+            ))
+            .map_err(e)?
+            .label("trajectory (truth)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], BLACK));
+        chart
+            .draw_series(
+                view.calibration_m
+                    .iter()
+                    .map(|q| Cross::new(p(q), 4, RGBColor(60, 60, 60).stroke_width(1))),
+            )
+            .map_err(e)?
+            .label("calibration poses")
+            .legend(|(x, y)| Cross::new((x + 6, y), 4, RGBColor(60, 60, 60)));
+        chart
+            .draw_series(
+                view.sensors_m
+                    .iter()
+                    .map(|q| TriangleMarker::new(p(q), 7, BLACK.filled())),
+            )
+            .map_err(e)?
+            .label("sensors")
+            .legend(|(x, y)| TriangleMarker::new((x + 6, y), 5, BLACK.filled()));
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
+fn log_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo.is_finite() && hi > 0.0 {
+        (lo / 2.0, hi * 2.0)
+    } else {
+        (1e-3, 1.0)
+    }
+}
+
+fn number(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        let digits = (-v.log10()).ceil().max(1.0) as usize;
+        format!("{v:.digits$}")
+    }
+}
+
+/// The position error at each point, one line per method, with the bound
+/// (`(k, cm)`) as a band from the axis up to it.
+pub fn error_per_point(
+    series: &[Series],
+    bound_cm: &[(u32, f64)],
+    bound_name: &str,
+) -> Result<String, FigureError> {
+    svg("error per point", |root| {
+        let (lo, hi) = log_range(
+            series
+                .iter()
+                .flat_map(|s| s.errors_cm.iter().map(|x| x.1))
+                .chain(bound_cm.iter().map(|x| x.1)),
+        );
+        let kmax = series
+            .iter()
+            .flat_map(|s| s.errors_cm.iter().map(|x| x.0))
+            .chain(bound_cm.iter().map(|x| x.0))
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let mut chart = ChartBuilder::on(root)
+            .caption("Position error along the trajectory", CAPTION)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..f64::from(kmax), (lo..hi).log_scale())
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("point k")
+            .y_desc("position error (cm)")
+            .y_label_formatter(&|v| number(*v))
+            .label_style(FONT)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        if !bound_cm.is_empty() {
+            let band = RGBColor(120, 120, 120).mix(0.25);
+            let mut outline: Vec<(f64, f64)> = bound_cm
+                .iter()
+                .map(|(k, b)| (f64::from(*k), b.max(lo)))
+                .collect();
+            outline.push((f64::from(bound_cm[bound_cm.len() - 1].0), lo));
+            outline.push((f64::from(bound_cm[0].0), lo));
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, band.filled())))
+                .map_err(e)?
+                .label(bound_name.to_owned())
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], band.filled()));
+        }
+        for (i, s) in series.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(LineSeries::new(
+                    s.errors_cm.iter().map(|(k, v)| (f64::from(*k), v.max(lo))),
+                    c.stroke_width(1),
+                ))
+                .map_err(e)?
+                .label(s.name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
+/// The empirical CDF of each method's position error.
+pub fn error_cdf(series: &[Series]) -> Result<String, FigureError> {
+    svg("error CDF", |root| {
+        let (lo, hi) = log_range(series.iter().flat_map(|s| s.errors_cm.iter().map(|x| x.1)));
+        let mut chart = ChartBuilder::on(root)
+            .caption("Distribution of the position error", CAPTION)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d((lo..hi).log_scale(), 0.0..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("position error (cm)")
+            .y_desc("fraction of points")
+            .x_label_formatter(&|v| number(*v))
+            .label_style(FONT)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        for (i, s) in series.iter().enumerate() {
+            let c = colour(i);
+            let mut v: Vec<f64> = s.errors_cm.iter().map(|x| x.1.max(lo)).collect();
+            v.sort_by(f64::total_cmp);
+            let n = v.len() as f64;
+            let mut steps = Vec::with_capacity(2 * v.len());
+            for (j, x) in v.iter().enumerate() {
+                steps.push((*x, j as f64 / n));
+                steps.push((*x, (j + 1) as f64 / n));
+            }
+            chart
+                .draw_series(LineSeries::new(steps, c.stroke_width(2)))
+                .map_err(e)?
+                .label(s.name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
+/// One calibration's cost per sensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Residuals {
+    pub method: String,
+    /// `(address, cost)` per sensor.
+    pub costs: Vec<(u8, f64)>,
+}
+
+/// Each sensor's calibration cost, one bar per calibration.
+pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> {
+    svg("calibration residuals", |root| {
+        let addresses: Vec<u8> = cals
+            .first()
+            .map(|c| c.costs.iter().map(|x| x.0).collect())
+            .unwrap_or_default();
+        let n = addresses.len().max(1);
+        let (lo, hi) = log_range(cals.iter().flat_map(|c| c.costs.iter().map(|x| x.1)));
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                "Each sensor's calibration cost Σ‖GV − He^{jα}‖²/σ²",
+                CAPTION,
+            )
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..n as f64, (lo..hi).log_scale())
+            .map_err(e)?;
+        let labels = addresses.clone();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|v| {
+                let i = v.floor() as usize;
+                labels
+                    .get(i)
+                    .filter(|_| (v - v.floor() - 0.5).abs() < 0.01)
+                    .map(|a| format!("sensor {a}"))
+                    .unwrap_or_default()
+            })
+            .y_desc("cost")
+            .y_label_formatter(&|v| number(*v))
+            .label_style(FONT)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        let width = 0.8 / cals.len().max(1) as f64;
+        for (m, cal) in cals.iter().enumerate() {
+            let c = colour(m + 2);
+            chart
+                .draw_series(cal.costs.iter().filter_map(|(a, v)| {
+                    let i = addresses.iter().position(|x| x == a)? as f64;
+                    let x0 = i + 0.1 + width * m as f64;
+                    Some(Rectangle::new(
+                        [(x0, lo), (x0 + width, v.max(lo))],
+                        c.filled(),
+                    ))
+                }))
+                .map_err(e)?
+                .label(cal.method.clone())
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
+/// A map of the bound over a horizontal slice.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoundMap {
+    pub title: String,
+    pub room_m: [f64; 3],
+    pub z_m: f64,
+    pub step_m: f64,
+    pub cells: Vec<localize::design::MapCell>,
+    pub sensors_m: Vec<[f64; 3]>,
+}
+
+/// The colour of a bound between `lo` and `hi` on a log scale: dark blue
+/// (low) through green to yellow (high).
+fn ramp(v: f64, lo: f64, hi: f64) -> RGBColor {
+    let t = if hi > lo {
+        ((v.ln() - lo.ln()) / (hi.ln() - lo.ln())).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let stops = [
+        (68.0, 1.0, 84.0),
+        (59.0, 82.0, 139.0),
+        (33.0, 145.0, 140.0),
+        (94.0, 201.0, 98.0),
+        (253.0, 231.0, 37.0),
+    ];
+    let x = t * (stops.len() - 1) as f64;
+    let i = (x.floor() as usize).min(stops.len() - 2);
+    let f = x - i as f64;
+    let mix = |a: f64, b: f64| (a + (b - a) * f).round() as u8;
+    RGBColor(
+        mix(stops[i].0, stops[i + 1].0),
+        mix(stops[i].1, stops[i + 1].1),
+        mix(stops[i].2, stops[i + 1].2),
+    )
+}
+
+/// The bound map, with the sensors within a metre of the slice marked.
+pub fn bound_map(map: &BoundMap) -> Result<String, FigureError> {
+    svg("bound map", |root| {
+        let finite = || {
+            map.cells
+                .iter()
+                .map(|c| c.position_m * 100.0)
+                .filter(|v| v.is_finite() && *v > 0.0)
+        };
+        let lo = finite().fold(f64::INFINITY, f64::min);
+        let hi = finite().fold(0.0, f64::max);
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "{} at z = {:.2} m: {} cm (dark) to {} cm (bright)",
+                    map.title,
+                    map.z_m,
+                    number(lo),
+                    number(hi)
+                ),
+                CAPTION,
+            )
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(0.0..map.room_m[0], 0.0..map.room_m[1])
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .label_style(FONT)
+            .draw()
+            .map_err(e)?;
+        let h = map.step_m / 2.0;
+        chart
+            .draw_series(map.cells.iter().map(|c| {
+                let v = c.position_m * 100.0;
+                let col = if v.is_finite() {
+                    ramp(v, lo, hi)
+                } else {
+                    RGBColor(255, 255, 255)
+                };
+                Rectangle::new(
+                    [(c.x_m - h, c.y_m - h), (c.x_m + h, c.y_m + h)],
+                    col.filled(),
+                )
+            }))
+            .map_err(e)?;
+        chart
+            .draw_series(
+                map.sensors_m
+                    .iter()
+                    .map(|q| TriangleMarker::new((q[0], q[1]), 7, RED.filled())),
+            )
+            .map_err(e)?;
+        Ok(())
+    })
+}

@@ -1,0 +1,723 @@
+//! `rig report`: one self-contained HTML page of a demo's or a capture's
+//! folder, with the paper's figures (Figs. 10-13: the trajectory from
+//! above and from the side with the estimates, the error along it and its
+//! distribution) next to the table of the same numbers, each sensor's
+//! calibration cost and a map of the Cramér-Rao bound over a slice.
+//!
+//! Every figure and the table are drawn from one [`Page`], so what a figure
+//! shows is what the table says.
+
+use super::figures::{self, BoundMap, Residuals, RoomView, Series};
+use crate::config::RigConfig;
+use anyhow::{Context, Result};
+use calib::CalibrationFile;
+use localize::metrics::{angle_error_rad, position_error_m, rms};
+use localize::truth::Truth;
+use localize::{Pose, poses_csv};
+use nalgebra::Vector3;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One method's row of the table, from the same errors its figures show.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Method {
+    pub series: Series,
+    pub angle_errors_deg: Vec<f64>,
+    pub converged: usize,
+}
+
+impl Method {
+    pub fn rmse_position_cm(&self) -> f64 {
+        rms(&self.errors_cm())
+    }
+
+    pub fn rmse_angle_deg(&self) -> f64 {
+        rms(&self.angle_errors_deg)
+    }
+
+    pub fn errors_cm(&self) -> Vec<f64> {
+        self.series.errors_cm.iter().map(|x| x.1).collect()
+    }
+
+    fn median_cm(&self) -> f64 {
+        let mut v = self.errors_cm();
+        v.sort_by(f64::total_cmp);
+        match v.len() {
+            0 => f64::NAN,
+            n if n % 2 == 1 => v[n / 2],
+            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+        }
+    }
+
+    fn max_cm(&self) -> f64 {
+        self.errors_cm().into_iter().fold(0.0, f64::max)
+    }
+}
+
+/// A bound's row of the table: name, RMS position (cm) and angle (°).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoundRow {
+    pub name: String,
+    pub position_cm: f64,
+    pub angle_deg: f64,
+}
+
+/// Everything the page shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Page {
+    pub title: String,
+    pub against: String,
+    pub room_m: [f64; 3],
+    pub sensors_m: Vec<[f64; 3]>,
+    pub calibration_m: Vec<[f64; 3]>,
+    pub trajectory_m: Vec<[f64; 3]>,
+    pub methods: Vec<Method>,
+    pub bounds: Vec<BoundRow>,
+    /// The bound at each point of one method's estimates, `(k, cm)`, and its name.
+    pub band: Vec<(u32, f64)>,
+    pub band_name: String,
+    pub residuals: Vec<Residuals>,
+    pub map: Option<BoundMap>,
+    /// The room model's estimates (offsets, conductors), when the
+    /// calibration file holds them; `None` names what is missing.
+    pub room_model: Option<String>,
+    pub files: Vec<String>,
+}
+
+/// The demo's poses files in the order of its table, with their names.
+const KNOWN: [(&str, &str); 7] = [
+    ("uncalibrated.reference", "uncalibrated, from reference"),
+    ("uncalibrated.recursive", "uncalibrated, recursive"),
+    ("paper.recursive", "paper's calibration, recursive"),
+    ("paper.reference", "paper's calibration, from reference"),
+    ("joint.recursive", "joint calibration, recursive"),
+    ("joint.reference", "joint calibration, from reference"),
+    (
+        "self.recursive",
+        "self-calibration (no references), recursive",
+    ),
+];
+
+/// The calibration files a demo writes, with their names.
+const CALIBRATIONS: [(&str, &str); 3] = [
+    ("calibration.paper.toml", "paper's calibration"),
+    ("calibration.toml", "joint calibration"),
+    ("calibration.self.toml", "self-calibration"),
+];
+
+fn point(p: &Pose) -> [f64; 3] {
+    p.position_m.into()
+}
+
+/// The poses files of `dir`, the demo's first in its order.
+fn poses_files(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    let mut found: Vec<(usize, String, PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
+        let path = entry?.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let Some(stem) = name.strip_suffix(".csv") else {
+            continue;
+        };
+        if !(stem == "poses" || stem.starts_with("poses.")) {
+            continue;
+        }
+        let key = stem.strip_prefix("poses.").unwrap_or(stem);
+        let (rank, label) = KNOWN
+            .iter()
+            .position(|(k, _)| *k == key)
+            .map_or((KNOWN.len(), key.replace('.', ", ")), |i| {
+                (i, KNOWN[i].1.to_owned())
+            });
+        found.push((rank, label, path));
+    }
+    found.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
+    Ok(found.into_iter().map(|(_, l, p)| (l, p)).collect())
+}
+
+impl Page {
+    /// Read a demo's or a capture's folder: rig.toml, trajectory.jsonl,
+    /// and what it has of the truth, the calibrations and the poses files.
+    pub fn from_dir(dir: &Path) -> Result<Self> {
+        let config = RigConfig::read(&dir.join("rig.toml"))?;
+        let traj_path = dir.join("trajectory.jsonl");
+        let traj = crate::commands::read_capture(&traj_path)?;
+        let truth_path = dir.join("trajectory.truth.json");
+        let truth = truth_path
+            .exists()
+            .then(|| Truth::read(&truth_path))
+            .transpose()?;
+        let refs = crate::pipeline::reference_poses(&traj, truth.as_ref())?;
+        let mut files = vec!["rig.toml".to_owned(), "trajectory.jsonl".to_owned()];
+        if truth.is_some() {
+            files.push("trajectory.truth.json".into());
+        }
+
+        let mut methods = Vec::new();
+        let mut band = Vec::new();
+        let mut band_name = String::new();
+        for (name, path) in poses_files(dir)? {
+            let rows = poses_csv::read(&path)?;
+            let mut errors = Vec::new();
+            let mut angles = Vec::new();
+            let mut positions = Vec::new();
+            let mut converged = 0;
+            let mut bounds = Vec::new();
+            for (k, reference) in &refs {
+                let row = rows
+                    .iter()
+                    .find(|r| r.k == *k)
+                    .with_context(|| format!("{}: no pose for point k={k}", path.display()))?;
+                errors.push((*k, position_error_m(&row.pose, reference) * 100.0));
+                angles.push(angle_error_rad(&row.pose, reference).to_degrees());
+                positions.push(point(&row.pose));
+                converged += usize::from(row.converged);
+                bounds.push((*k, row.bound_position_m * 100.0));
+            }
+            if band.is_empty() || name == "joint calibration, recursive" {
+                band = bounds;
+                band_name = format!("bound at the estimates of {name}");
+            }
+            files.push(
+                path.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
+            );
+            methods.push(Method {
+                series: Series {
+                    name,
+                    positions_m: positions,
+                    errors_cm: errors,
+                },
+                angle_errors_deg: angles,
+                converged,
+            });
+        }
+
+        let mut residuals = Vec::new();
+        let mut joint = None;
+        let mut room_model = None;
+        for (file, name) in CALIBRATIONS {
+            let path = dir.join(file);
+            if !path.exists() {
+                continue;
+            }
+            let cal = CalibrationFile::read(&path)?;
+            residuals.push(Residuals {
+                method: name.to_owned(),
+                costs: cal
+                    .sensors
+                    .iter()
+                    .map(|s| (s.address.0, s.residual))
+                    .collect(),
+            });
+            files.push(file.to_owned());
+            if file == "calibration.toml" {
+                room_model = Some(format!(
+                    "{file} (method {}) holds no room model: no offsets or conductors to show",
+                    cal.method.as_deref().unwrap_or("unnamed")
+                ));
+                joint = Some(cal);
+            }
+        }
+
+        let mut bounds = Vec::new();
+        let b = crate::pipeline::bound(&config, &traj, truth.as_ref(), joint.as_ref())?;
+        bounds.push(BoundRow {
+            name: "Cramér-Rao bound (field noise σ)".into(),
+            position_cm: b.rmse_position_m * 100.0,
+            angle_deg: b.rmse_angle_deg,
+        });
+        if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
+            bounds.push(BoundRow {
+                name: "bound with the ADC floor".into(),
+                position_cm: p * 100.0,
+                angle_deg: a,
+            });
+        }
+        if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg) {
+            bounds.push(BoundRow {
+                name: "  and the joint G's uncertainty".into(),
+                position_cm: p * 100.0,
+                angle_deg: a,
+            });
+        }
+
+        let cal_path = dir.join("calibration.jsonl");
+        let cal_truth_path = dir.join("calibration.truth.json");
+        let calibration_m: Vec<[f64; 3]> = if cal_truth_path.exists() {
+            files.push("calibration.truth.json".into());
+            Truth::read(&cal_truth_path)?
+                .points
+                .iter()
+                .map(|p| p.position_m)
+                .collect()
+        } else if cal_path.exists() {
+            crate::commands::read_capture(&cal_path)?
+                .records
+                .iter()
+                .filter_map(|r| r.reference.as_ref().map(|x| point(&x.pose())))
+                .collect()
+        } else {
+            joint
+                .as_ref()
+                .map(|c| c.poses.iter().map(|p| p.position_m).collect())
+                .unwrap_or_default()
+        };
+        if cal_path.exists() {
+            files.push("calibration.jsonl".into());
+        }
+
+        let trajectory_m: Vec<[f64; 3]> = refs.iter().map(|(_, p)| point(p)).collect();
+        let sensors_m: Vec<[f64; 3]> = config.sensors.iter().map(|s| s.position_m).collect();
+        let z = trajectory_m.iter().map(|p| p[2]).sum::<f64>() / trajectory_m.len().max(1) as f64;
+        let step = 0.25;
+        let positions: Vec<Vector3<f64>> = config.sensors.iter().map(|s| s.position()).collect();
+        let map = BoundMap {
+            title: "Cramér-Rao bound (field noise σ)".into(),
+            room_m: config.room.size_m,
+            z_m: z,
+            step_m: step,
+            cells: localize::design::bound_map(
+                &positions,
+                Vector3::from(config.room.size_m),
+                z,
+                step,
+                config.moment_am2,
+                config.sigma_a_per_m(),
+            ),
+            sensors_m: sensors_m.clone(),
+        };
+        files.sort();
+        files.dedup();
+        Ok(Page {
+            title: format!("Report of {}", dir.display()),
+            against: if truth.is_some() {
+                "the virtual lab's truth"
+            } else {
+                "the capture's references"
+            }
+            .into(),
+            room_m: config.room.size_m,
+            sensors_m,
+            calibration_m,
+            trajectory_m,
+            methods,
+            bounds,
+            band,
+            band_name,
+            residuals,
+            map: Some(map),
+            room_model,
+            files,
+        })
+    }
+
+    /// The figures, in the page's order: `(id, caption, svg)`.
+    pub fn figures(&self) -> Result<Vec<(&'static str, String, String)>, figures::FigureError> {
+        let series: Vec<Series> = self.methods.iter().map(|m| m.series.clone()).collect();
+        let view = RoomView {
+            room_m: self.room_m,
+            sensors_m: &self.sensors_m,
+            calibration_m: &self.calibration_m,
+            trajectory_m: &self.trajectory_m,
+            series: &series,
+        };
+        let mut out = vec![
+            (
+                "top",
+                "The room from above: sensors (triangles), calibration poses (crosses), the trajectory and every method's estimates (cf. the paper's Fig. 10).".to_owned(),
+                figures::room_view(&view, (0, 1))?,
+            ),
+            (
+                "side",
+                "The room from the side (cf. Fig. 11).".to_owned(),
+                figures::room_view(&view, (0, 2))?,
+            ),
+            (
+                "error",
+                format!(
+                    "Position error at each point against {}, the grey band up to the {} (cf. Fig. 12).",
+                    self.against, self.band_name
+                ),
+                figures::error_per_point(&series, &self.band, &self.band_name)?,
+            ),
+            (
+                "cdf",
+                "The share of points within each error (cf. Fig. 13).".to_owned(),
+                figures::error_cdf(&series)?,
+            ),
+        ];
+        if !self.residuals.is_empty() {
+            out.push((
+                "residuals",
+                "Each sensor's calibration cost; with the model right it is about its degrees of freedom.".to_owned(),
+                figures::calibration_residuals(&self.residuals)?,
+            ));
+        }
+        if let Some(map) = &self.map {
+            out.push((
+                "map",
+                "The Cramér-Rao bound of the position over a horizontal slice at the trajectory's mean height, RMS over TX normals along x, y and z; sensors in red.".to_owned(),
+                figures::bound_map(map)?,
+            ));
+        }
+        Ok(out)
+    }
+
+    /// The whole page.
+    pub fn html(&self) -> Result<String, figures::FigureError> {
+        let mut s = String::new();
+        let _ = write!(
+            s,
+            "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n<style>{STYLE}</style>\n</head>\n<body>\n<h1>{}</h1>\n",
+            escape(&self.title),
+            escape(&self.title)
+        );
+        let _ = writeln!(
+            s,
+            "<p>Errors against {}. Files: {}.</p>",
+            escape(&self.against),
+            escape(&self.files.join(", "))
+        );
+        s += "<table id=\"results\">\n<tr><th>case</th><th>position RMSE (cm)</th><th>angle RMSE (°)</th><th>median (cm)</th><th>max (cm)</th><th>converged</th></tr>\n";
+        for (i, m) in self.methods.iter().enumerate() {
+            let c = figures::colour(i);
+            let _ = writeln!(
+                s,
+                "<tr data-case=\"{}\"><td><span class=\"key\" style=\"background:#{:02x}{:02x}{:02x}\"></span>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{}/{}</td></tr>",
+                escape(&m.series.name),
+                c.0,
+                c.1,
+                c.2,
+                escape(&m.series.name),
+                m.rmse_position_cm(),
+                m.rmse_angle_deg(),
+                m.median_cm(),
+                m.max_cm(),
+                m.converged,
+                m.series.errors_cm.len()
+            );
+        }
+        for b in &self.bounds {
+            let _ = writeln!(
+                s,
+                "<tr class=\"bound\"><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>-</td><td>-</td><td>-</td></tr>",
+                escape(b.name.trim()),
+                b.position_cm,
+                b.angle_deg
+            );
+        }
+        s += "</table>\n";
+        for (id, caption, svg) in self.figures()? {
+            let _ = writeln!(
+                s,
+                "<figure id=\"{id}\">\n{}\n<figcaption>{}</figcaption>\n</figure>",
+                strip_xml_declaration(&svg),
+                escape(&caption)
+            );
+        }
+        let _ = writeln!(
+            s,
+            "<h2>Room model</h2>\n<p id=\"room-model\">{}</p>",
+            escape(
+                self.room_model
+                    .as_deref()
+                    .unwrap_or("no calibration file in this folder")
+            )
+        );
+        let _ = write!(s, "<script>{SCRIPT}</script>\n</body>\n</html>\n");
+        Ok(s)
+    }
+}
+
+const STYLE: &str = "body{font-family:sans-serif;max-width:760px;margin:1em auto;color:#222}\
+table{border-collapse:collapse;font-size:13px;margin:1em 0}\
+td,th{border-bottom:1px solid #ddd;padding:3px 8px;text-align:right}\
+td:first-child,th:first-child{text-align:left}\
+tr.bound td{color:#555;font-style:italic}\
+.key{display:inline-block;width:10px;height:10px;margin-right:6px}\
+figure{margin:1.5em 0}figcaption{font-size:13px;color:#444}";
+
+/// Counts, in the browser, the marks of each figure that have an extent,
+/// so that a test can see each figure drew its data.
+const SCRIPT: &str = "document.querySelectorAll('figure').forEach(function(f){\
+['circle','polyline','polygon','rect','path'].forEach(function(t){var n=0;\
+f.querySelectorAll('svg '+t).forEach(function(e){var b=e.getBBox();if(b.width>0||b.height>0)n++;});\
+f.setAttribute('data-'+t+'s',n);});});";
+
+fn strip_xml_declaration(svg: &str) -> &str {
+    match svg.find("<svg") {
+        Some(i) => &svg[i..],
+        None => svg,
+    }
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Write `DIR/report.html` and return its path.
+pub fn write_report(dir: &Path) -> Result<PathBuf> {
+    let page = Page::from_dir(dir)?;
+    let path = dir.join("report.html");
+    std::fs::write(&path, page.html()?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use localize::design::MapCell;
+
+    /// A small page with made-up numbers, the same on every run.
+    fn synthetic() -> Page {
+        let trajectory: Vec<[f64; 3]> = (0..12)
+            .map(|k| {
+                let t = f64::from(k) / 11.0;
+                [1.5 + 4.0 * t, 1.2 + 2.6 * t * t, 1.0 + 0.4 * t]
+            })
+            .collect();
+        let method = |name: &str, scale: f64| {
+            let errors: Vec<(u32, f64)> = (0..12u32)
+                .map(|k| (k, scale * (1.0 + 0.5 * (f64::from(k) * 0.7).sin())))
+                .collect();
+            Method {
+                series: Series {
+                    name: name.to_owned(),
+                    positions_m: trajectory
+                        .iter()
+                        .zip(&errors)
+                        .map(|(p, (_, e))| [p[0] + e / 100.0, p[1] - e / 200.0, p[2]])
+                        .collect(),
+                    errors_cm: errors,
+                },
+                angle_errors_deg: vec![scale * 0.3; 12],
+                converged: 12,
+            }
+        };
+        Page {
+            title: "Report of a test".into(),
+            against: "the virtual lab's truth".into(),
+            room_m: [7.0, 5.0, 3.0],
+            sensors_m: vec![
+                [0.3, 0.3, 0.3],
+                [6.7, 0.3, 2.7],
+                [6.7, 4.7, 0.3],
+                [0.3, 4.7, 2.7],
+            ],
+            calibration_m: vec![[2.0, 2.0, 1.0], [4.0, 3.0, 2.0], [5.0, 1.0, 1.5]],
+            trajectory_m: trajectory.clone(),
+            methods: vec![
+                method("uncalibrated", 40.0),
+                method("joint calibration", 0.05),
+            ],
+            bounds: vec![BoundRow {
+                name: "Cramér-Rao bound (field noise σ)".into(),
+                position_cm: 0.0144,
+                angle_deg: 0.0064,
+            }],
+            band: (0..12u32)
+                .map(|k| (k, 0.04 + 0.001 * f64::from(k)))
+                .collect(),
+            band_name: "bound at the estimates of joint calibration".into(),
+            residuals: vec![Residuals {
+                method: "joint calibration".into(),
+                costs: vec![(1, 70.0), (2, 85.0), (3, 78.0), (4, 90.0)],
+            }],
+            map: Some(BoundMap {
+                title: "Cramér-Rao bound (field noise σ)".into(),
+                room_m: [7.0, 5.0, 3.0],
+                z_m: 1.2,
+                step_m: 1.0,
+                cells: (0..35)
+                    .map(|i| MapCell {
+                        x_m: 0.5 + f64::from(i % 7),
+                        y_m: 0.5 + f64::from(i / 7),
+                        position_m: 1e-4 * (1.0 + f64::from(i % 7 + i / 7)),
+                    })
+                    .collect(),
+                sensors_m: vec![[0.3, 0.3, 0.3]],
+            }),
+            room_model: None,
+            files: vec!["rig.toml".into()],
+        }
+    }
+
+    /// An SVG's structure: how many of each element, and its texts in order.
+    fn structure(svg: &str) -> String {
+        let mut counts = std::collections::BTreeMap::<String, usize>::new();
+        let mut texts = Vec::new();
+        let mut rest = svg;
+        while let Some(i) = rest.find('<') {
+            rest = &rest[i + 1..];
+            let name: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric())
+                .collect();
+            if name.is_empty() {
+                continue;
+            }
+            if name == "text" {
+                if let (Some(a), Some(b)) = (rest.find('>'), rest.find("</text>")) {
+                    texts.push(rest[a + 1..b].trim().to_owned());
+                }
+            }
+            *counts.entry(name).or_default() += 1;
+        }
+        let mut out = String::new();
+        for (k, v) in counts {
+            let _ = writeln!(out, "{k}: {v}");
+        }
+        let _ = writeln!(out, "texts: {}", texts.join(" | "));
+        out
+    }
+
+    #[test]
+    fn figure_structure_is_pinned() {
+        for (id, _, svg) in synthetic().figures().unwrap() {
+            insta::assert_snapshot!(format!("figure_{id}"), structure(&svg));
+        }
+    }
+
+    #[test]
+    fn the_page_is_self_contained_and_holds_every_figure() {
+        let html = synthetic().html().unwrap();
+        for id in ["top", "side", "error", "cdf", "residuals", "map"] {
+            assert!(html.contains(&format!("<figure id=\"{id}\">")), "{id}");
+        }
+        assert!(!html.contains("src=") && !html.contains("href="));
+        assert_eq!(html.matches("<svg").count(), 6);
+    }
+
+    #[test]
+    fn the_demo_page_says_what_the_demo_table_says() {
+        let dir = tempfile::tempdir().unwrap();
+        let scenario = fixtures::scenario::Scenario::office().unwrap();
+        let demo = crate::commands::run_demo(&scenario, dir.path(), None).unwrap();
+        let page = Page::from_dir(dir.path()).unwrap();
+        let cases: Vec<_> = demo.rows.iter().filter(|r| r.converged.is_some()).collect();
+        assert_eq!(page.methods.len(), cases.len());
+        // The demo evaluates its poses before writing them; the page reads
+        // the poses files, whose digits agree to about 1e-9.
+        for (m, row) in page.methods.iter().zip(&cases) {
+            assert_eq!(m.series.name, row.case);
+            assert!(
+                (m.rmse_position_cm() / (row.rmse_position_m * 100.0) - 1.0).abs() < 1e-7,
+                "{}: {} cm vs {} m",
+                row.case,
+                m.rmse_position_cm(),
+                row.rmse_position_m
+            );
+            assert!((m.rmse_angle_deg() / row.rmse_angle_deg - 1.0).abs() < 1e-7);
+            assert_eq!(Some((m.converged, m.series.errors_cm.len())), row.converged);
+        }
+        let bounds: Vec<_> = demo.rows.iter().filter(|r| r.converged.is_none()).collect();
+        assert_eq!(page.bounds.len(), bounds.len());
+        for (b, row) in page.bounds.iter().zip(&bounds) {
+            assert_eq!(b.name, row.case);
+            assert!((b.position_cm / (row.rmse_position_m * 100.0) - 1.0).abs() < 1e-12);
+        }
+        // The table prints what the figures plot.
+        let html = page.html().unwrap();
+        for m in &page.methods {
+            assert!(html.contains(&format!("<td>{:.4}</td>", m.rmse_position_cm())));
+        }
+        assert_eq!(page.calibration_m.len(), 40);
+        assert_eq!(page.trajectory_m.len(), 100);
+        assert_eq!(page.residuals.len(), 3);
+    }
+
+    /// A headless Chromium, where one is installed.
+    fn browser() -> Option<PathBuf> {
+        if let Ok(p) = std::env::var("MLPS_CHROMIUM") {
+            return Some(PathBuf::from(p));
+        }
+        let path = std::env::var_os("PATH")?;
+        std::env::split_paths(&path)
+            .flat_map(|d| {
+                ["chromium", "chromium-browser", "google-chrome"]
+                    .into_iter()
+                    .map(move |n| d.join(n))
+            })
+            .find(|p| p.is_file())
+    }
+
+    #[test]
+    fn every_figure_shows_its_data_in_a_browser() {
+        let Some(chromium) = browser() else {
+            eprintln!("skipped: no chromium on PATH (set MLPS_CHROMIUM to one)");
+            return;
+        };
+        let page = synthetic();
+        let dir = tempfile::tempdir().unwrap();
+        let html = dir.path().join("report.html");
+        std::fs::write(&html, page.html().unwrap()).unwrap();
+        let out = std::process::Command::new(&chromium)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+            ])
+            .arg(format!(
+                "--user-data-dir={}",
+                dir.path().join("profile").display()
+            ))
+            .arg("--dump-dom")
+            .arg(format!("file://{}", html.display()))
+            .output()
+            .unwrap();
+        let dom = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            dom.contains("<figure"),
+            "no page from {}: {}",
+            chromium.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let count = |id: &str, tag: &str| -> usize {
+            let start = dom
+                .find(&format!("id=\"{id}\""))
+                .unwrap_or_else(|| panic!("{id} missing"));
+            let head = &dom[dom[..start].rfind("<figure").unwrap()..];
+            let head = &head[..head.find('>').unwrap()];
+            let key = format!("data-{tag}s=\"");
+            let at = head
+                .find(&key)
+                .unwrap_or_else(|| panic!("{id}: the script did not run: {head}"));
+            head[at + key.len()..]
+                .split('"')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap()
+        };
+        let points: usize = page
+            .methods
+            .iter()
+            .map(|m| m.series.positions_m.len())
+            .sum();
+        for view in ["top", "side"] {
+            // Every estimate drawn, plus a legend key per method.
+            assert!(count(view, "circle") >= points, "{view}");
+            assert!(count(view, "polyline") >= 1, "{view}: no trajectory");
+        }
+        assert!(count("error", "polyline") >= page.methods.len());
+        assert!(count("error", "polygon") >= 1, "no bound band");
+        assert!(count("cdf", "polyline") >= page.methods.len());
+        let bars: usize = page.residuals.iter().map(|r| r.costs.len()).sum();
+        assert!(count("residuals", "rect") > bars);
+        let cells = page.map.as_ref().unwrap().cells.len();
+        assert!(count("map", "rect") > cells);
+        assert!(count("map", "polygon") >= 1, "no sensor on the map");
+    }
+}
