@@ -50,7 +50,7 @@ pub enum Command {
 pub enum SimCommand {
     /// Serve the scenario's instruments on pseudo-terminals and write DIR/rig.toml naming them.
     Serve(ServeArgs),
-    /// Capture through the virtual lab under each fault of issue 4 alone and all at once,
+    /// Capture through the virtual lab under each fault of docs/reliability.md alone and all at once,
     /// compare with a fault-free capture of the same seed, and print the table.
     FaultsReport(FaultsReportArgs),
 }
@@ -91,6 +91,10 @@ pub struct ServeArgs {
     /// No field noise and no tachymeter noise (the ADC still quantises).
     #[arg(long)]
     pub noise_free: bool,
+    /// Also stop when standard input ends, not only on SIGINT or SIGTERM
+    /// (for a test or script that holds a pipe to the server).
+    #[arg(long)]
+    pub stop_at_eof: bool,
 }
 
 /// How the instruments are reached, shared by every instrument subcommand.
