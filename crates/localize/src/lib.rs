@@ -11,6 +11,7 @@
 pub mod bound;
 pub mod capture;
 pub mod chi2;
+pub mod design;
 pub mod dipole;
 pub mod lm;
 pub mod localizer;
@@ -20,11 +21,13 @@ pub mod phase;
 pub mod pose;
 pub mod poses_csv;
 pub mod prisms;
+pub mod room;
 pub mod rotation;
 pub mod sensor;
 pub mod sensor_model;
 pub mod solver;
 pub mod testkit;
+pub mod track;
 pub mod truth;
 
 pub use nalgebra::{Matrix3, Rotation3, Vector3};

@@ -28,6 +28,11 @@ pub enum Command {
     Bound(BoundArgs),
     /// The paper's experiment end to end in the virtual lab, with its table.
     Demo(DemoArgs),
+    /// One HTML page with the paper's figures of a demo's or a capture's folder.
+    Report(ReportArgs),
+    /// Plan from the Cramér-Rao bound: the sensors' layout, the TX drive.
+    #[command(subcommand)]
+    Plan(crate::plan::PlanCommand),
     /// The virtual lab: `rig sim serve` serves the instruments on pseudo-terminals.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -86,6 +91,10 @@ pub struct ServeArgs {
     /// No field noise and no tachymeter noise (the ADC still quantises).
     #[arg(long)]
     pub noise_free: bool,
+    /// Also stop when standard input ends, not only on SIGINT or SIGTERM
+    /// (for a test or script that holds a pipe to the server).
+    #[arg(long)]
+    pub stop_at_eof: bool,
 }
 
 /// How the instruments are reached, shared by every instrument subcommand.
@@ -198,6 +207,17 @@ pub struct LocalizeArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StartArg::Recursive)]
     pub start: StartArg,
+    /// Track the capture with the filter instead of fitting each point alone
+    /// (the bound columns then hold the filter's σ; docs/tracking.md).
+    #[arg(long, conflicts_with = "smooth")]
+    pub filter: bool,
+    /// As --filter, then the fixed-interval smoother over the whole capture.
+    #[arg(long)]
+    pub smooth: bool,
+    /// With --filter/--smooth, the time between points where the capture
+    /// records none, s.
+    #[arg(long, default_value_t = 0.15)]
+    pub interval_s: f64,
     /// Poses file to write (CSV).
     #[arg(long)]
     pub out: PathBuf,
@@ -231,6 +251,14 @@ pub struct BoundArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The folder (of `rig demo` or `rig simulate` and the steps after it):
+    /// rig.toml, trajectory.jsonl and what else it holds; writes DIR/report.html.
+    #[arg(long)]
+    pub dir: PathBuf,
 }
 
 #[derive(Debug, Args)]

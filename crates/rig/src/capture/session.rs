@@ -12,12 +12,12 @@
 use super::aim::{self, AimError, AimParams, Prior};
 use super::error::CaptureError;
 use super::instruments::Instruments;
-use super::nodes::{self, AcquireParams, Acquisition, NodeHealth, WireSettings};
-use super::progress::Progress;
+use super::nodes::{self, AcquireParams, Acquisition, NodeEvent, NodeHealth, WireSettings};
+use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
-use drivers::sensornet::PointResult;
+use drivers::sensornet::{NodeLinkStats, PointResult, SensorNetError};
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, CaptureWriter, HeaderSensor, Reference,
     SensorReading, SignalPath,
@@ -27,6 +27,14 @@ use nalgebra::{Rotation3, Vector3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+
+/// How often a point's prisms are measured before the capture stops: a
+/// failed round is dropped whole and the prisms are measured again.
+const PRISM_ROUNDS: u32 = 3;
+
+/// How often a node's set-up (identify, settings, status) is tried when it
+/// does not answer within the radio budget.
+const SETUP_ROUNDS: u32 = 3;
 
 /// The record key holding the other labelling of the prisms where the
 /// prism mount's symmetry leaves it open.
@@ -59,11 +67,19 @@ pub struct CaptureSummary {
     pub retriggers: u32,
     pub point_rounds: u32,
     pub prism_searches: u32,
+    /// Points whose last prism was found by aiming where the other two and
+    /// the field's normal put it (measured there, never computed).
+    pub prisms_aimed_from_two: u32,
+    /// Prism measurements taken again from the start after one failed.
+    pub prism_rounds: u32,
     pub tx_recoveries: u32,
     pub port_reopens: u32,
     /// Radio requests the gateway's driver sent again (a lost or corrupted
     /// frame) while acquiring the points.
     pub radio_retries: u64,
+    /// The link quality the rig saw, per node address: requests, frames
+    /// sent, retries, requests lost (set-up and points, this run).
+    pub link: BTreeMap<u8, NodeLinkStats>,
     /// Points written with a sensor missing (allowed by rig.toml).
     pub marked_missing: u32,
     pub elapsed_s: f64,
@@ -73,6 +89,49 @@ impl CaptureSummary {
     pub fn points_per_second(&self) -> f64 {
         f64::from(self.written) / self.elapsed_s.max(1e-9)
     }
+
+    /// Every node's link summed: what the gateway carried.
+    pub fn link_total(&self) -> NodeLinkStats {
+        let mut t = NodeLinkStats::default();
+        for n in self.link.values() {
+            t.add(n);
+        }
+        t
+    }
+
+    /// One line per node: frames sent, retries, requests lost, and the
+    /// fraction of frames answered.
+    pub fn link_report(&self) -> String {
+        let mut s = String::new();
+        for (a, n) in &self.link {
+            s.push_str(&format!(
+                "  node {a:>3}: {} requests, {} frames sent, {} retries, {} lost, {:.1} % of frames answered\n",
+                n.requests,
+                n.frames_sent,
+                n.retries,
+                n.lost,
+                100.0 * n.success_rate()
+            ));
+        }
+        s
+    }
+
+    fn add_link(&mut self, delta: BTreeMap<u8, NodeLinkStats>) {
+        for (a, d) in delta {
+            self.link.entry(a).or_default().add(&d);
+        }
+    }
+}
+
+/// Each node's link counters since `before` (the driver counts since its
+/// port was opened; a reopened port starts from zero).
+fn link_since(
+    before: &BTreeMap<u8, NodeLinkStats>,
+    now: &BTreeMap<u8, NodeLinkStats>,
+) -> BTreeMap<u8, NodeLinkStats> {
+    now.iter()
+        .map(|(a, n)| (*a, n.since(&before.get(a).copied().unwrap_or_default())))
+        .collect()
 }
 
 fn plan(kind: CaptureKind) -> Plan {
@@ -186,7 +245,7 @@ pub async fn capture(
     let started = Instant::now();
     let settings = config.capture_settings();
     let header = header(config, req.kind);
-    let (mut writer, done, last_reference) = open_output(&header, req)?;
+    let (mut writer, done, last_reference) = open_output(&header, req, progress)?;
     let total = match (req.points, &inst.positioner) {
         (Some(n), _) => n,
         (None, Some(p)) => {
@@ -266,6 +325,7 @@ pub async fn capture(
 fn open_output(
     header: &CaptureHeader,
     req: &CaptureRequest,
+    progress: &mut dyn Progress,
 ) -> Result<(CaptureWriter, u32, Option<Reference>), CaptureError> {
     let exists = req.out.exists();
     if exists && !req.resume {
@@ -310,11 +370,9 @@ fn open_output(
         }
     }
     if existing.torn {
-        eprintln!(
-            "warning: {}: the last line was incomplete (a write cut short) and is cut off; \
-             that point is taken again",
-            req.out.display()
-        );
+        progress.event(&CaptureEvent::TornTail {
+            path: req.out.clone(),
+        });
     }
     let done = existing.capture.records.len() as u32;
     let last = existing
@@ -338,7 +396,7 @@ impl Session<'_> {
         writer: &mut CaptureWriter,
         progress: &mut dyn Progress,
     ) -> Result<(), CaptureError> {
-        self.set_up().await?;
+        self.set_up(progress).await?;
         for k in from..to {
             let record = self
                 .point(k, progress)
@@ -350,7 +408,9 @@ impl Session<'_> {
         }
         // Leave the coil cold; a failure here costs no data.
         if let Err(e) = self.inst.tx.run(|t| t.set_output(false)).await {
-            progress.note(&format!("warning: could not switch the TX off: {e}"));
+            progress.event(&CaptureEvent::TxNotSwitchedOff {
+                reason: e.to_string(),
+            });
         }
         Ok(())
     }
@@ -374,21 +434,35 @@ impl Session<'_> {
 
     /// Node settings pushed and read back, TX on at the configured
     /// frequency, the station set up.
-    async fn set_up(&mut self) -> Result<(), CaptureError> {
+    async fn set_up(&mut self, progress: &mut dyn Progress) -> Result<(), CaptureError> {
         let addresses = self.addresses.clone();
         let ns = self.node_settings;
         let allow = self.settings.allow_missing_sensors;
-        let health = self
+        let (health, left_out, link) = self
             .inst
             .gateway
             .run(move |net| {
+                let before = net.stats().nodes.clone();
                 let mut health = BTreeMap::new();
+                let mut left_out = Vec::new();
                 for &a in &addresses {
-                    let r = net
-                        .identify(a)
-                        .map_err(CaptureError::from)
-                        .and_then(|_| nodes::apply_settings(net, a, &ns))
-                        .and_then(|()| Ok(net.status(a)?));
+                    // A node that stays silent through one request's budget
+                    // on a poor link is asked again: nothing is measured
+                    // yet, and stopping here costs a whole session.
+                    let mut round = 0;
+                    let r = loop {
+                        round += 1;
+                        let r = net
+                            .identify(a)
+                            .map_err(CaptureError::from)
+                            .and_then(|_| nodes::apply_settings(net, a, &ns))
+                            .and_then(|()| Ok(net.status(a)?));
+                        match r {
+                            Err(CaptureError::SensorNet(SensorNetError::NoReply { .. }))
+                                if round < SETUP_ROUNDS => {}
+                            r => break r,
+                        }
+                    };
                     match r {
                         Ok(st) => {
                             health.insert(
@@ -399,15 +473,17 @@ impl Session<'_> {
                                 },
                             );
                         }
-                        Err(e) if allow && !is_fatal(&e) => {
-                            eprintln!("warning: {e}");
-                        }
+                        Err(e) if allow && !is_fatal(&e) => left_out.push(e.to_string()),
                         Err(e) => return Err(e),
                     }
                 }
-                Ok::<_, CaptureError>(health)
+                Ok::<_, CaptureError>((health, left_out, link_since(&before, &net.stats().nodes)))
             })
             .await?;
+        self.summary.add_link(link);
+        for reason in left_out {
+            progress.event(&CaptureEvent::NodeLeftOut { reason });
+        }
         self.health = health;
         let freq = self.config.frequency_hz;
         self.inst
@@ -428,7 +504,11 @@ impl Session<'_> {
 
     /// Checks that the TX drives the coil. `Ok(false)` when it had tripped
     /// (over-current, output off) and was switched on again.
-    async fn check_tx(&mut self, k: u32) -> Result<bool, CaptureError> {
+    async fn check_tx(
+        &mut self,
+        k: u32,
+        progress: &mut dyn Progress,
+    ) -> Result<bool, CaptureError> {
         let min = self.settings.min_tx_current_a;
         let (over, on) = self
             .inst
@@ -436,12 +516,6 @@ impl Session<'_> {
             .run(|t| Ok::<_, TxBoardError>((t.over_current()?, t.output()?)))
             .await?;
         if over || !on {
-            let label = self.inst.tx.label().to_owned();
-            let why = if over {
-                "over-current (the board switched its output off)"
-            } else {
-                "output found off"
-            };
             self.summary.tx_recoveries += 1;
             // *CLS empties the error queue (the -300 entry) so that the
             // setter's error check sees only its own result.
@@ -452,7 +526,11 @@ impl Session<'_> {
                     t.set_output(true)
                 })
                 .await?;
-            eprintln!("note: {label}: {why} at point k={k}; switched on again");
+            progress.event(&CaptureEvent::TxSwitchedOn {
+                k,
+                device: self.inst.tx.label().to_owned(),
+                over_current: over,
+            });
             return Ok(false);
         }
         let current = self.inst.tx.run(|t| t.current_a()).await?;
@@ -469,19 +547,15 @@ impl Session<'_> {
         Ok(true)
     }
 
-    async fn move_to(&mut self, k: u32) -> Result<(), CaptureError> {
+    async fn move_to(&mut self, k: u32, progress: &mut dyn Progress) -> Result<(), CaptureError> {
         match &self.inst.positioner {
             Some(p) => {
                 let plan = plan(self.kind);
                 p.run(move |s| s.move_to(plan, k)).await
             }
             None => {
-                let prompt = format!(
-                    "{} point k={k}: put the TX at its next pose, then press Enter",
-                    self.kind
-                );
+                progress.event(&CaptureEvent::MoveTx { kind: self.kind, k });
                 tokio::task::spawn_blocking(move || {
-                    eprintln!("{prompt}");
                     let mut line = String::new();
                     match std::io::stdin().read_line(&mut line) {
                         Ok(0) | Err(_) => Err(CaptureError::Interrupted),
@@ -507,20 +581,23 @@ impl Session<'_> {
             check_status: self.settings.check_status,
         };
         let mut health = std::mem::take(&mut self.health);
-        let (acq, health, retries) = self
+        let (acq, health, link) = self
             .inst
             .gateway
             .run(move |net| {
                 // The driver counts since its port was opened; the
                 // difference is this point's share.
-                let before = net.stats().retries;
+                let before = net.stats().nodes.clone();
+                // An error goes to the port's recovery (a lost link is
+                // reopened and the job run again); its traffic is not counted.
                 let r = nodes::acquire(net, &params, &mut health)?;
-                let retries = net.stats().retries.saturating_sub(before);
-                Ok::<_, CaptureError>((r, health.clone(), retries))
+                let link = link_since(&before, &net.stats().nodes);
+                Ok::<_, CaptureError>((r, health.clone(), link))
             })
             .await?;
         self.health = health;
-        self.summary.radio_retries += retries;
+        self.summary.radio_retries += link.values().map(|n| n.retries).sum::<u64>();
+        self.summary.add_link(link);
         Ok(acq)
     }
 
@@ -530,12 +607,12 @@ impl Session<'_> {
         k: u32,
         progress: &mut dyn Progress,
     ) -> Result<CaptureRecord, CaptureError> {
-        self.move_to(k).await?;
+        self.move_to(k, progress).await?;
         let mut attempt = 0u32;
         let acq = loop {
             // A TX that tripped before the trigger is switched on again and
             // checked once more before anything is sampled.
-            if !self.check_tx(k).await? && !self.check_tx(k).await? {
+            if !self.check_tx(k, progress).await? && !self.check_tx(k, progress).await? {
                 return Err(CaptureError::TxFault {
                     kind: self.kind,
                     k,
@@ -550,7 +627,7 @@ impl Session<'_> {
             // Sampled with the coil driven throughout? An over-current in
             // between latches the questionable register, which tells; the
             // values of that acquisition are dropped, never written.
-            if self.check_tx(k).await? {
+            if self.check_tx(k, progress).await? {
                 break acq;
             }
             attempt += 1;
@@ -565,10 +642,7 @@ impl Session<'_> {
                     ),
                 });
             }
-            progress.note(&format!(
-                "note: point k={k}: the TX tripped during the acquisition; every node samples \
-                 the point again"
-            ));
+            progress.event(&CaptureEvent::TxTrippedDuringAcquisition { k });
         };
         if !acq.missing.is_empty() && !self.settings.allow_missing_sensors {
             if let Some((&address, reason)) = acq.missing.iter().next() {
@@ -599,13 +673,13 @@ impl Session<'_> {
                 "missing".into(),
                 serde_json::Value::from(acq.missing.keys().copied().collect::<Vec<u8>>()),
             );
-            progress.note(&format!(
-                "warning: point k={k} written without sensor(s) {:?} (allow_missing_sensors)",
-                acq.missing.keys().collect::<Vec<_>>()
-            ));
+            progress.event(&CaptureEvent::MarkedMissing {
+                k,
+                addresses: acq.missing.keys().copied().collect(),
+            });
         }
         if self.aim.is_some() {
-            record.reference = Some(self.reference(k, &record).await?);
+            record.reference = Some(self.reference(k, &record, progress).await?);
             if let Some(m) = self.pending_mirror.take() {
                 record.extra.insert(MIRROR_KEY.into(), serde_json::json!(m));
             }
@@ -615,14 +689,17 @@ impl Session<'_> {
 
     /// Tells the operator of an acquisition's recoveries and counts them.
     fn note_events(&mut self, k: u32, acq: &Acquisition, progress: &mut dyn Progress) {
-        for e in &acq.events {
-            progress.note(&format!("note: point k={k}: {e}"));
-            if e.contains("reboot") {
+        for event in &acq.events {
+            if event.is_reboot() {
                 self.summary.node_reboots += 1;
             }
-            if e.contains("triggered alone") {
+            if matches!(event, NodeEvent::Retriggered { .. }) {
                 self.summary.retriggers += 1;
             }
+            progress.event(&CaptureEvent::Node {
+                k,
+                event: event.clone(),
+            });
         }
     }
 
@@ -646,6 +723,7 @@ impl Session<'_> {
         &mut self,
         k: u32,
         record: &CaptureRecord,
+        progress: &mut dyn Progress,
     ) -> Result<Reference, CaptureError> {
         let (Some(geo), Some(params)) = (&self.inst.tachymeter, self.aim.clone()) else {
             return Err(CaptureError::Setup("no tachymeter".into()));
@@ -675,13 +753,37 @@ impl Session<'_> {
             },
         };
         let label = geo.label().to_owned();
-        let m = geo
-            .run(move |g| match aim::measure_prisms(g, &params, &prior) {
-                Ok(m) => Ok(Ok(m)),
-                Err(AimError::Device(e)) => Err(*e),
-                Err(other) => Ok(Err(other)),
-            })
-            .await?;
+        let mut round = 0;
+        let m = loop {
+            let params = params.clone();
+            let m = geo
+                .run(move |g| match aim::measure_prisms(g, &params, &prior) {
+                    Ok(m) => Ok(Ok(m)),
+                    Err(AimError::Device(e)) => Err(*e),
+                    Err(other) => Ok(Err(other)),
+                })
+                .await?;
+            round += 1;
+            match m {
+                // A prism missed at every aim (a lock that failed where it
+                // was, a reflection taken for it): the whole measurement is
+                // taken again, nothing of the failed round kept.
+                Err(e @ (AimError::NotFound { .. } | AimError::Degenerate { .. }))
+                    if round < PRISM_ROUNDS =>
+                {
+                    self.summary.prism_rounds += 1;
+                    progress.event(&CaptureEvent::PrismsMeasuredAgain {
+                        k,
+                        reason: match &e {
+                            AimError::NotFound { reason, .. }
+                            | AimError::Degenerate { reason, .. } => reason.clone(),
+                            AimError::Device(d) => d.to_string(),
+                        },
+                    });
+                }
+                m => break m,
+            }
+        };
         let m = match m {
             Ok(m) => m,
             Err(AimError::NotFound { prism, reason }) => {
@@ -705,6 +807,9 @@ impl Session<'_> {
             Err(AimError::Device(e)) => return Err(*e),
         };
         self.summary.prism_searches += m.searches;
+        if m.third_from_two {
+            self.summary.prisms_aimed_from_two += 1;
+        }
         let mut m = m;
         let mut mirror_m = None;
         if let Some((mirror_prisms, mirror_fit)) = m.mirror.take() {
