@@ -20,6 +20,36 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// Connects to an instrument in this process by its role (`gateway`,
+/// `tx`, …): `None` while it is not there (a port pulled out), which a
+/// reopen waits out like a serial port's absent path.
+#[derive(Clone)]
+pub struct Connector(Arc<ConnectFn>);
+
+type ConnectFn = dyn Fn(&str) -> Option<BoxTransport> + Send + Sync;
+
+impl Connector {
+    pub fn new(connect: impl Fn(&str) -> Option<BoxTransport> + Send + Sync + 'static) -> Self {
+        Connector(Arc::new(connect))
+    }
+}
+
+impl std::fmt::Debug for Connector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Connector")
+    }
+}
+
+/// Two connectors are the same when they are one (a closure has no value
+/// to compare).
+impl PartialEq for Connector {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl Eq for Connector {}
+
 /// How the instruments' ports are reached.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LinkMode {
@@ -31,6 +61,10 @@ pub enum LinkMode {
     /// No ports: `DIR/<role>.jsonl` played back, failing at the first byte
     /// the rig sends that the recorded session did not.
     Replay(PathBuf),
+    /// No ports: links made in this process (the virtual lab's emulators
+    /// over in-memory pipes, `fixtures::serve::InProcessPorts`), for tests
+    /// of the capture's recovery that need no pseudo-terminals.
+    InProcess(Connector),
 }
 
 /// The transcript file of a role's `segment`-th connection.
@@ -143,6 +177,12 @@ pub fn open_link(
             let replay = SharedReplay::open(&transcript_path(dir, spec.role, 0))?;
             Ok((Box::new(replay.clone()), Some(replay)))
         }
+        LinkMode::InProcess(connect) => match (connect.0)(spec.role) {
+            Some(t) => Ok((t, None)),
+            None => Err(CaptureError::Transport(TransportError::Closed {
+                device: spec.label(),
+            })),
+        },
     }
 }
 

@@ -12,8 +12,9 @@
 //! - [`progress`]: a bar on a terminal, lines elsewhere;
 //! - [`commands`]: `rig devices`, `rig configure`, `rig capture-*`.
 //!
-//! Nothing here exists only for tests: a replayed session and the virtual
-//! lab's pseudo-terminals run exactly the code a real port does.
+//! A replayed session, the virtual lab's pseudo-terminals and its
+//! in-process pipes (`LinkMode::InProcess`, the fast tests in `tests`) run
+//! exactly the code a real port does; only how a link is opened differs.
 
 pub mod aim;
 pub mod commands;
@@ -24,6 +25,9 @@ pub mod link;
 pub mod nodes;
 pub mod progress;
 pub mod session;
+
+#[cfg(test)]
+mod tests;
 
 pub use error::CaptureError;
 pub use instruments::Instruments;

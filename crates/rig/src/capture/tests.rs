@@ -1,0 +1,313 @@
+//! The capture's recovery paths against the virtual lab in this process
+//! (`fixtures::serve` over in-memory pipes: the same emulators and faults
+//! as on pseudo-terminals, no ports): retry, reboot, TX trip, prism search,
+//! resume. Each capture is compared value by value with a fault-free
+//! capture of the same seed: the lab draws every value from per-point,
+//! per-sensor streams, so a value that differs was never measured. The
+//! pseudo-terminal tier (crates/hil-tests) runs the same path end to end.
+
+use super::commands::run_capture;
+use super::link::{Connector, LinkMode};
+use super::nodes::NodeEvent;
+use super::progress::{CaptureEvent, Progress};
+use super::{CaptureError, CaptureRequest, CaptureSummary};
+use crate::config::{CaptureConfig, RigConfig};
+use drivers::transport::BoxTransport;
+use fixtures::faults::{Device, Faults, PlanFilter, RebootNode, SilentNode, TxFault};
+use fixtures::scenario::Scenario;
+use fixtures::serve::{ServeOptions, VirtualLabServer};
+use localize::capture::{Capture, CaptureKind};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+const POINTS: u32 = 4;
+
+fn office() -> &'static Scenario {
+    static OFFICE: OnceLock<Scenario> = OnceLock::new();
+    OFFICE.get_or_init(|| Scenario::office().expect("the shipped office loads"))
+}
+
+/// Every event and the counters a capture ended with.
+#[derive(Debug, Default)]
+struct Recorded {
+    events: Vec<CaptureEvent>,
+    ended: Option<CaptureSummary>,
+}
+
+impl Progress for Recorded {
+    fn start(&mut self, _: &str, _: u32, _: u32) {}
+    fn point(&mut self, _: u32) {}
+    fn event(&mut self, event: &CaptureEvent) {
+        self.events.push(event.clone());
+    }
+    fn finish(&mut self) {}
+    fn ended(&mut self, summary: &CaptureSummary) {
+        self.ended = Some(summary.clone());
+    }
+}
+
+/// Short radio timings: the emulators answer at once in process, so a
+/// 20 ms reply timeout only shortens what a lost frame costs.
+fn fast(c: &mut CaptureConfig) {
+    c.reply_timeout_ms = 20;
+    c.radio_budget_ms = 600;
+}
+
+struct Run {
+    result: Result<CaptureSummary, CaptureError>,
+    progress: Recorded,
+}
+
+/// Serves the office with `faults` in process, takes `points` calibration
+/// points into `out` (resuming if asked) with rig.toml as `rig sim serve`
+/// writes it changed by `tweak`, and stops the lab.
+fn capture(
+    dir: &Path,
+    faults: Faults,
+    out: &Path,
+    points: u32,
+    resume: bool,
+    tweak: fn(&mut CaptureConfig),
+) -> Run {
+    let scenario = office();
+    let mut options = ServeOptions::new(scenario.seed());
+    options.speed = 0.0;
+    options.faults = faults;
+    let (server, ports) =
+        VirtualLabServer::start_in_process(scenario, dir, options).expect("the lab starts");
+    let mut config: RigConfig = crate::serve::rig_config(scenario, server.ports());
+    tweak(config.capture.get_or_insert_with(Default::default));
+    let mode = LinkMode::InProcess(Connector::new(move |role| {
+        let device = Device::ALL.into_iter().find(|d| d.as_str() == role)?;
+        ports.connect(device).map(|t| Box::new(t) as BoxTransport)
+    }));
+    let req = CaptureRequest {
+        kind: CaptureKind::Calibration,
+        out: out.to_owned(),
+        points: Some(points),
+        resume,
+        calibration: None,
+    };
+    let mut progress = Recorded::default();
+    let result = run_capture(&config, &mode, &req, &mut progress);
+    server.stop().expect("the lab stops cleanly");
+    Run { result, progress }
+}
+
+fn read(path: &Path) -> Capture {
+    let (c, warnings) = Capture::read(path).expect("the capture reads");
+    assert!(warnings.is_empty(), "{warnings:?}");
+    c
+}
+
+/// The fault-free capture of `POINTS` points, once per test binary.
+fn baseline() -> &'static Capture {
+    static BASE: OnceLock<Capture> = OnceLock::new();
+    BASE.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("calibration.jsonl");
+        let run = capture(dir.path(), Faults::none(), &out, POINTS, false, fast);
+        run.result.expect("the fault-free capture completes");
+        read(&out)
+    })
+}
+
+/// Every point once, whole, and every value the fault-free capture's.
+fn assert_measured(got: &Capture) {
+    let base = baseline();
+    let ks: Vec<u32> = got.records.iter().map(|r| r.k).collect();
+    assert_eq!(ks, (0..POINTS).collect::<Vec<_>>());
+    let config = RigConfig::from_host_view(&office().host_view());
+    let bad = crate::faults_report::not_whole(got, &config);
+    assert!(bad.is_empty(), "points not whole: {bad:?}");
+    let d = crate::faults_report::differences(base, got);
+    assert!(d.is_empty(), "values never measured: {d:?}");
+}
+
+fn out(dir: &tempfile::TempDir) -> PathBuf {
+    dir.path().join("calibration.jsonl")
+}
+
+#[test]
+fn lost_and_corrupted_frames_are_retried_and_the_link_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let faults = Faults {
+        frame_loss: 0.1,
+        byte_corruption: 0.01,
+        ..Faults::none()
+    };
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
+    let s = run.result.expect("completes");
+    assert_measured(&read(&out(&dir)));
+    assert!(s.radio_retries > 0, "{s:?}");
+    let link = s.link_total();
+    assert!(link.retries >= s.radio_retries, "{link:?}");
+    assert_eq!(link.frames_sent, link.requests + link.retries, "{link:?}");
+    assert!(link.success_rate() < 0.95, "{link:?}");
+    // Every node of rig.toml is in the report.
+    assert_eq!(s.link.len(), office().sensors.len());
+}
+
+#[test]
+fn a_node_that_rebooted_gets_its_settings_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let address = office().sensors[3].address.0;
+    let faults = Faults {
+        reboot_node: Some(RebootNode {
+            address,
+            at_point: 2,
+            plan: PlanFilter::Any,
+        }),
+        ..Faults::none()
+    };
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
+    let s = run.result.expect("completes");
+    assert_measured(&read(&out(&dir)));
+    assert!(s.node_reboots >= 1, "{s:?}");
+    let rebooted = run.progress.events.iter().any(|e| {
+        matches!(e, CaptureEvent::Node { event, .. }
+            if event.is_reboot() && matches!(event,
+                NodeEvent::Rebooted { address: a } | NodeEvent::RebootedDuring { address: a, .. }
+                if *a == address))
+    });
+    assert!(rebooted, "{:?}", run.progress.events);
+}
+
+#[test]
+fn a_tx_trip_during_a_point_drops_its_values_and_measures_it_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let faults = Faults {
+        tx_fault: Some(TxFault {
+            at_point: 2,
+            plan: PlanFilter::Any,
+        }),
+        ..Faults::none()
+    };
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
+    let s = run.result.expect("completes");
+    assert_measured(&read(&out(&dir)));
+    assert!(s.tx_recoveries >= 1, "{s:?}");
+    assert!(
+        run.progress.events.iter().any(|e| matches!(
+            e,
+            CaptureEvent::TxSwitchedOn {
+                k: 2,
+                over_current: true,
+                ..
+            }
+        )),
+        "{:?}",
+        run.progress.events
+    );
+}
+
+#[test]
+fn prisms_missed_are_searched_for_and_only_measured_ones_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let faults = Faults {
+        no_target: 0.3,
+        ..Faults::none()
+    };
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
+    let s = run.result.expect("completes");
+    // References equal the fault-free capture's: every prism measured.
+    assert_measured(&read(&out(&dir)));
+    let free = run_counters_fault_free();
+    assert!(s.prism_searches > free.prism_searches, "{s:?} vs {free:?}");
+}
+
+/// The fault-free capture's counters (searches happen without faults too).
+fn run_counters_fault_free() -> CaptureSummary {
+    let dir = tempfile::tempdir().unwrap();
+    capture(dir.path(), Faults::none(), &out(&dir), POINTS, false, fast)
+        .result
+        .expect("completes")
+}
+
+#[test]
+fn a_capture_stopped_by_a_silent_node_resumes_to_the_same_points() {
+    let dir = tempfile::tempdir().unwrap();
+    let address = office().sensors[7].address.0;
+    let faults = Faults {
+        silent_node: Some(SilentNode {
+            address,
+            from_point: 2,
+            points: 1,
+            plan: PlanFilter::Any,
+        }),
+        ..Faults::none()
+    };
+    let first = capture(
+        &dir.path().join("lab"),
+        faults,
+        &out(&dir),
+        POINTS,
+        false,
+        fast,
+    );
+    match first.result {
+        Err(CaptureError::MissingSensor {
+            k: 2, address: a, ..
+        }) if a == address => {}
+        other => panic!("expected node {address} missing at k=2, got {other:?}"),
+    }
+    assert_eq!(
+        read(&out(&dir)).records.len(),
+        2,
+        "the points before it stay"
+    );
+    let again = capture(
+        &dir.path().join("lab-after"),
+        Faults::none(),
+        &out(&dir),
+        POINTS,
+        true,
+        fast,
+    );
+    let s = again.result.expect("resumes");
+    assert_eq!((s.resumed_from, s.written), (2, 2));
+    assert_measured(&read(&out(&dir)));
+}
+
+#[test]
+fn a_torn_last_line_is_cut_off_and_that_point_taken_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = capture(
+        &dir.path().join("lab"),
+        Faults::none(),
+        &out(&dir),
+        3,
+        false,
+        fast,
+    );
+    first.result.expect("completes");
+    // A write cut short: the last record loses its second half.
+    let bytes = std::fs::read(out(&dir)).unwrap();
+    let last_start = bytes[..bytes.len() - 1]
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .unwrap()
+        + 1;
+    let cut = last_start + (bytes.len() - last_start) / 2;
+    std::fs::write(out(&dir), &bytes[..cut]).unwrap();
+    let again = capture(
+        &dir.path().join("lab-after"),
+        Faults::none(),
+        &out(&dir),
+        POINTS,
+        true,
+        fast,
+    );
+    let s = again.result.expect("resumes");
+    assert_eq!(s.resumed_from, 2);
+    assert!(
+        again
+            .progress
+            .events
+            .iter()
+            .any(|e| matches!(e, CaptureEvent::TornTail { .. })),
+        "{:?}",
+        again.progress.events
+    );
+    assert_measured(&read(&out(&dir)));
+}
