@@ -28,8 +28,8 @@
 //!
 //! It lives in the rig, not in the test suite, because it is a command an
 //! operator runs (`rig sim faults-report`) before trusting a rig.toml; the
-//! suite runs a reduced one. Its parts: [`cases`] (what is injected),
-//! [`comparison`] (value by value against the fault-free capture), [`table`]
+//! suite runs a reduced one. Its parts: `cases` (what is injected),
+//! `comparison` (value by value against the fault-free capture), `table`
 //! (the rows and the Markdown table); this module runs them.
 
 mod cases;
