@@ -67,6 +67,10 @@ pub struct FaultsReportArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Add the harsher rows: frame loss 0.1 and 0.2 with byte corruption
+    /// 0.01, a node reboot and no_target 0.1 (each takes minutes).
+    #[arg(long)]
+    pub harsh: bool,
 }
 
 #[derive(Debug, Args)]

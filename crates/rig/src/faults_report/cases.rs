@@ -244,3 +244,40 @@ pub fn cases(scenario: &Scenario, n: u32) -> Vec<Case> {
     });
     out
 }
+
+/// The harsher rows, as a radio in a real building gives: frame loss 0.1
+/// and 0.2 per frame and receiver, each with byte corruption 0.01, a node
+/// reboot and no_target 0.1. The rig must complete these captures with no
+/// operator action.
+pub fn harsh_cases(scenario: &Scenario, n: u32) -> Vec<Case> {
+    let addresses: Vec<u8> = scenario.sensors.iter().map(|s| s.address.0).collect();
+    let Some(&reboot_address) = addresses.get(addresses.len() / 2) else {
+        return Vec::new();
+    };
+    let reboot_at = at(n, 0.4);
+    [0.1, 0.2]
+        .into_iter()
+        .map(|frame_loss| {
+            let faults = Faults {
+                frame_loss,
+                byte_corruption: 0.01,
+                no_target: 0.1,
+                reboot_node: Some(RebootNode {
+                    address: reboot_address,
+                    at_point: reboot_at,
+                    plan: PlanFilter::Any,
+                }),
+                ..Faults::none()
+            };
+            Case {
+                fault: "harsh radio".into(),
+                setting: format!(
+                    "loss {frame_loss}, corruption 0.01, no_target 0.1, reboot node {reboot_address} k={reboot_at}"
+                ),
+                cleared: faults.clone(),
+                faults,
+                tweak: CaptureTweak::default(),
+            }
+        })
+        .collect()
+}

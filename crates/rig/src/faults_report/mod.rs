@@ -36,7 +36,7 @@ mod cases;
 mod comparison;
 mod table;
 
-pub use cases::{CaptureTweak, Case, cases};
+pub use cases::{CaptureTweak, Case, cases, harsh_cases};
 pub use comparison::{Comparison, compare, differences, not_whole};
 pub use table::{Ending, Injected, LinkQuality, Recoveries, Report, Row};
 
@@ -209,6 +209,20 @@ pub fn run(
     points: u32,
     out: &Path,
     tweak: CaptureTweak,
+    on_row: impl FnMut(&Row),
+) -> Result<Report, FaultsReportError> {
+    let cases = cases(scenario, points);
+    run_cases(scenario, seed, points, out, tweak, cases, on_row)
+}
+
+/// [`run`] with the cases given.
+pub fn run_cases(
+    scenario: &Scenario,
+    seed: u64,
+    points: u32,
+    out: &Path,
+    tweak: CaptureTweak,
+    cases: Vec<Case>,
     mut on_row: impl FnMut(&Row),
 ) -> Result<Report, FaultsReportError> {
     if points < MIN_POINTS {
@@ -236,7 +250,7 @@ pub fn run(
     // Which sensors a whole point holds: the scenario's, as rig.toml names them.
     let config = RigConfig::from_host_view(&scenario.host_view());
     let mut rows = Vec::new();
-    for (i, case) in cases(scenario, points).into_iter().enumerate() {
+    for (i, case) in cases.into_iter().enumerate() {
         let slug = format!("{:02}-{}", i + 1, case.fault.replace(' ', "-"));
         let dir = case_dir(out, &slug)?;
         let path = dir.join("calibration.jsonl");
@@ -356,12 +370,17 @@ pub fn command(a: &FaultsReportArgs) -> Result<(), FaultsReportError> {
         None => Scenario::office()?,
     };
     let seed = a.seed.unwrap_or(scenario.seed());
-    let report = run(
+    let mut all = cases(&scenario, a.points);
+    if a.harsh {
+        all.extend(harsh_cases(&scenario, a.points));
+    }
+    let report = run_cases(
         &scenario,
         seed,
         a.points,
         &a.out,
         CaptureTweak::default(),
+        all,
         |r| {
             eprintln!(
                 "{} ({}): {} of {} points, {:.1} s",
