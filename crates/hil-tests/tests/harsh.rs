@@ -238,7 +238,8 @@ fn harsh_faults_reduced_killed_and_resumed_lose_nothing() {
 
 /// The full runs: five seeds, frame loss 0.1 and 0.2, 40 calibration and
 /// 100 trajectory points. MLPS_HARSH_TIMEOUT_MS shortens the radio timings
-/// (default: rig.toml's); MLPS_HARSH_SEEDS sets how many seeds.
+/// (default: rig.toml's); MLPS_HARSH_SEEDS sets how many seeds,
+/// MLPS_HARSH_RATES which frame-loss rates (default `0.1,0.2`).
 #[test]
 #[ignore = "minutes: the harsher rows of docs/reliability.md"]
 fn harsh_faults_report() {
@@ -255,7 +256,11 @@ fn harsh_faults_report() {
         "| frame loss | seed | capture | points | killed at | resumed from | recoveries | radio link | wall |"
     );
     println!("|---|---|---|---:|---:|---:|---|---|---:|");
-    for rate in [0.1, 0.2] {
+    let rates: Vec<f64> = std::env::var("MLPS_HARSH_RATES")
+        .ok()
+        .map(|r| r.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![0.1, 0.2]);
+    for rate in rates {
         for seed in scenario.seed()..scenario.seed() + seeds {
             let faults = harsh(rate, address, 10);
             for o in run_seed(&scenario, seed, &faults, [40, 100], timeout_ms) {
