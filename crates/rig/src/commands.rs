@@ -27,6 +27,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&a),
         Command::Bound(a) => bound(&a),
         Command::Demo(a) => demo(&a),
+        Command::Plan(c) => crate::plan::command(&c),
+        Command::Report(a) => {
+            let path = crate::report::page::write_report(&a.dir)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
         Command::Sim(SimCommand::Serve(a)) => crate::serve::serve(&a),
         Command::Sim(SimCommand::FaultsReport(a)) => Ok(crate::faults_report::command(&a)?),
         Command::Devices(a) => devices(&a),
@@ -253,7 +259,11 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
         .as_deref()
         .map(CalibrationFile::read)
         .transpose()?;
-    let rows = pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?;
+    let rows = if a.filter || a.smooth {
+        crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
+    } else {
+        pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?
+    };
     localize::poses_csv::write(&a.out, &rows)?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
@@ -605,6 +615,8 @@ fn demo(a: &DemoArgs) -> Result<()> {
         "files in {}: rig.toml, calibration.jsonl, trajectory.jsonl, *.truth.json, calibration.toml, poses.*.csv",
         a.out.display()
     );
+    let page = crate::report::page::write_report(&a.out)?;
+    println!("report: {}", page.display());
     println!("took {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

@@ -1,11 +1,17 @@
 //! Tests of the self-calibration on synthetic phasor-level office data
 //! (`joint::synthetic`, no ADC), held against model.md's σ-only bounds.
 
+use super::start::read_points;
 use super::*;
+use crate::joint::residuals;
+use crate::joint::sparse_lm;
 use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
+use crate::joint::{JointState, PoseState};
 use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
+use localize::solver::{FitProblem, Observation, fit_pose};
+use nalgebra::UnitQuaternion;
 
 /// The office, true G 70 % off nominal, `n` calibration points with every
 /// reference removed.
@@ -476,9 +482,10 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
             })
             .collect(),
     };
-    let at_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
-    core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
-    let from_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
+    let at_truth = residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
+    sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let from_truth =
+        residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
     println!(
         "χ² at the truth {:.1}, solved from the truth {:.1}, the loop {:.1}",
         at_truth.statistic, from_truth.statistic, cal.consistency.statistic

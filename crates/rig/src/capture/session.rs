@@ -12,12 +12,12 @@
 use super::aim::{self, AimError, AimParams, Prior};
 use super::error::CaptureError;
 use super::instruments::Instruments;
-use super::nodes::{self, AcquireParams, Acquisition, NodeEvent, NodeHealth, NodeSettings};
+use super::nodes::{self, AcquireParams, Acquisition, NodeEvent, NodeHealth, WireSettings};
 use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
-use drivers::sensornet::{NodeLinkStats, Path as WirePath, PointResult, SensorNetError};
+use drivers::sensornet::{NodeLinkStats, PointResult, SensorNetError};
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, CaptureWriter, HeaderSensor, Reference,
     SensorReading, SignalPath,
@@ -197,10 +197,7 @@ pub fn reading(
     let mut path = [SignalPath::Amp; 3];
     let mut saturated = [false; 3];
     for (i, c) in r.coils.iter().enumerate() {
-        let p = match c.path {
-            WirePath::Amp => SignalPath::Amp,
-            WirePath::At => SignalPath::At,
-        };
+        let p = c.path;
         let v = Complex64::new(f64::from(c.re), f64::from(c.im)) / sensor.path_gain(p, i);
         if !(v.re.is_finite() && v.im.is_finite()) {
             return Err(CaptureError::Setup(format!(
@@ -223,7 +220,7 @@ pub fn reading(
 struct Session<'a> {
     config: &'a RigConfig,
     settings: CaptureConfig,
-    node_settings: NodeSettings,
+    node_settings: WireSettings,
     inst: &'a Instruments,
     kind: CaptureKind,
     addresses: Vec<u8>,
@@ -270,7 +267,7 @@ pub async fn capture(
     }
     let mut s = Session {
         config,
-        node_settings: NodeSettings::from_config(config)?,
+        node_settings: WireSettings::from_config(config)?,
         inst,
         kind: req.kind,
         addresses: config.sensors.iter().map(|s| s.address).collect(),
