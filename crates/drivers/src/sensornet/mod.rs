@@ -18,15 +18,16 @@ pub mod frame;
 pub mod message;
 
 pub use driver::{
-    LinkStats, RawCapture, ResultPoll, SensorNetConfig, SensorNetError, SensorNetwork,
+    LinkStats, NodeLinkStats, RawCapture, ResultPoll, SensorNetConfig, SensorNetError,
+    SensorNetwork,
 };
 pub use frame::{
     BROADCAST_ADDRESS, CRC16, Frame, FrameDecoder, FrameError, HOST_ADDRESS, MAX_PAYLOAD,
     is_node_address,
 };
 pub use message::{
-    Coil, CoilResult, DecodeError, DftLength, Identity, NodeErrorCode, Path, PathMode, PointResult,
-    RawChunk, Reply, Request, Status,
+    Coil, CoilResult, DecodeError, DftLength, Identity, NodeErrorCode, PathMode, PointResult,
+    RawChunk, Reply, Request, SignalPath, Status,
 };
 
 #[cfg(test)]
@@ -73,12 +74,15 @@ mod tests {
             .unwrap()
     }
 
+    /// A driver whose budget holds `retries` retries after the first
+    /// attempt (60 ms each, no pauses).
     fn net(end: MemoryTransport, retries: u32) -> SensorNetwork<MemoryTransport> {
         SensorNetwork::new(
             end,
             SensorNetConfig {
                 timeout: Duration::from_millis(60),
-                retries,
+                budget: Duration::from_millis(60 * u64::from(retries + 1)),
+                backoff: Duration::ZERO,
                 broadcast_repeats: 1,
             },
         )
@@ -92,21 +96,21 @@ mod tests {
                 CoilResult {
                     re: 0.1,
                     im: 0.2,
-                    path: Path::Amp,
+                    path: SignalPath::Amp,
                     saturated: false,
                     peak: 900,
                 },
                 CoilResult {
                     re: -0.3,
                     im: 0.0,
-                    path: Path::At,
+                    path: SignalPath::At,
                     saturated: false,
                     peak: 40,
                 },
                 CoilResult {
                     re: 1.0,
                     im: -1.0,
-                    path: Path::Amp,
+                    path: SignalPath::Amp,
                     saturated: true,
                     peak: 2048,
                 },
@@ -190,6 +194,43 @@ mod tests {
         assert_eq!(r, sample_result(11));
         assert_eq!(n.stats().retries, 2);
         assert_eq!(n.stats().timeouts, 2);
+        drop(n);
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn the_budget_is_time_with_doubling_pauses_and_each_node_is_counted() {
+        let (host, dev) = MemoryTransport::pair("gateway", "dev");
+        let h = device(dev, Box::new(|_, _| Vec::new()));
+        let mut n = SensorNetwork::new(
+            host,
+            SensorNetConfig {
+                timeout: Duration::from_millis(60),
+                budget: Duration::from_millis(400),
+                backoff: Duration::from_millis(10),
+                broadcast_repeats: 1,
+            },
+        );
+        // 60, +10+60, +20+60, +40+60 = 310 ms; one more (+60+60) would
+        // pass 400.
+        let started = std::time::Instant::now();
+        let err = n.status(7).unwrap_err();
+        let SensorNetError::NoReply { attempts, .. } = err else {
+            panic!("unexpected {err:?}")
+        };
+        assert_eq!(attempts, 4);
+        assert!(started.elapsed() >= Duration::from_millis(310));
+        let node = n.stats().nodes[&7];
+        assert_eq!(
+            node,
+            NodeLinkStats {
+                requests: 1,
+                frames_sent: 4,
+                retries: 3,
+                lost: 1
+            }
+        );
+        assert_eq!(node.success_rate(), 0.0);
         drop(n);
         h.join().unwrap();
     }
@@ -345,7 +386,7 @@ mod tests {
                             &Reply::Raw(RawChunk {
                                 point: 9,
                                 coil,
-                                path: Path::At,
+                                path: SignalPath::At,
                                 offset,
                                 total: DftLength::N1024,
                                 samples: samples[start..end].to_vec(),
@@ -365,7 +406,7 @@ mod tests {
         let raw = n.read_raw_all(6, Coil::Y).unwrap();
         assert_eq!(raw.samples.len(), 1024);
         assert_eq!(raw.samples[1000], -1000);
-        assert_eq!(raw.path, Path::At);
+        assert_eq!(raw.path, SignalPath::At);
         assert_eq!(n.stats().broadcasts, 1);
         drop(n);
         h.join().unwrap();
