@@ -8,6 +8,7 @@
 //! of eq. (39)-(41), the Cramér-Rao bound, and the data files of the project's
 //! contract (captures, truth, poses). It knows nothing of serial ports.
 
+pub mod batch;
 pub mod bound;
 pub mod capture;
 pub mod chi2;

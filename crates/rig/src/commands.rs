@@ -252,7 +252,12 @@ fn start_mode(s: StartArg) -> StartMode {
 
 fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
     let config = read_config(&a.config)?;
-    let capture = read_capture(&a.capture)?;
+    // Parsed, fitted and formatted on every core (localize::batch).
+    let threads = localize::batch::threads();
+    let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
     pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
     let calibration = a
         .calibration
@@ -262,9 +267,11 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
     let rows = if a.filter || a.smooth {
         crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
     } else {
-        pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?
+        let localizer = pipeline::localizer(&config, calibration.as_ref())?;
+        localize::batch::locate_capture(&localizer, &capture, start_mode(a.start), threads)?
     };
-    localize::poses_csv::write(&a.out, &rows)?;
+    std::fs::write(&a.out, localize::batch::poses_csv(&rows, threads))
+        .with_context(|| format!("writing {}", a.out.display()))?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
     println!(
