@@ -194,6 +194,11 @@ pub struct SensorPlan {
     pub greedy_rms_m: f64,
     pub planned_rms_m: f64,
     pub swaps: usize,
+    /// From a scenario: the bound with the ADC floor over its trajectory
+    /// (true G, a noise-free run of the virtual lab), the given and the
+    /// planned layout, m. The plan minimises the σ-only bound; this is what
+    /// the lab's node then allows.
+    pub adc_rms_m: Option<(f64, f64)>,
     pub candidates: usize,
     pub targets: usize,
     pub files: Vec<PathBuf>,
@@ -233,6 +238,15 @@ impl SensorPlan {
             self.planned_rms_m * 100.0,
             self.ratio()
         );
+        if let Some((given, planned)) = self.adc_rms_m {
+            let _ = writeln!(
+                s,
+                "with the ADC floor, over the scenario's trajectory: given layout {:.5} cm, planned {:.5} cm ({:.3}× the given)",
+                given * 100.0,
+                planned * 100.0,
+                planned / given
+            );
+        }
         let names: Vec<String> = self.files.iter().map(|f| f.display().to_string()).collect();
         let _ = writeln!(s, "wrote {}", names.join(", "));
         s
@@ -292,9 +306,11 @@ pub fn plan_sensors(a: &PlanSensorsArgs) -> Result<SensorPlan> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut files = Vec::new();
     let rig_toml = a.out.join("rig.toml");
+    let mut adc_rms_m = None;
     let (planned_config, name) = match &lab.scenario {
         Some(s) => {
             let planned = planned_scenario(s, &sensors)?;
+            adc_rms_m = Some((adc_bound(s)?, adc_bound(&planned)?));
             let path = a.out.join("scenario.toml");
             let text = format!(
                 "# {}, its sensors placed by `rig plan sensors` for the lowest bound;\n\
@@ -336,10 +352,25 @@ pub fn plan_sensors(a: &PlanSensorsArgs) -> Result<SensorPlan> {
         greedy_rms_m: placement.greedy_rms_m,
         planned_rms_m: placement.rms_m,
         swaps: placement.swaps,
+        adc_rms_m,
         candidates: candidates.len(),
         targets: targets.len(),
         files,
     })
+}
+
+/// The RMS bound with the ADC floor over a scenario's trajectory, m: a
+/// noise-free run of its virtual lab carries each coil's signal path.
+fn adc_bound(s: &fixtures::scenario::Scenario) -> Result<f64> {
+    let run = fixtures::simulate::VirtualLab::new(s)?.run(
+        localize::capture::CaptureKind::Trajectory,
+        s.seed(),
+        true,
+    )?;
+    let config = RigConfig::from_host_view(&s.host_view());
+    let b = crate::pipeline::bound(&config, &run.capture, Some(&run.truth), None)?;
+    b.adc_rmse_position_m
+        .context("the bound with the ADC floor needs the node's ADC settings")
 }
 
 /// The given layout's addresses, then new ones after the highest.
@@ -539,8 +570,49 @@ mod tests {
         let rms =
             design::rms_position_bound(&planned, &t, config.moment_am2, config.sigma_a_per_m());
         assert!((rms / plan.planned_rms_m - 1.0).abs() < 1e-3);
+        let (given_adc, planned_adc) = plan.adc_rms_m.unwrap();
+        assert!(planned_adc < given_adc, "{}", plan.summary());
         let map = std::fs::read_to_string(dir.path().join("bound-map.planned.csv")).unwrap();
         assert_eq!(map.lines().count(), 1 + 28 * 20);
+    }
+
+    /// The office at the default candidate grid: the plan's ratios, and the
+    /// virtual lab built from the planned scenario, calibrated (joint) and
+    /// localized end to end, against the bound it predicts for that lab.
+    /// `cargo test --release -p rig --lib plan::tests::office -- --ignored --nocapture`
+    #[test]
+    #[ignore = "the full office plans and two demos, about 10 s"]
+    fn office_plans_and_their_labs() {
+        for (surfaces, most) in [("walls,ceiling,floor", 0.15), ("walls,ceiling", 0.25)] {
+            let dir = tempfile::tempdir().unwrap();
+            let plan = plan_sensors(&args(dir.path(), surfaces, 0.25)).unwrap();
+            print!("{surfaces}:\n{}", plan.summary());
+            assert!(plan.ratio() <= most, "{surfaces}: {}", plan.ratio());
+            let scenario =
+                fixtures::scenario::Scenario::load(&dir.path().join("scenario.toml")).unwrap();
+            let out = dir.path().join("lab");
+            let demo = crate::commands::run_demo(&scenario, &out, None).unwrap();
+            let row = |name: &str| {
+                demo.rows
+                    .iter()
+                    .find(|r| r.case.trim() == name)
+                    .unwrap()
+                    .rmse_position_m
+            };
+            let joint = row("joint calibration, recursive");
+            let bound = row("and the joint G's uncertainty");
+            let sigma_only = row("Cramér-Rao bound (field noise σ)");
+            println!(
+                "lab: joint calibration {:.5} cm, its bound {:.5} cm ({:.3}×); σ-only bound {:.5} cm (plan {:.5} cm)",
+                joint * 100.0,
+                bound * 100.0,
+                joint / bound,
+                sigma_only * 100.0,
+                plan.planned_rms_m * 100.0
+            );
+            assert!(joint <= 1.2 * bound, "{surfaces}: {joint} vs {bound}");
+            assert!((sigma_only / plan.planned_rms_m - 1.0).abs() < 0.05);
+        }
     }
 
     #[test]

@@ -335,7 +335,7 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(55)
-            .build_cartesian_2d(0.0..n as f64, (lo..hi).log_scale())
+            .build_cartesian_2d(-0.5..n as f64 - 0.5, (lo..hi).log_scale())
             .map_err(e)?;
         let labels = addresses.clone();
         chart
@@ -343,10 +343,10 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             .disable_x_mesh()
             .x_labels(n)
             .x_label_formatter(&|v| {
-                let i = v.floor() as usize;
+                let i = v.round();
                 labels
-                    .get(i)
-                    .filter(|_| (v - v.floor() - 0.5).abs() < 0.01)
+                    .get(i.max(0.0) as usize)
+                    .filter(|_| (v - i).abs() < 0.01 && i >= 0.0)
                     .map(|a| format!("sensor {a}"))
                     .unwrap_or_default()
             })
@@ -362,7 +362,7 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             chart
                 .draw_series(cal.costs.iter().filter_map(|(a, v)| {
                     let i = addresses.iter().position(|x| x == a)? as f64;
-                    let x0 = i + 0.1 + width * m as f64;
+                    let x0 = i - 0.4 + width * m as f64;
                     Some(Rectangle::new(
                         [(x0, lo), (x0 + width, v.max(lo))],
                         c.filled(),
