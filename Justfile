@@ -55,3 +55,11 @@ bench:
 check:
     cargo fmt --all -- --check
     cargo clippy --workspace --all-targets -- -D warnings
+
+# Plan N sensors for a scenario from the bound (see docs/planning.md).
+plan-sensors SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/plan" COUNT="8" *ARGS:
+    cargo run --release -p rig -- plan sensors --scenario {{SCENARIO}} --count {{COUNT}} --out {{OUT}} {{ARGS}}
+
+# One HTML page with the paper's figures of a demo's or a capture's folder.
+report DIR="out/demo":
+    cargo run --release -p rig -- report --dir {{DIR}}
