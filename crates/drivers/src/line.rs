@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use crate::transport::{Transport, TransportError};
 
 /// Longest line accepted by default, in bytes (without the terminator).
-pub const DEFAULT_MAX_LINE: usize = 4096;
+pub(crate) const DEFAULT_MAX_LINE: usize = 4096;
 
 /// Why a line could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -88,7 +88,7 @@ impl<T: Transport> LineIo<T> {
     }
 
     /// Drops buffered and pending input, to resynchronise after a timeout.
-    pub fn discard_input(&mut self) -> Result<(), TransportError> {
+    pub(crate) fn discard_input(&mut self) -> Result<(), TransportError> {
         self.pending.clear();
         self.skipping = false;
         self.transport.clear_input()
@@ -113,7 +113,7 @@ impl<T: Transport> LineIo<T> {
 
     /// Like [`read_line`](Self::read_line) but skips empty lines, which the
     /// ASCII protocols here never use as a reply.
-    pub fn read_nonblank_line(&mut self, timeout: Duration) -> Result<String, LineError> {
+    pub(crate) fn read_nonblank_line(&mut self, timeout: Duration) -> Result<String, LineError> {
         let deadline = Instant::now() + timeout;
         loop {
             let remaining = deadline.saturating_duration_since(Instant::now());

@@ -414,7 +414,7 @@ pub fn format_number(x: f64) -> String {
 }
 
 /// Parses a `1`/`0` reply (also `ON`/`OFF`).
-pub fn parse_bool_reply(line: &str) -> Result<bool, String> {
+pub(crate) fn parse_bool_reply(line: &str) -> Result<bool, String> {
     parse_bool(line.trim()).map_err(|_| format!("{line:?} is not 1 or 0"))
 }
 
@@ -429,7 +429,7 @@ pub fn parse_number_reply(line: &str) -> Result<f64, String> {
 }
 
 /// Parses a status register reply (0..=65535).
-pub fn parse_register_reply(line: &str) -> Result<u16, String> {
+pub(crate) fn parse_register_reply(line: &str) -> Result<u16, String> {
     line.trim()
         .parse::<u16>()
         .map_err(|_| format!("{line:?} is not a 16-bit register value"))

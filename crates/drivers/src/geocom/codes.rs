@@ -44,7 +44,7 @@ pub mod rpc {
 
     /// How many values follow RC in a successful reply, for the RPCs this
     /// module knows.
-    pub fn reply_values(rpc: u16) -> Option<usize> {
+    pub(crate) fn reply_values(rpc: u16) -> Option<usize> {
         Some(match rpc {
             COM_NULL_PROC | TMC_SET_STATION | TMC_DO_MEASURE | AUT_MAKE_POSITIONING
             | AUT_FINE_ADJUST | AUT_SEARCH => 0,

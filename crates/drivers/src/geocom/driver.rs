@@ -256,7 +256,7 @@ impl<T: Transport> GeoCom<T> {
     /// Sends a request and returns the reply's values, checked: TrId echoed,
     /// RC_COM OK, RC OK (or a warning after which values are valid), and
     /// exactly the RPC's number of values.
-    pub fn call_values(&mut self, req: &Request) -> Result<Vec<Token>, GeoComError> {
+    pub(crate) fn call_values(&mut self, req: &Request) -> Result<Vec<Token>, GeoComError> {
         let rpc_no = req.rpc();
         let name = rpc::name(rpc_no);
         let raw = self.call_raw(req)?;
@@ -299,7 +299,7 @@ impl<T: Transport> GeoCom<T> {
 
     /// Sends a request and returns the parsed reply with its TrId checked,
     /// without judging the return codes.
-    pub fn call_raw(&mut self, req: &Request) -> Result<RawReply, GeoComError> {
+    pub(crate) fn call_raw(&mut self, req: &Request) -> Result<RawReply, GeoComError> {
         let rpc_no = req.rpc();
         let name = rpc::name(rpc_no);
         self.trid = self.trid % 7 + 1;

@@ -25,8 +25,8 @@ pub use device::RequestError;
 pub use driver::{GeoCom, GeoComConfig, GeoComError};
 pub use message::{Coordinate, DistanceAngle, Request, SimpleMeasurement, SwVersion};
 pub use wire::{
-    DecodeError, RawReply, RawRequest, Token, Value, format_reply, format_request,
-    format_unavailable, parse_reply_line, parse_request_line,
+    DecodeError, RawReply, RawRequest, Token, Value, format_reply, format_unavailable,
+    parse_reply_line, parse_request_line,
 };
 
 #[cfg(test)]

@@ -352,7 +352,7 @@ pub fn parse_reply_line(line: &str) -> Result<RawReply, DecodeError> {
 }
 
 /// Formats a request line (host side, without terminator).
-pub fn format_request(rpc: u16, trid: u16, params: &[Value]) -> String {
+pub(crate) fn format_request(rpc: u16, trid: u16, params: &[Value]) -> String {
     format!("%R1Q,{rpc},{trid}:{}", join(params))
 }
 

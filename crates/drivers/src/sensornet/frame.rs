@@ -34,13 +34,13 @@ pub const BROADCAST_ADDRESS: u8 = 255;
 /// packet of the gateway.
 pub const MAX_PAYLOAD: usize = 240;
 /// Header bytes before the payload.
-pub const HEADER_LEN: usize = 5;
+pub(crate) const HEADER_LEN: usize = 5;
 /// CRC bytes after the payload.
-pub const CRC_LEN: usize = 2;
+pub(crate) const CRC_LEN: usize = 2;
 /// The longest unstuffed body.
-pub const MAX_BODY: usize = HEADER_LEN + MAX_PAYLOAD + CRC_LEN;
+pub(crate) const MAX_BODY: usize = HEADER_LEN + MAX_PAYLOAD + CRC_LEN;
 /// The longest stuffed body (without delimiters).
-pub const MAX_STUFFED: usize = MAX_BODY + MAX_BODY / 254 + 1;
+pub(crate) const MAX_STUFFED: usize = MAX_BODY + MAX_BODY / 254 + 1;
 
 /// True for the addresses a node may have (set by its coding switches).
 pub fn is_node_address(address: u8) -> bool {
@@ -102,7 +102,7 @@ impl Frame {
     }
 
     /// Decodes one stuffed segment (the bytes between two delimiters).
-    pub fn decode_stuffed(segment: &[u8]) -> Result<Frame, FrameError> {
+    pub(crate) fn decode_stuffed(segment: &[u8]) -> Result<Frame, FrameError> {
         if segment.len() > MAX_STUFFED {
             return Err(FrameError::TooLong { max: MAX_STUFFED });
         }
@@ -111,7 +111,7 @@ impl Frame {
     }
 
     /// Decodes an unstuffed body and checks its CRC.
-    pub fn decode_body(body: &[u8]) -> Result<Frame, FrameError> {
+    pub(crate) fn decode_body(body: &[u8]) -> Result<Frame, FrameError> {
         if body.len() < HEADER_LEN + CRC_LEN {
             return Err(FrameError::TooShort { len: body.len() });
         }

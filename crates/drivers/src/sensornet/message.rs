@@ -42,7 +42,7 @@ pub mod kind {
 /// The most raw samples one reply carries (200 bytes of payload).
 pub const MAX_RAW_SAMPLES: u8 = 100;
 /// The longest firmware string of an identity reply.
-pub const MAX_FIRMWARE_LEN: usize = 64;
+pub(crate) const MAX_FIRMWARE_LEN: usize = 64;
 /// The largest magnitude of a 12-bit two's-complement ADC code.
 pub const ADC_PEAK_MAX: u16 = 2048;
 /// The value of [`Status::last_point`] on the wire when the node has not
@@ -602,7 +602,7 @@ impl Request {
 }
 
 /// A short name of a request type byte, for error messages.
-pub fn request_name(kind: u8) -> &'static str {
+pub(crate) fn request_name(kind: u8) -> &'static str {
     match kind {
         kind::IDENTIFY => "identify",
         kind::GET_STATUS => "get status",

@@ -163,7 +163,7 @@ pub fn to_hex(bytes: &[u8]) -> String {
 }
 
 /// Parses hex (either case, no separators) back into bytes.
-pub fn from_hex(hex: &str) -> Result<Vec<u8>, String> {
+pub(crate) fn from_hex(hex: &str) -> Result<Vec<u8>, String> {
     fn nibble(c: u8) -> Option<u8> {
         match c {
             b'0'..=b'9' => Some(c - b'0'),
