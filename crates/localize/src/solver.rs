@@ -299,6 +299,43 @@ pub fn fit_pose(problem: &FitProblem<'_>, start: &Pose, options: &SolverOptions)
     }
 }
 
+/// How [`fit_pose_multistart`] searches a box: a grid of positions, each
+/// with seven normals, and Levenberg-Marquardt from the best few.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GlobalSearch {
+    /// Grid points along x, y and z.
+    pub grid: [usize; 3],
+    /// Local fits from the grid's lowest costs.
+    pub starts: usize,
+}
+
+impl Default for GlobalSearch {
+    fn default() -> Self {
+        Self {
+            grid: [6, 5, 4],
+            starts: 8,
+        }
+    }
+}
+
+impl GlobalSearch {
+    /// A grid no coarser than `spacing_m` over the box, at least the
+    /// default's, with `starts` local fits.
+    pub fn with_spacing(
+        box_min_m: &Vector3<f64>,
+        box_max_m: &Vector3<f64>,
+        spacing_m: f64,
+        starts: usize,
+    ) -> Self {
+        let d = Self::default();
+        let size = box_max_m - box_min_m;
+        Self {
+            grid: std::array::from_fn(|i| d.grid[i].max((size[i] / spacing_m).ceil() as usize)),
+            starts,
+        }
+    }
+}
+
 /// A coarse search over a box for a start when no prior pose is known: the
 /// cost on a grid of positions × normals, then Levenberg-Marquardt from the
 /// best few, keeping the best result.
@@ -308,7 +345,24 @@ pub fn fit_pose_global(
     box_max_m: &Vector3<f64>,
     options: &SolverOptions,
 ) -> Fit {
-    const GRID: [usize; 3] = [6, 5, 4];
+    fit_pose_multistart(
+        problem,
+        box_min_m,
+        box_max_m,
+        &GlobalSearch::default(),
+        options,
+    )
+}
+
+/// [`fit_pose_global`] with the grid and the number of starts of `search`.
+pub fn fit_pose_multistart(
+    problem: &FitProblem<'_>,
+    box_min_m: &Vector3<f64>,
+    box_max_m: &Vector3<f64>,
+    search: &GlobalSearch,
+    options: &SolverOptions,
+) -> Fit {
+    let grid = search.grid;
     let normals = [
         Vector3::new(1.0, 0.0, 0.0),
         Vector3::new(0.0, 1.0, 0.0),
@@ -319,13 +373,13 @@ pub fn fit_pose_global(
         Vector3::new(-1.0, -1.0, 1.0),
     ];
     let mut candidates: Vec<(f64, Pose)> = Vec::new();
-    for ix in 0..GRID[0] {
-        for iy in 0..GRID[1] {
-            for iz in 0..GRID[2] {
+    for ix in 0..grid[0] {
+        for iy in 0..grid[1] {
+            for iz in 0..grid[2] {
                 let f = Vector3::new(
-                    (ix as f64 + 0.5) / GRID[0] as f64,
-                    (iy as f64 + 0.5) / GRID[1] as f64,
-                    (iz as f64 + 0.5) / GRID[2] as f64,
+                    (ix as f64 + 0.5) / grid[0] as f64,
+                    (iy as f64 + 0.5) / grid[1] as f64,
+                    (iz as f64 + 0.5) / grid[2] as f64,
                 );
                 let p = box_min_m + (box_max_m - box_min_m).component_mul(&f);
                 for n in &normals {
@@ -337,7 +391,7 @@ pub fn fit_pose_global(
     }
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut best: Option<Fit> = None;
-    for (_, start) in candidates.iter().take(8) {
+    for (_, start) in candidates.iter().take(search.starts.max(1)) {
         let fit = fit_pose(problem, start, options);
         if best.as_ref().is_none_or(|b| fit.cost < b.cost) {
             best = Some(fit);

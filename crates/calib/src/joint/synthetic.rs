@@ -2,7 +2,8 @@
 //! tests, benchmarks and demonstrations of the calibration: the office's
 //! eight sensors, true G some tens of per cent off the nominal, random
 //! calibration poses with roll, the tachymeter's prisms with noise, and the
-//! office trajectory.
+//! office trajectory; and seeded random rooms ([`SyntheticSetup::random_room`])
+//! for the sweep of the self-calibration across rooms it was not tuned on.
 //!
 //! It uses its own small generator (SplitMix64 and Box-Muller), so that it
 //! needs no dependency outside tests and a seed gives the same data
@@ -142,7 +143,7 @@ pub struct SyntheticCalibration {
 
 /// The office's sensor rotations (office.toml), in the order of
 /// `localize::testkit::office_sensor_positions`.
-const OFFICE_ROTATIONS_DEG: [[f64; 3]; 8] = [
+pub const OFFICE_ROTATIONS_DEG: [[f64; 3]; 8] = [
     [45.0, 0.0, 0.0],
     [90.0, 10.0, 0.0],
     [135.0, 0.0, 5.0],
@@ -161,7 +162,7 @@ pub const OFFICE_PRISMS_M: [[f64; 3]; 3] = [
 ];
 
 /// The office trajectory's waypoints `[x, y, z, elevation_deg, azimuth_deg]`.
-const OFFICE_WAYPOINTS: [[f64; 5]; 5] = [
+pub const OFFICE_WAYPOINTS: [[f64; 5]; 5] = [
     [1.5, 1.2, 1.0, 90.0, 0.0],
     [5.5, 1.2, 1.2, 60.0, 45.0],
     [5.5, 3.8, 1.4, 30.0, 120.0],
@@ -197,13 +198,7 @@ impl SyntheticSetup {
     /// `relative_offset` off its nominal.
     pub fn office(seed: u64, relative_offset: f64) -> Self {
         let mut rng = Rng::new(seed);
-        let coil = Coil {
-            area_m2: 20.0 * PI * 0.15 * 0.15,
-            inductance_h: 258e-6,
-            resistance_ohm: 1.48,
-            capacitance_f: 6.283e-9,
-        };
-        let ideal = SensorElectronics::ideal(coil).ideal_model_matrix();
+        let ideal = SensorElectronics::ideal(office_coil()).ideal_model_matrix();
         let sensors = localize::testkit::office_sensor_positions()
             .into_iter()
             .zip(OFFICE_ROTATIONS_DEG)
@@ -422,6 +417,231 @@ impl SyntheticSetup {
             .into_iter()
             .zip(self.sensors.iter().zip(g))
             .map(|(v, (s, g))| Observation::new(s.position_m, g * v))
+            .collect()
+    }
+}
+
+/// How a random room's calibration poses are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseList {
+    /// Uniform in the room, as [`SyntheticSetup::random_poses`].
+    Random,
+    /// A list an operator would write down: a lattice through the room,
+    /// the TX turned through a few fixed directions in turn.
+    Listed,
+}
+
+/// What a seed of [`SyntheticSetup::random_room`] drew, for the record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoomDraw {
+    pub seed: u64,
+    pub room_m: Vector3<f64>,
+    pub sensors: usize,
+    pub poses: usize,
+    pub pose_list: PoseList,
+    /// The SNR at 4 m on the equator (model.md's "Noise level").
+    pub snr_db: f64,
+    /// How far each true G is from its nominal (Frobenius, relative).
+    pub g_offset: f64,
+}
+
+impl std::fmt::Display for RoomDraw {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "room {}: {:.1} m × {:.1} m × {:.1} m, {} sensors, {} {} poses, {:.1} dB, G {:.0} % off",
+            self.seed,
+            self.room_m.x,
+            self.room_m.y,
+            self.room_m.z,
+            self.sensors,
+            self.poses,
+            match self.pose_list {
+                PoseList::Random => "random",
+                PoseList::Listed => "listed",
+            },
+            self.snr_db,
+            100.0 * self.g_offset
+        )
+    }
+}
+
+/// The sensor coil of the office (office.toml `[node]`), also the random rooms'.
+pub fn office_coil() -> Coil {
+    Coil {
+        area_m2: 20.0 * PI * 0.15 * 0.15,
+        inductance_h: 258e-6,
+        resistance_ohm: 1.48,
+        capacitance_f: 6.283e-9,
+    }
+}
+
+/// Distance of a mounted sensor's centre from its wall, floor or ceiling, m.
+const MOUNT_DEPTH_M: f64 = 0.3;
+
+impl SyntheticSetup {
+    /// A random room of seed `seed`: 5-12 m × 4-8 m × 2.5-4 m, 6-8 sensors
+    /// each mounted on a wall, the floor or the ceiling (0.3 m from it, at
+    /// least 0.3 m from the edges, turned about the surface's normal at
+    /// random and tilted by up to 15°), the office's TX moment, an SNR of
+    /// 50-60 dB at 4 m, each true G 55-95 % off its nominal; with 24-40
+    /// calibration poses, random or listed, drawn from the same seed.
+    pub fn random_room(seed: u64) -> (Self, Vec<TruePose>, RoomDraw) {
+        let mut rng = Rng::new(seed.wrapping_mul(0x9e37_79b9) ^ 0x726f_6f6d);
+        let room_m = Vector3::new(
+            rng.range(5.0, 12.0),
+            rng.range(4.0, 8.0),
+            rng.range(2.5, 4.0),
+        );
+        let n_sensors = 6 + (rng.next_u64() % 3) as usize;
+        let n_poses = 24 + (rng.next_u64() % 17) as usize;
+        let pose_list = if rng.uniform() < 0.5 {
+            PoseList::Random
+        } else {
+            PoseList::Listed
+        };
+        let snr_db = rng.range(50.0, 60.0);
+        let g_offset = rng.range(0.55, 0.95);
+        let ideal = SensorElectronics::ideal(office_coil()).ideal_model_matrix();
+        let edge = 0.3;
+        let sensors = (0..n_sensors)
+            .map(|i| {
+                // Surface 0-3: the walls y = 0, x = X, y = Y, x = 0; 4 the
+                // floor, 5 the ceiling. The sensor's z axis faces into the
+                // room from a floor or ceiling, its x axis from a wall.
+                let surface = rng.next_u64() % 6;
+                let along = |rng: &mut Rng, len: f64| rng.range(edge, len - edge);
+                let (x, y, z) = (room_m.x, room_m.y, room_m.z);
+                let (position_m, yaw) = match surface {
+                    0 => (
+                        Vector3::new(along(&mut rng, x), MOUNT_DEPTH_M, along(&mut rng, z)),
+                        90.0,
+                    ),
+                    1 => (
+                        Vector3::new(x - MOUNT_DEPTH_M, along(&mut rng, y), along(&mut rng, z)),
+                        180.0,
+                    ),
+                    2 => (
+                        Vector3::new(along(&mut rng, x), y - MOUNT_DEPTH_M, along(&mut rng, z)),
+                        -90.0,
+                    ),
+                    3 => (
+                        Vector3::new(MOUNT_DEPTH_M, along(&mut rng, y), along(&mut rng, z)),
+                        0.0,
+                    ),
+                    4 => (
+                        Vector3::new(along(&mut rng, x), along(&mut rng, y), MOUNT_DEPTH_M),
+                        rng.range(-180.0, 180.0),
+                    ),
+                    _ => (
+                        Vector3::new(along(&mut rng, x), along(&mut rng, y), z - MOUNT_DEPTH_M),
+                        rng.range(-180.0, 180.0),
+                    ),
+                };
+                let rotation_deg = [
+                    yaw + rng.range(-30.0, 30.0),
+                    rng.range(-15.0, 15.0),
+                    rng.range(-15.0, 15.0),
+                ];
+                let g_start = g_from_model(&ideal, &sensor_rotation_from_deg(rotation_deg))
+                    .unwrap_or_else(CMatrix3::identity);
+                SyntheticSensor {
+                    address: SensorAddress(i as u8 + 1),
+                    position_m,
+                    rotation_deg,
+                    g_true: perturbed(&g_start, g_offset, &mut rng),
+                    g_start,
+                }
+            })
+            .collect();
+        let moment_am2 = localize::testkit::OFFICE_MOMENT_AM2;
+        let setup = Self {
+            sensors,
+            moment_am2,
+            sigma_a_per_m: moment_am2 / (4.0 * PI * 64.0) / 10f64.powf(snr_db / 20.0),
+            prism_offsets_m: OFFICE_PRISMS_M,
+            prism_sigma_m: 0.003,
+            room_m,
+        };
+        let poses = match pose_list {
+            PoseList::Random => setup.random_poses(n_poses, &mut rng),
+            PoseList::Listed => setup.listed_poses(n_poses),
+        };
+        let draw = RoomDraw {
+            seed,
+            room_m,
+            sensors: n_sensors,
+            poses: n_poses,
+            pose_list,
+            snr_db,
+            g_offset,
+        };
+        (setup, poses, draw)
+    }
+
+    /// `n` poses as an operator would list them: a lattice of positions
+    /// filling the room (0.5 m from the walls, at least 1 m from every
+    /// sensor, two or more along each axis), the TX normal turned through ±x, ±y, ±z and four diagonals
+    /// in turn, the roll in steps of 40°.
+    pub fn listed_poses(&self, n: usize) -> Vec<TruePose> {
+        const DIRECTIONS: [[f64; 3]; 10] = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, -1.0],
+            [1.0, 1.0, 1.0],
+            [-1.0, 1.0, 1.0],
+            [1.0, -1.0, 1.0],
+            [-1.0, -1.0, 1.0],
+        ];
+        let margin = 0.5;
+        let inner = self.room_m - Vector3::repeat(2.0 * margin);
+        // About 2n lattice points in proportion to the room, denser where
+        // too few of them are clear of the sensors.
+        let mut lattice = Vec::new();
+        let mut per_pose = 2.0;
+        while lattice.len() < n && per_pose < 1e3 {
+            let cell = (inner.x * inner.y * inner.z / (per_pose * n as f64)).cbrt();
+            // Two layers at least: an operator lists more than one height.
+            let counts = inner.map(|l| ((l / cell).round() as usize).max(2));
+            lattice.clear();
+            for iz in 0..counts.z {
+                for iy in 0..counts.y {
+                    for ix in 0..counts.x {
+                        let f = Vector3::new(
+                            (ix as f64 + 0.5) / counts.x as f64,
+                            (iy as f64 + 0.5) / counts.y as f64,
+                            (iz as f64 + 0.5) / counts.z as f64,
+                        );
+                        let p = Vector3::repeat(margin) + inner.component_mul(&f);
+                        if self
+                            .sensors
+                            .iter()
+                            .all(|s| (s.position_m - p).norm() >= 1.0)
+                        {
+                            lattice.push(p);
+                        }
+                    }
+                }
+            }
+            per_pose *= 2.0;
+        }
+        // Every m-th lattice point, so that the list spans the room.
+        let step = (lattice.len() as f64 / n as f64).max(1.0);
+        (0..n.min(lattice.len()))
+            .map(|i| {
+                let p = lattice[((i as f64 * step) as usize).min(lattice.len() - 1)];
+                let d = Vector3::from(DIRECTIONS[i % DIRECTIONS.len()]).normalize();
+                let elevation = d.z.clamp(-1.0, 1.0).acos();
+                let azimuth = d.y.atan2(d.x);
+                let roll = (40.0 * i as f64).to_radians() % (2.0 * PI) - PI;
+                TruePose {
+                    position_m: p,
+                    rotation: tx_body_rotation(elevation, azimuth, roll),
+                }
+            })
             .collect()
     }
 }

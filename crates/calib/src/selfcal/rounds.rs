@@ -14,7 +14,9 @@ use crate::joint::{
     JointProblem, JointState, Loss, PointData, PoseState, SolveError, SolveOptions,
 };
 use localize::rotation::tx_body_rotation;
-use localize::solver::{Fit, FitProblem, Observation, SolverOptions, fit_pose, fit_pose_global};
+use localize::solver::{
+    Fit, FitProblem, GlobalSearch, Observation, SolverOptions, fit_pose, fit_pose_multistart,
+};
 use localize::{CMatrix3, Pose};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -216,7 +218,7 @@ pub(super) fn relocalize(
             moment_am2: problem.moment_am2,
             sigma_a_per_m: problem.sigma_a_per_m,
         };
-        let global = fit_pose_global(&fit_problem, &box_m.0, &box_m.1, options);
+        let global = multistart(&fit_problem, box_m, options);
         let local: Option<Fit> = previous.map(|p| fit_pose(&fit_problem, &p[i].pose(), options));
         let best = match local {
             // The multi-start search found another, better basin; both
@@ -304,7 +306,7 @@ fn restart_points(
             moment_am2: problem.moment_am2,
             sigma_a_per_m: problem.sigma_a_per_m,
         };
-        let fit = fit_pose_global(&fit_problem, &box_m.0, &box_m.1, options);
+        let fit = multistart(&fit_problem, box_m, options);
         poses[i] = pose_state(&fit.pose, 0.0);
     }
 }
@@ -331,4 +333,23 @@ fn outside(
         })
         .map(|(i, _)| i)
         .collect()
+}
+
+/// The grid spacing of the multi-start localization, m. With G still off,
+/// a point's cost has basins a metre or two apart; the pose fit's own
+/// default grid (6 × 5 × 4 over the box) is 2 m coarse in a 12 m room, and
+/// in random rooms a quarter of the calibrations ended at a false minimum
+/// with it, points locked into wrong basins.
+const SEARCH_SPACING_M: f64 = 1.0;
+/// Local fits from the grid's best cells.
+const SEARCH_STARTS: usize = 16;
+
+/// The multi-start localization of a calibration point over the room.
+fn multistart(
+    problem: &FitProblem<'_>,
+    box_m: &(Vector3<f64>, Vector3<f64>),
+    options: &SolverOptions,
+) -> Fit {
+    let search = GlobalSearch::with_spacing(&box_m.0, &box_m.1, SEARCH_SPACING_M, SEARCH_STARTS);
+    fit_pose_multistart(problem, &box_m.0, &box_m.1, &search, options)
 }
