@@ -41,7 +41,7 @@ pub struct TargetArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        num_args = 6,
+        allow_hyphen_values = true,
         conflicts_with = "trajectory"
     )]
     pub volume: Option<Vec<f64>>,
@@ -133,6 +133,12 @@ fn load_lab(a: &LabArgs) -> Result<Lab> {
 
 fn targets(a: &TargetArgs, lab: &Lab) -> Result<Vec<Pose>> {
     if let Some(v) = &a.volume {
+        if v.len() != 6 {
+            bail!(
+                "--volume: expected six numbers x0,y0,z0,x1,y1,z1, got {}",
+                v.len()
+            );
+        }
         let lo = Vector3::new(v[0], v[1], v[2]);
         let hi = Vector3::new(v[3], v[4], v[5]);
         if (0..3).any(|i| lo[i] > hi[i]) {
@@ -613,6 +619,70 @@ mod tests {
             assert!(joint <= 1.2 * bound, "{surfaces}: {joint} vs {bound}");
             assert!((sigma_only / plan.planned_rms_m - 1.0).abs() < 0.05);
         }
+    }
+
+    #[test]
+    fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
+        use clap::Parser;
+        let dir = tempfile::tempdir().unwrap();
+        let office = fixtures::scenario::Scenario::office().unwrap();
+        let config = RigConfig::from_host_view(&office.host_view());
+        let rig = dir.path().join("lab.toml");
+        std::fs::write(&rig, config.to_toml()).unwrap();
+        let out = dir.path().join("plan");
+        let cli = crate::cli::Cli::try_parse_from([
+            "rig",
+            "plan",
+            "sensors",
+            "--config",
+            rig.to_str().unwrap(),
+            "--volume",
+            "1.5,1.2,1.0,5.5,3.8,1.4",
+            "--grid",
+            "2",
+            "--count",
+            "6",
+            "--surfaces",
+            "walls",
+            "--spacing",
+            "1.0",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap();
+        let crate::cli::Command::Plan(PlanCommand::Sensors(a)) = cli.command else {
+            panic!("not plan sensors");
+        };
+        let plan = plan_sensors(&a).unwrap();
+        assert_eq!(plan.targets, 2 * 2 * 2 * 3);
+        assert!(plan.adc_rms_m.is_none());
+        let planned = RigConfig::read(&out.join("rig.toml")).unwrap();
+        assert_eq!(planned.sensors.len(), 6);
+        assert!(planned.sensors.iter().all(|s| {
+            let p = s.position_m;
+            (p[0] - 0.3).abs() < 1e-9
+                || (p[0] - 6.7).abs() < 1e-9
+                || (p[1] - 0.3).abs() < 1e-9
+                || (p[1] - 4.7).abs() < 1e-9
+        }));
+        assert!(!out.join("scenario.toml").exists());
+        let bad = crate::cli::Cli::try_parse_from([
+            "rig",
+            "plan",
+            "tx",
+            "--config",
+            "x.toml",
+            "--volume",
+            "1,2,3",
+            "--target-cm",
+            "1",
+        ])
+        .unwrap();
+        let crate::cli::Command::Plan(PlanCommand::Tx(t)) = bad.command else {
+            panic!("not plan tx");
+        };
+        let e = plan_tx(&t).unwrap_err().to_string();
+        assert!(e.contains("x.toml") || e.contains("--volume"), "{e}");
     }
 
     #[test]
