@@ -72,6 +72,10 @@ pub struct FaultsReportArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Add the harsher rows: frame loss 0.1 and 0.2 with byte corruption
+    /// 0.01, a node reboot and no_target 0.1 (each takes minutes).
+    #[arg(long)]
+    pub harsh: bool,
 }
 
 #[derive(Debug, Args)]
@@ -207,6 +211,17 @@ pub struct LocalizeArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StartArg::Recursive)]
     pub start: StartArg,
+    /// Track the capture with the filter instead of fitting each point alone
+    /// (the bound columns then hold the filter's σ; docs/tracking.md).
+    #[arg(long, conflicts_with = "smooth")]
+    pub filter: bool,
+    /// As --filter, then the fixed-interval smoother over the whole capture.
+    #[arg(long)]
+    pub smooth: bool,
+    /// With --filter/--smooth, the time between points where the capture
+    /// records none, s.
+    #[arg(long, default_value_t = 0.15)]
+    pub interval_s: f64,
     /// Poses file to write (CSV).
     #[arg(long)]
     pub out: PathBuf,

@@ -100,7 +100,7 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
     let s = instrument::run_capture(&config, &link_mode(&a.link), &req, bar.as_mut())
         .with_context(|| format!("capture {} stopped; --resume continues it", a.out.display()))?;
     println!(
-        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches, {} TX restarts, {} port reopens; {} points marked with missing sensors",
+        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches ({} third prisms aimed from two, {} measured again), {} TX restarts, {} port reopens; {} points marked with missing sensors",
         s.points,
         a.out.display(),
         s.written,
@@ -109,10 +109,21 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
         s.node_reboots,
         s.retriggers,
         s.prism_searches,
+        s.prisms_aimed_from_two,
+        s.prism_rounds,
         s.tx_recoveries,
         s.port_reopens,
         s.marked_missing
     );
+    let t = s.link_total();
+    println!(
+        "radio link: {} frames sent, {} retries, {} requests lost, {:.1} % of frames answered",
+        t.frames_sent,
+        t.retries,
+        t.lost,
+        100.0 * t.success_rate()
+    );
+    print!("{}", s.link_report());
     Ok(())
 }
 
@@ -241,15 +252,26 @@ fn start_mode(s: StartArg) -> StartMode {
 
 fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
     let config = read_config(&a.config)?;
-    let capture = read_capture(&a.capture)?;
+    // Parsed, fitted and formatted on every core (localize::batch).
+    let threads = localize::batch::threads();
+    let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
     pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
     let calibration = a
         .calibration
         .as_deref()
         .map(CalibrationFile::read)
         .transpose()?;
-    let rows = pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?;
-    localize::poses_csv::write(&a.out, &rows)?;
+    let rows = if a.filter || a.smooth {
+        crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
+    } else {
+        let localizer = pipeline::localizer(&config, calibration.as_ref())?;
+        localize::batch::locate_capture(&localizer, &capture, start_mode(a.start), threads)?
+    };
+    std::fs::write(&a.out, localize::batch::poses_csv(&rows, threads))
+        .with_context(|| format!("writing {}", a.out.display()))?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
     println!(
