@@ -227,7 +227,7 @@ pub struct SensorConfig {
 }
 
 impl SensorConfig {
-    pub fn sensor_address(&self) -> SensorAddress {
+    pub(crate) fn sensor_address(&self) -> SensorAddress {
         SensorAddress(self.address)
     }
 
@@ -256,7 +256,7 @@ impl SensorConfig {
             .unwrap_or_else(CMatrix3::zeros)
     }
 
-    pub fn path_gain(&self, path: localize::capture::SignalPath, coil: usize) -> Complex64 {
+    pub(crate) fn path_gain(&self, path: localize::capture::SignalPath, coil: usize) -> Complex64 {
         let g = match path {
             localize::capture::SignalPath::Amp => self.amp_gain[coil],
             localize::capture::SignalPath::At => self.at_gain[coil],
@@ -493,7 +493,7 @@ impl RigConfig {
     }
 
     /// The `[capture]` table, or its defaults when the file has none.
-    pub fn capture_settings(&self) -> CaptureConfig {
+    pub(crate) fn capture_settings(&self) -> CaptureConfig {
         self.capture.clone().unwrap_or_default()
     }
 
@@ -558,7 +558,7 @@ impl RigConfig {
 }
 
 /// A header that says what the file is, before the generated TOML.
-pub fn with_comment(toml_text: &str, scenario: &str) -> String {
+pub(crate) fn with_comment(toml_text: &str, scenario: &str) -> String {
     format!(
         "# rig.toml: the lab configuration the host starts from (scenario {scenario}).\n\
          # Nominal electronics only: the impairments are what calibration finds.\n\

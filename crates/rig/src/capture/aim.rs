@@ -104,7 +104,7 @@ fn is_no_target(e: &GeoComError) -> bool {
 }
 
 /// Sets the station so that E, N, H are the navigation frame's x, y, z.
-pub fn set_up<T: Transport>(
+pub(crate) fn set_up<T: Transport>(
     geo: &mut GeoCom<T>,
     station: &Vector3<f64>,
 ) -> Result<(), GeoComError> {
@@ -209,7 +209,7 @@ const PERMUTATIONS: [[usize; 3]; 6] = [
 /// best assignment of the other handedness (odd permutations against even
 /// ones), when it fits as well: the prisms alone cannot tell the two apart.
 #[allow(clippy::type_complexity)]
-pub fn fit_unnamed(
+pub(crate) fn fit_unnamed(
     body: &[Vector3<f64>; 3],
     measured: &[Vector3<f64>; 3],
     near: &Vector3<f64>,
@@ -447,7 +447,7 @@ fn unnamed<T: Transport>(
 /// Points on the circles the third prism can lie on given two measured
 /// ones (any normal): every 20° about the line through the two, ordered by
 /// the angle from the nearest of [`third_candidates`]'s predictions.
-pub fn third_circle(
+pub(crate) fn third_circle(
     body: &[Vector3<f64>; 3],
     a: Vector3<f64>,
     b: Vector3<f64>,
@@ -484,7 +484,7 @@ pub fn third_circle(
 /// as the measured pair, both orders and both signs of the normal, the
 /// third offset placed by the frame the pair and the normal span. Points
 /// within a third of the prism spacing of each other are one candidate.
-pub fn third_candidates(
+pub(crate) fn third_candidates(
     body: &[Vector3<f64>; 3],
     a: Vector3<f64>,
     b: Vector3<f64>,

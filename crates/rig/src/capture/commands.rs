@@ -15,7 +15,7 @@ use drivers::scpi::Identity;
 use std::fmt::Write as _;
 
 /// A runtime for the async orchestration; the ports have their own threads.
-pub fn runtime() -> Result<tokio::runtime::Runtime, CaptureError> {
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime, CaptureError> {
     tokio::runtime::Builder::new_current_thread()
         .enable_time()
         .build()
@@ -35,7 +35,7 @@ fn devices(config: &RigConfig) -> Result<&DevicesConfig, CaptureError> {
 
 /// Opens the instruments, runs `f` and closes them again (checking, for a
 /// replay, that the whole recorded session was used).
-pub fn with_instruments<R>(
+pub(crate) fn with_instruments<R>(
     config: &RigConfig,
     mode: &LinkMode,
     f: impl AsyncFnOnce(&Instruments) -> Result<R, CaptureError>,

@@ -30,7 +30,7 @@ fn reference_of(config: &RigConfig, prisms: [[f64; 3]; 3]) -> Option<Reference> 
 }
 
 /// How many points carry an open labelling.
-pub fn ambiguous_points(capture: &Capture) -> usize {
+pub(crate) fn ambiguous_points(capture: &Capture) -> usize {
     capture
         .records
         .iter()
@@ -41,7 +41,7 @@ pub fn ambiguous_points(capture: &Capture) -> usize {
 /// Resolves the labelling of every ambiguous point (swapping `reference`
 /// and `prisms_mirror_m` where the mirror fits the field better). Returns
 /// the number of points swapped.
-pub fn resolve(
+pub(crate) fn resolve(
     config: &RigConfig,
     capture: &mut Capture,
     max_rounds: u32,

@@ -68,7 +68,7 @@ pub enum LinkMode {
 }
 
 /// The transcript file of a role's `segment`-th connection.
-pub fn transcript_path(dir: &Path, role: &str, segment: u32) -> PathBuf {
+pub(crate) fn transcript_path(dir: &Path, role: &str, segment: u32) -> PathBuf {
     if segment == 0 {
         dir.join(format!("{role}.jsonl"))
     } else {
@@ -144,7 +144,7 @@ impl PortSpec {
 }
 
 /// Opens the `segment`-th connection of a port.
-pub fn open_link(
+pub(crate) fn open_link(
     spec: &PortSpec,
     mode: &LinkMode,
     segment: u32,

@@ -55,7 +55,7 @@ pub struct NodeReport {
 }
 
 /// Identity, status and settings of one node.
-pub fn describe<T: Transport>(
+pub(crate) fn describe<T: Transport>(
     net: &mut SensorNetwork<T>,
     address: u8,
 ) -> Result<NodeReport, SensorNetError> {
@@ -71,7 +71,7 @@ pub fn describe<T: Transport>(
 
 /// Pushes the settings to a node and reads each one back; any difference
 /// is an error naming the address.
-pub fn apply_settings<T: Transport>(
+pub(crate) fn apply_settings<T: Transport>(
     net: &mut SensorNetwork<T>,
     address: u8,
     s: &WireSettings,
@@ -211,7 +211,7 @@ pub struct Acquisition {
 
 /// Reads a node's status and re-applies the settings if it rebooted.
 /// Returns whether it did.
-pub fn check_reboot<T: Transport>(
+pub(crate) fn check_reboot<T: Transport>(
     net: &mut SensorNetwork<T>,
     address: u8,
     settings: &WireSettings,
