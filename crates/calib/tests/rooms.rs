@@ -12,7 +12,6 @@
 use calib::joint::synthetic::Rng;
 use calib::joint::synthetic::{RoomDraw, SyntheticSetup};
 use calib::selfcal::{SelfCalOptions, SelfCalibration, calibrate_self};
-use localize::solver::{FitProblem, Observation, SolverOptions, fit_pose};
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 
@@ -86,17 +85,10 @@ fn against_bound(setup: &SyntheticSetup, cal: &SelfCalibration, seed: u64) -> (f
         bound[0] += t.position_m.powi(2) * DRAWS as f64;
         bound[1] += t.angle_rad.powi(2) * DRAWS as f64;
         for _ in 0..DRAWS {
-            let obs: Vec<Observation> = setup.observations(&g, pose, &mut rng, true);
-            let problem = FitProblem {
-                observations: &obs,
-                moment_am2: setup.moment_am2,
-                sigma_a_per_m: setup.sigma_a_per_m,
-            };
-            let est = fit_pose(&problem, pose, &SolverOptions::default())
-                .pose
-                .in_hemisphere_of(&pose.normal);
-            error[0] += (est.position_m - pose.position_m).norm_squared();
-            error[1] += est.normal.dot(&pose.normal).clamp(-1.0, 1.0).acos().powi(2);
+            let v = setup.voltages(pose, &mut rng, true);
+            let (position, angle) = setup.localization_error(&g, &v, pose);
+            error[0] += position * position;
+            error[1] += angle * angle;
         }
     }
     ((error[0] / bound[0]).sqrt(), (error[1] / bound[1]).sqrt())

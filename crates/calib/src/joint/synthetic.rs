@@ -19,7 +19,7 @@ use localize::dipole::field;
 use localize::prisms::fit_reference;
 use localize::rotation::{sensor_rotation_from_deg, tx_body_rotation};
 use localize::sensor_model::{Coil, SensorElectronics, g_from_model};
-use localize::solver::Observation;
+use localize::solver::{FitProblem, Observation, SolverOptions, fit_pose};
 use localize::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
 use nalgebra::{Rotation3, Vector3};
 use std::f64::consts::PI;
@@ -108,6 +108,30 @@ pub struct SyntheticSensor {
     pub g_true: CMatrix3,
     /// `(M_ideal·R_bn)⁻¹`, eq. (28).
     pub g_start: CMatrix3,
+}
+
+impl SyntheticSensor {
+    /// The `i`-th sensor (address `i + 1`) at `position_m` turned by
+    /// `rotation_deg`: its nominal G from the `ideal` model matrix, its true
+    /// G drawn `relative_offset` off it.
+    fn mounted(
+        i: usize,
+        position_m: Vector3<f64>,
+        rotation_deg: [f64; 3],
+        ideal: &CMatrix3,
+        relative_offset: f64,
+        rng: &mut Rng,
+    ) -> Self {
+        let g_start = g_from_model(ideal, &sensor_rotation_from_deg(rotation_deg))
+            .unwrap_or_else(CMatrix3::identity);
+        Self {
+            address: SensorAddress(i as u8 + 1),
+            position_m,
+            rotation_deg,
+            g_true: perturbed(&g_start, relative_offset, rng),
+            g_start,
+        }
+    }
 }
 
 /// A true calibration pose with the roll the prisms see.
@@ -204,15 +228,14 @@ impl SyntheticSetup {
             .zip(OFFICE_ROTATIONS_DEG)
             .enumerate()
             .map(|(i, (position_m, rotation_deg))| {
-                let g_start = g_from_model(&ideal, &sensor_rotation_from_deg(rotation_deg))
-                    .unwrap_or_else(CMatrix3::identity);
-                SyntheticSensor {
-                    address: SensorAddress(i as u8 + 1),
+                SyntheticSensor::mounted(
+                    i,
                     position_m,
                     rotation_deg,
-                    g_true: perturbed(&g_start, relative_offset, &mut rng),
-                    g_start,
-                }
+                    &ideal,
+                    relative_offset,
+                    &mut rng,
+                )
             })
             .collect();
         Self {
@@ -404,6 +427,29 @@ impl SyntheticSetup {
             .collect()
     }
 
+    /// The error of the pose fit of eq. (38) from the voltages `v` (of
+    /// [`Self::voltages`]) with the G estimates `g`, started at the true
+    /// `pose`: `(position m, angle rad)`, the normal's sign being free.
+    pub fn localization_error(&self, g: &[CMatrix3], v: &[CVector3], pose: &Pose) -> (f64, f64) {
+        let obs: Vec<Observation> = v
+            .iter()
+            .zip(self.sensors.iter().zip(g))
+            .map(|(v, (s, g))| Observation::new(s.position_m, g * v))
+            .collect();
+        let problem = FitProblem {
+            observations: &obs,
+            moment_am2: self.moment_am2,
+            sigma_a_per_m: self.sigma_a_per_m,
+        };
+        let est = fit_pose(&problem, pose, &SolverOptions::default())
+            .pose
+            .in_hemisphere_of(&pose.normal);
+        (
+            (est.position_m - pose.position_m).norm(),
+            est.normal.dot(&pose.normal).clamp(-1.0, 1.0).acos(),
+        )
+    }
+
     /// What the localization sees at `pose` with the G estimates `g`:
     /// `Ĝ·V` of every sensor, `V` from the true G.
     pub fn observations(
@@ -543,15 +589,7 @@ impl SyntheticSetup {
                     rng.range(-15.0, 15.0),
                     rng.range(-15.0, 15.0),
                 ];
-                let g_start = g_from_model(&ideal, &sensor_rotation_from_deg(rotation_deg))
-                    .unwrap_or_else(CMatrix3::identity);
-                SyntheticSensor {
-                    address: SensorAddress(i as u8 + 1),
-                    position_m,
-                    rotation_deg,
-                    g_true: perturbed(&g_start, g_offset, &mut rng),
-                    g_start,
-                }
+                SyntheticSensor::mounted(i, position_m, rotation_deg, &ideal, g_offset, &mut rng)
             })
             .collect();
         let moment_am2 = localize::testkit::OFFICE_MOMENT_AM2;

@@ -10,7 +10,6 @@ use crate::joint::{JointState, PoseState};
 use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
-use localize::solver::{FitProblem, Observation, fit_pose};
 use nalgebra::UnitQuaternion;
 
 /// The office, true G 70 % off nominal, `n` calibration points with every
@@ -92,27 +91,7 @@ pub(super) fn trajectory(setup: &SyntheticSetup, cal: &SelfCalibration, seed: u6
             // The same voltages for both G: the difference is the calibration's.
             let v = setup.voltages(pose, &mut rng, true);
             for (g, sum) in [(&g, &mut error), (&g_true, &mut with_true)] {
-                let obs: Vec<Observation> = v
-                    .iter()
-                    .zip(&setup.sensors)
-                    .zip(g.iter())
-                    .map(|((v, s), g)| Observation::new(s.position_m, g * v))
-                    .collect();
-                let problem = FitProblem {
-                    observations: &obs,
-                    moment_am2: setup.moment_am2,
-                    sigma_a_per_m: setup.sigma_a_per_m,
-                };
-                let est = fit_pose(&problem, pose, &SolverOptions::default())
-                    .pose
-                    .in_hemisphere_of(&pose.normal);
-                add(
-                    sum,
-                    (
-                        (est.position_m - pose.position_m).norm(),
-                        est.normal.dot(&pose.normal).clamp(-1.0, 1.0).acos(),
-                    ),
-                );
+                add(sum, setup.localization_error(g, &v, pose));
             }
         }
     }
