@@ -40,6 +40,19 @@ pub struct SensorCalibration {
     /// The cost `Σ min_α ‖G V − H e^{jα}‖² / σ²` over the points used.
     pub residual: f64,
     pub points: usize,
+    /// Where the sensor is, m, where the calibration estimated it (room.md);
+    /// absent: rig.toml's surveyed position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_m: Option<[f64; 3]>,
+    /// The standard deviation of each coordinate of `position_m`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_sigma_m: Option<[f64; 3]>,
+    /// The x, y and z coil's centre in the body frame relative to the
+    /// position, m (room.md); absent: all at the position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coil_offsets_m: Option<[[f64; 3]; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coil_offsets_sigma_m: Option<[[f64; 3]; 3]>,
 }
 
 impl SensorCalibration {
@@ -49,11 +62,34 @@ impl SensorCalibration {
             g: matrix_to_rows(g),
             residual,
             points,
+            position_m: None,
+            position_sigma_m: None,
+            coil_offsets_m: None,
+            coil_offsets_sigma_m: None,
         }
     }
 
     pub fn g(&self) -> CMatrix3 {
         rows_to_matrix(&self.g)
+    }
+}
+
+/// A conductor as a calibration knows it (room.md): the plane and side
+/// rig.toml names, and its complex depth `p = 1/sqrt(jωμ0σ)` as `[re, im]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConductorCalibration {
+    pub plane_z_m: f64,
+    pub side: localize::room::Side,
+    pub p_m: [f64; 2],
+    /// The standard deviations of `Re p` and `Im p`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_sigma_m: Option<[f64; 2]>,
+}
+
+impl ConductorCalibration {
+    pub fn p(&self) -> localize::Complex64 {
+        localize::Complex64::new(self.p_m[0], self.p_m[1])
     }
 }
 
@@ -194,6 +230,9 @@ pub struct CalibrationFile {
     /// The χ² test of the fit (self-calibration).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub consistency: Option<ConsistencyRecord>,
+    /// The conductors' estimated depths (room.md), in rig.toml's order.
+    #[serde(default, rename = "conductor", skip_serializing_if = "Vec::is_empty")]
+    pub conductors: Vec<ConductorCalibration>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -271,6 +310,7 @@ impl CalibrationFile {
             flagged: Vec::new(),
             g_covariance: None,
             consistency: None,
+            conductors: Vec::new(),
         }
     }
 
@@ -340,6 +380,40 @@ impl CalibrationFile {
                     line_of_key(text, Some(("sensor", i)), "g"),
                     format!("sensor[{i}].g"),
                     format!("sensor {}: g has a non-finite entry", s.address),
+                ));
+            }
+            let room_values: [(&str, Vec<f64>); 4] = [
+                ("position_m", s.position_m.map_or(vec![], |v| v.to_vec())),
+                (
+                    "position_sigma_m",
+                    s.position_sigma_m.map_or(vec![], |v| v.to_vec()),
+                ),
+                (
+                    "coil_offsets_m",
+                    s.coil_offsets_m.map_or(vec![], |v| v.concat()),
+                ),
+                (
+                    "coil_offsets_sigma_m",
+                    s.coil_offsets_sigma_m.map_or(vec![], |v| v.concat()),
+                ),
+            ];
+            for (key, values) in room_values {
+                if values.iter().any(|v| !v.is_finite()) {
+                    return Err(invalid(
+                        line_of_key(text, Some(("sensor", i)), key),
+                        format!("sensor[{i}].{key}"),
+                        format!("sensor {}: {key} has a non-finite entry", s.address),
+                    ));
+                }
+            }
+        }
+        for (i, c) in parsed.conductors.iter().enumerate() {
+            let values = [c.plane_z_m, c.p_m[0], c.p_m[1]];
+            if values.iter().any(|v| !v.is_finite()) || c.p_m[0] < 0.0 {
+                return Err(invalid(
+                    line_of_key(text, Some(("conductor", i)), "p_m"),
+                    format!("conductor[{i}].p_m"),
+                    "expected a finite plane and a depth p with Re p >= 0".into(),
                 ));
             }
         }

@@ -1,9 +1,15 @@
-//! One pose of eight sensors from a warm start (the recursive case).
+//! One pose of eight sensors from a warm start (the recursive case), with
+//! model.md's point dipole and with the room of office-real (loop TX, finite
+//! and offset coils, a conducting floor).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use localize::Pose;
+use localize::room::{CoilModel, Conductor, RoomModel, SensorGeometry, Side, TxModel};
+use localize::room_fit::{self, RoomFitProblem};
+use localize::solver::Observation;
 use localize::solver::{FitProblem, SolverOptions, fit_pose, retract};
 use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::{Complex64, Pose};
+use nalgebra::Rotation3;
 use nalgebra::{Vector3, Vector5};
 use std::hint::black_box;
 
@@ -23,6 +29,46 @@ fn bench(c: &mut Criterion) {
     let options = SolverOptions::default();
     c.bench_function("pose_8_sensors_warm_start", |b| {
         b.iter(|| fit_pose(black_box(&problem), black_box(&start), &options))
+    });
+
+    let model = RoomModel {
+        tx: TxModel::Loop { radius_m: 0.1 },
+        coil: CoilModel::Loop { radius_m: 0.15 },
+        conductors: vec![Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3)],
+        quadrature: Default::default(),
+    };
+    let geometry: Vec<_> = sensors
+        .iter()
+        .map(|p| SensorGeometry {
+            position_m: *p,
+            rotation: Rotation3::from_euler_angles(0.0, -0.17, 0.8),
+            coil_offsets_m: [
+                Vector3::new(-0.0094, 0.0033, -0.0098),
+                Vector3::new(-0.0145, -0.0006, 0.0049),
+                Vector3::new(-0.0030, 0.0127, -0.0026),
+            ],
+        })
+        .collect();
+    let room_obs: Vec<_> = geometry
+        .iter()
+        .zip(phases)
+        .map(|(g, a)| {
+            Observation::new(
+                g.position_m,
+                model.sensor_field(g, &truth, OFFICE_MOMENT_AM2) * Complex64::from_polar(1.0, a),
+            )
+        })
+        .collect();
+    let room_problem = RoomFitProblem {
+        base: FitProblem {
+            observations: &room_obs,
+            ..problem
+        },
+        model: &model,
+        geometry: &geometry,
+    };
+    c.bench_function("pose_8_sensors_warm_start_room", |b| {
+        b.iter(|| room_fit::fit_pose(black_box(&room_problem), black_box(&start), &options))
     });
 }
 

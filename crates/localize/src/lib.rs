@@ -21,6 +21,7 @@ pub mod pose;
 pub mod poses_csv;
 pub mod prisms;
 pub mod room;
+pub mod room_fit;
 pub mod rotation;
 pub mod sensor;
 pub mod sensor_model;

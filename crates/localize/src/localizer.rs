@@ -41,6 +41,9 @@ pub struct Localizer {
     /// (χ² test) is flagged `converged = false`: the model does not explain
     /// the data, so the pose is not a good one whatever the solver says.
     pub consistency_p: f64,
+    /// The room's field model (crate::room) where it is not model.md's
+    /// point dipole; `None` is the point dipole.
+    pub room: Option<crate::room_fit::RoomSetup>,
 }
 
 /// The χ² test of a fit's cost. The cost is `½χ²` of `6N` real residuals
@@ -63,7 +66,16 @@ pub struct PointObservations {
 impl Localizer {
     /// `G·V_RX` of every sensor of `record` that has no saturated coil.
     pub fn observations(&self, record: &CaptureRecord) -> Result<PointObservations, LocalizeError> {
+        Ok(self.observations_of_sensors(record)?.0)
+    }
+
+    /// [`Self::observations`] with the sensor of each observation.
+    fn observations_of_sensors(
+        &self,
+        record: &CaptureRecord,
+    ) -> Result<(PointObservations, Vec<&Sensor>), LocalizeError> {
         let mut observations = Vec::with_capacity(record.sensors.len());
+        let mut used = Vec::with_capacity(record.sensors.len());
         let mut dropped = 0;
         for reading in &record.sensors {
             let sensor = self
@@ -88,11 +100,15 @@ impl Localizer {
                 field: sensor.g * reading.v_rx(),
                 whitening,
             });
+            used.push(sensor);
         }
-        Ok(PointObservations {
-            observations,
-            dropped,
-        })
+        Ok((
+            PointObservations {
+                observations,
+                dropped,
+            },
+            used,
+        ))
     }
 
     fn problem<'a>(&self, obs: &'a [Observation]) -> FitProblem<'a> {
@@ -109,8 +125,19 @@ impl Localizer {
         record: &CaptureRecord,
         start: Option<&Pose>,
     ) -> Result<PoseRow, LocalizeError> {
-        let po = self.observations(record)?;
+        let (po, used) = self.observations_of_sensors(record)?;
         let problem = self.problem(&po.observations);
+        let room = self.room.as_ref().filter(|r| !r.is_point_dipole());
+        let geometry: Vec<_> = room.map_or_else(Vec::new, |r| {
+            used.iter()
+                .map(|s| r.geometry(s.address, s.position_m, s.rotation))
+                .collect()
+        });
+        let room_problem = room.map(|r| crate::room_fit::RoomFitProblem {
+            base: problem,
+            model: &r.model,
+            geometry: &geometry,
+        });
         let fit = if po.observations.len() < 2 {
             // Two sensors give 12 real equations for 5 + 2 unknowns; fewer
             // cannot determine a pose.
@@ -121,6 +148,16 @@ impl Localizer {
                 cost: f64::NAN,
                 iterations: 0,
                 converged: false,
+            }
+        } else if let Some(rp) = &room_problem {
+            match start {
+                Some(s) => crate::room_fit::fit_pose(rp, s, &self.options),
+                None => crate::room_fit::fit_pose_global(
+                    rp,
+                    &self.search_box_m.0,
+                    &self.search_box_m.1,
+                    &self.options,
+                ),
             }
         } else {
             match start {
@@ -150,7 +187,17 @@ impl Localizer {
                 (o.position_m, w)
             })
             .collect();
-        let bound = crate::bound::pose_bound_whitened(&weighted, &pose, self.moment_am2);
+        let bound = match room {
+            Some(r) => {
+                let sensors: Vec<_> = geometry
+                    .iter()
+                    .zip(&weighted)
+                    .map(|(g, (_, w))| (*g, *w))
+                    .collect();
+                crate::room_fit::pose_bound(&r.model, &sensors, &pose, self.moment_am2)
+            }
+            None => crate::bound::pose_bound_whitened(&weighted, &pose, self.moment_am2),
+        };
         let chi2_p = consistency_p_value(fit.cost, po.observations.len());
         Ok(PoseRow {
             k: record.k,

@@ -45,7 +45,8 @@ pub enum CoilModel {
 }
 
 /// Which side of its plane a conducting half-space fills.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Side {
     Below,
     Above,

@@ -179,6 +179,15 @@ pub enum MethodArg {
     SelfCal,
 }
 
+/// Which forward model the host fits with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModelArg {
+    /// model.md's point dipole, whatever rig.toml says of the room.
+    Dipole,
+    /// The room as rig.toml and the calibration describe it (room.md).
+    Room,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum StartArg {
     /// From the previous point's estimate (the first from its reference).
@@ -198,6 +207,10 @@ pub struct LocalizeArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StartArg::Recursive)]
     pub start: StartArg,
+    /// The forward model: the room where rig.toml names a loop or a
+    /// conductor, else the point dipole.
+    #[arg(long, value_enum)]
+    pub model: Option<ModelArg>,
     /// Poses file to write (CSV).
     #[arg(long)]
     pub out: PathBuf,

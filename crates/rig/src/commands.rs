@@ -145,6 +145,8 @@ pub struct SimulatedFiles {
     pub trajectory: PathBuf,
     pub calibration_truth: PathBuf,
     pub trajectory_truth: PathBuf,
+    /// The oracle: the lab's truth as a calibration file.
+    pub true_calibration: PathBuf,
 }
 
 impl SimulatedFiles {
@@ -155,6 +157,7 @@ impl SimulatedFiles {
             trajectory: dir.join("trajectory.jsonl"),
             calibration_truth: dir.join("calibration.truth.json"),
             trajectory_truth: dir.join("trajectory.truth.json"),
+            true_calibration: dir.join(crate::oracle::TRUE_CALIBRATION),
         }
     }
 }
@@ -187,18 +190,20 @@ pub fn simulate_scenario(
     )
     .with_context(|| format!("cannot write {}", files.config.display()))?;
     sim.write(out)?;
+    crate::oracle::write_true_calibration(scenario, out)?;
     Ok(files)
 }
 
 fn simulate(a: &SimulateArgs) -> Result<()> {
     let files = simulate_into(&a.scenario, &a.out, a.seed, a.noise_free)?;
     println!(
-        "wrote {}, {}, {}, {}, {}",
+        "wrote {}, {}, {}, {}, {}, {}",
         files.config.display(),
         files.calibration.display(),
         files.trajectory.display(),
         files.calibration_truth.display(),
-        files.trajectory_truth.display()
+        files.trajectory_truth.display(),
+        files.true_calibration.display()
     );
     Ok(())
 }
@@ -242,6 +247,10 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
         .as_deref()
         .map(CalibrationFile::read)
         .transpose()?;
+    let (config, calibration) = match a.model {
+        Some(crate::cli::ModelArg::Dipole) => pipeline::point_dipole_host(&config, calibration),
+        _ => (config, calibration),
+    };
     let rows = pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?;
     localize::poses_csv::write(&a.out, &rows)?;
     let converged = rows.iter().filter(|r| r.converged).count();

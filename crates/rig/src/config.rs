@@ -34,6 +34,30 @@ pub struct RigConfig {
     pub capture: Option<CaptureConfig>,
     #[serde(rename = "sensor")]
     pub sensors: Vec<SensorConfig>,
+    /// The TX coil as a loop of finite size (room.md); absent: model.md's
+    /// point dipole.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tx: Option<TxConfig>,
+    /// Where the conducting floor and ceiling are (room.md): their planes
+    /// and sides only; what they conduct is what a calibration finds.
+    #[serde(default, rename = "conductor", skip_serializing_if = "Vec::is_empty")]
+    pub conductors: Vec<ConductorConfig>,
+}
+
+/// `[tx]`: the host's own TX hardware.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TxConfig {
+    pub model: fixtures::scenario::TxModelKey,
+    pub coil_radius_m: f64,
+}
+
+/// `[[conductor]]`: a conducting half-space on `side` of `z = plane_z_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConductorConfig {
+    pub plane_z_m: f64,
+    pub side: fixtures::scenario::SideKey,
 }
 
 /// A serial port of an instrument.
@@ -179,6 +203,16 @@ pub struct NodeConfig {
     /// cost with the field noise alone.
     #[serde(default = "default_true")]
     pub adc_noise_floor: bool,
+    /// `"point"` (model.md) or `"loop"`: the sensor coils as discs of
+    /// `coil_radius_m` (room.md).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub coil_model: fixtures::scenario::CoilModelKey,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coil_radius_m: Option<f64>,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 fn default_true() -> bool {
@@ -352,6 +386,34 @@ impl RigConfig {
                 sub("noise", "sigma_a_per_m"),
                 "expected a positive σ in A/m".into(),
             ));
+        }
+        if let Some(tx) = &self.tx
+            && !positive(tx.coil_radius_m)
+        {
+            return Some((
+                sub("tx", "coil_radius_m"),
+                "expected a positive radius in m".into(),
+            ));
+        }
+        if self.node.coil_model != fixtures::scenario::CoilModelKey::Point
+            && !self.node.coil_radius_m.is_some_and(positive)
+        {
+            return Some((
+                sub("node", "coil_radius_m"),
+                "expected a positive radius in m (coil_model = \"loop\" needs it)".into(),
+            ));
+        }
+        for (i, c) in self.conductors.iter().enumerate() {
+            if !c.plane_z_m.is_finite() {
+                return Some((
+                    vec![
+                        Seg::Key("conductor".into()),
+                        Seg::Index(i),
+                        Seg::Key("plane_z_m".into()),
+                    ],
+                    "expected a finite height in m".into(),
+                ));
+            }
         }
         if !self.room.size_m.iter().all(|&v| positive(v)) {
             return Some((
@@ -536,6 +598,44 @@ impl RigConfig {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_default()
     }
+
+    /// The room's field model as far as the host knows it (room.md, "What
+    /// the host may know"): its TX and coil models, and the conductors'
+    /// planes with the complex depth `p` of each from `depths_m` (a
+    /// calibration's estimate), in order.
+    pub fn room_model(&self, depths_m: &[Complex64]) -> localize::room::RoomModel {
+        use localize::room::{CoilModel, Conductor, RoomModel, TxModel};
+        RoomModel {
+            tx: match &self.tx {
+                Some(t) if t.model == fixtures::scenario::TxModelKey::Loop => TxModel::Loop {
+                    radius_m: t.coil_radius_m,
+                },
+                _ => TxModel::Dipole,
+            },
+            coil: match (self.node.coil_model, self.node.coil_radius_m) {
+                (fixtures::scenario::CoilModelKey::Loop, Some(r)) => {
+                    CoilModel::Loop { radius_m: r }
+                }
+                _ => CoilModel::Point,
+            },
+            conductors: self
+                .conductors
+                .iter()
+                .enumerate()
+                .map(|(i, c)| Conductor {
+                    plane_z_m: c.plane_z_m,
+                    side: c.side.into(),
+                    p_m: depths_m.get(i).copied().unwrap_or_default(),
+                })
+                .collect(),
+            quadrature: Default::default(),
+        }
+    }
+
+    /// Whether the host knows of anything beyond model.md's point dipole.
+    pub fn names_a_room(&self) -> bool {
+        !self.room_model(&[]).is_free_space_dipole()
+    }
 }
 
 impl RigConfig {
@@ -565,7 +665,25 @@ impl RigConfig {
                 adc_noise_floor: true,
                 mux_threshold: view.mux_threshold,
                 path_mode: PathMode::Auto,
+                coil_model: view.room.coil_model,
+                coil_radius_m: (view.room.coil_model != fixtures::scenario::CoilModelKey::Point)
+                    .then_some(view.room.coil_radius_m),
             },
+            tx: (view.room.tx_model != fixtures::scenario::TxModelKey::Dipole).then_some(
+                TxConfig {
+                    model: view.room.tx_model,
+                    coil_radius_m: view.room.tx_coil_radius_m,
+                },
+            ),
+            conductors: view
+                .room
+                .conductors
+                .iter()
+                .map(|c| ConductorConfig {
+                    plane_z_m: c.plane_z_m,
+                    side: c.side,
+                })
+                .collect(),
             devices: None,
             capture: None,
             tachymeter: Some(TachymeterConfig {

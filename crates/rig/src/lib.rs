@@ -8,6 +8,7 @@ pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod faults_report;
+pub mod oracle;
 pub mod pipeline;
 pub mod report;
 pub mod serve;

@@ -265,15 +265,21 @@ pub fn localizer(
                     .g(),
                 None => s.nominal_g(),
             };
+            // A room-aware calibration estimated where the sensor is.
+            let position_m = calibration
+                .and_then(|c| c.sensor(s.sensor_address()))
+                .and_then(|c| c.position_m)
+                .map_or_else(|| s.position(), Vector3::from);
             Ok(Sensor {
                 address: s.sensor_address(),
-                position_m: s.position(),
+                position_m,
                 rotation: localize::rotation::sensor_rotation_from_deg(s.rotation_deg),
                 g,
                 adc: adc_error_v.map(|e| coil_floors(s, e)),
             })
         })
         .collect::<Result<Vec<_>, PipelineError>>()?;
+    let room = room_setup(config, calibration);
     Ok(Localizer {
         sensors,
         moment_am2: config.moment_am2,
@@ -281,7 +287,67 @@ pub fn localizer(
         options: SolverOptions::default(),
         search_box_m: (Vector3::zeros(), Vector3::from(config.room.size_m)),
         consistency_p: CONSISTENCY_P,
+        room: (!room.is_point_dipole()).then_some(room),
     })
+}
+
+/// The host as model.md's point dipole: rig.toml without its room, and the
+/// calibration without what a room-aware calibration estimated.
+pub fn point_dipole_host(
+    config: &RigConfig,
+    calibration: Option<CalibrationFile>,
+) -> (RigConfig, Option<CalibrationFile>) {
+    let mut config = config.clone();
+    config.tx = None;
+    config.conductors.clear();
+    config.node.coil_model = Default::default();
+    config.node.coil_radius_m = None;
+    let calibration = calibration.map(|mut c| {
+        c.conductors.clear();
+        for s in &mut c.sensors {
+            s.position_m = None;
+            s.coil_offsets_m = None;
+        }
+        c
+    });
+    (config, calibration)
+}
+
+/// The room as the host knows it: rig.toml's TX, coil and conductor planes
+/// (room.md, "What the host may know") with what a calibration estimated:
+/// each conductor's depth p and each sensor's coil centres. A conductor
+/// whose depth no calibration estimated is left out: its plane alone does
+/// not say how much it conducts.
+pub fn room_setup(
+    config: &RigConfig,
+    calibration: Option<&CalibrationFile>,
+) -> localize::room_fit::RoomSetup {
+    let estimated = |k: &crate::config::ConductorConfig| {
+        calibration.and_then(|c| {
+            c.conductors.iter().find(|e| {
+                e.plane_z_m == k.plane_z_m && e.side == localize::room::Side::from(k.side)
+            })
+        })
+    };
+    let mut config = config.clone();
+    config.conductors.retain(|k| estimated(k).is_some());
+    let depths: Vec<_> = config
+        .conductors
+        .iter()
+        .filter_map(|k| estimated(k).map(|e| e.p()))
+        .collect();
+    let coil_offsets_m = calibration
+        .map(|c| {
+            c.sensors
+                .iter()
+                .filter_map(|s| Some((s.address, s.coil_offsets_m?.map(Vector3::from))))
+                .collect()
+        })
+        .unwrap_or_default();
+    localize::room_fit::RoomSetup {
+        model: config.room_model(&depths),
+        coil_offsets_m,
+    }
 }
 
 pub fn localize(

@@ -47,6 +47,7 @@ pub fn start(scenario: &Scenario, out: &Path, options: ServeOptions) -> Result<S
         with_comment(&config.to_toml(), scenario.name()),
     )
     .with_context(|| format!("cannot write {}", config_path.display()))?;
+    crate::oracle::write_true_calibration(scenario, out)?;
     Ok(ServedLab {
         server,
         config_path,

@@ -139,6 +139,7 @@ impl Office {
             options: SolverOptions::default(),
             search_box_m: (Vector3::zeros(), Vector3::from(self.host.room_size_m)),
             consistency_p: 0.0,
+            room: None,
         };
         let (mut p, mut a, mut n) = (0.0, 0.0, 0usize);
         for (record, truth) in runs

@@ -1,0 +1,559 @@
+//! The pose fit of eq. (38) and its Cramér-Rao bound with the room's field
+//! model (crate::room): the same variable projection of the phases
+//! (eq. 42) and the same Levenberg-Marquardt driver as crate::solver, but
+//! the model field is complex (a conductor's image is), so the residual and
+//! its Jacobian are formed in complex arithmetic, and the phases no longer
+//! decouple from the pose in the bound (eliminated by their Schur
+//! complement, as crate::bound does for whitened sensors).
+
+use crate::bound::PoseBound;
+use crate::pose::tangent_basis;
+use crate::room::{RoomModel, SensorGeometry};
+use crate::solver::{Fit, FitProblem, Observation, SolverOptions, retract};
+use crate::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
+use nalgebra::{Matrix5, SMatrix, Vector3, Vector5, Vector6};
+use std::collections::BTreeMap;
+
+/// What the host knows of the room beyond the sensors' positions and
+/// rotations: the field model and each sensor's coil centres (body frame,
+/// relative to its position; zero where a sensor has none).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RoomSetup {
+    pub model: RoomModel,
+    pub coil_offsets_m: BTreeMap<SensorAddress, [Vector3<f64>; 3]>,
+}
+
+impl RoomSetup {
+    /// The geometry of a sensor at `position_m` turned by `rotation`.
+    pub fn geometry(
+        &self,
+        address: SensorAddress,
+        position_m: Vector3<f64>,
+        rotation: nalgebra::Rotation3<f64>,
+    ) -> SensorGeometry {
+        SensorGeometry {
+            position_m,
+            rotation,
+            coil_offsets_m: self
+                .coil_offsets_m
+                .get(&address)
+                .copied()
+                .unwrap_or([Vector3::zeros(); 3]),
+        }
+    }
+
+    /// Whether this is model.md's point dipole for every sensor (then the
+    /// plain fit of crate::solver is the same fit, bit for bit).
+    pub fn is_point_dipole(&self) -> bool {
+        self.model.is_free_space_dipole()
+            && self
+                .coil_offsets_m
+                .values()
+                .all(|o| o.iter().all(|v| *v == Vector3::zeros()))
+    }
+}
+
+/// A pose fit in the room: the observations with each one's sensor geometry
+/// (same order).
+#[derive(Debug, Clone, Copy)]
+pub struct RoomFitProblem<'a> {
+    pub base: FitProblem<'a>,
+    pub model: &'a RoomModel,
+    pub geometry: &'a [SensorGeometry],
+}
+
+/// The six projected residuals `W(z e^{-jα} − h)` of one sensor and their
+/// derivatives, for a complex model field `h` with columns `cols`;
+/// `α = arg((Wh)ᴴ(Wz))` (eq. 42), `W = I/σ` where the observation has no
+/// whitening.
+pub fn complex_terms(
+    obs: &Observation,
+    h: &CVector3,
+    cols: &[CVector3; 5],
+    inv_sigma: f64,
+) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+    let w = obs
+        .whitening
+        .unwrap_or_else(|| CMatrix3::identity() * Complex64::new(inv_sigma, 0.0));
+    let wz = w * obs.field;
+    let wh = w * h;
+    let c = wh.dotc(&wz);
+    let c_abs = c.norm();
+    let e = if c_abs > 0.0 {
+        c.conj() / c_abs
+    } else {
+        Complex64::new(1.0, 0.0)
+    };
+    let wze = wz * e;
+    let mut res = Vector6::zeros();
+    for i in 0..3 {
+        let r = wze[i] - wh[i];
+        res[i] = r.re;
+        res[i + 3] = r.im;
+    }
+    let mut jac = SMatrix::<f64, 6, 5>::zeros();
+    for (k, dh) in cols.iter().enumerate() {
+        let wdh = w * dh;
+        let d_alpha = if c_abs > 0.0 {
+            (wdh.dotc(&wz) / c).im
+        } else {
+            0.0
+        };
+        for i in 0..3 {
+            let dr = Complex64::new(0.0, -d_alpha) * wze[i] - wdh[i];
+            jac[(i, k)] = dr.re;
+            jac[(i + 3, k)] = dr.im;
+        }
+    }
+    (res, jac)
+}
+
+/// `min_α ‖W(z − h e^{jα})‖²` for a complex model field.
+pub fn complex_observation_cost(obs: &Observation, h: &CVector3, inv_sigma: f64) -> f64 {
+    let w = obs
+        .whitening
+        .unwrap_or_else(|| CMatrix3::identity() * Complex64::new(inv_sigma, 0.0));
+    let wz = w * obs.field;
+    let wh = w * h;
+    (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm()).max(0.0)
+}
+
+/// model.md's cost at `pose` with the room's field.
+pub fn cost(problem: &RoomFitProblem<'_>, pose: &Pose) -> f64 {
+    let inv_sigma = problem.base.sigma_a_per_m.recip();
+    problem
+        .base
+        .observations
+        .iter()
+        .zip(problem.geometry)
+        .map(|(o, g)| {
+            let h = problem.model.sensor_field(g, pose, problem.base.moment_am2);
+            complex_observation_cost(o, &h, inv_sigma)
+        })
+        .sum()
+}
+
+fn normal_equations(
+    problem: &RoomFitProblem<'_>,
+    pose: &Pose,
+) -> (f64, Matrix5<f64>, Vector5<f64>) {
+    let (u, v) = tangent_basis(&pose.normal);
+    let inv_sigma = problem.base.sigma_a_per_m.recip();
+    let mut jtj = Matrix5::zeros();
+    let mut jtr = Vector5::zeros();
+    let mut cost = 0.0;
+    for (o, g) in problem.base.observations.iter().zip(problem.geometry) {
+        let (h, cols) =
+            problem
+                .model
+                .sensor_field_with_pose_columns(g, pose, problem.base.moment_am2, &u, &v);
+        let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
+        cost += r.norm_squared();
+        jtj += j.tr_mul(&j);
+        jtr += j.tr_mul(&r);
+    }
+    (cost, jtj, jtr)
+}
+
+/// Levenberg-Marquardt on the room's field at every step: the reference
+/// [`fit_pose`] is held against (the same minimum, at several times the cost).
+pub fn fit_pose_direct(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
+    let settings = crate::lm::LmSettings {
+        max_iterations: options.max_iterations,
+        initial_lambda: 1e-3,
+        min_lambda: 1e-12,
+        diagonal_floor: 1e-12,
+    };
+    let done = |step: &Vector5<f64>, before: f64, after: f64| {
+        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
+            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
+        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
+    };
+    let out = crate::lm::minimize(
+        *start,
+        &settings,
+        |p| normal_equations(problem, p),
+        retract,
+        done,
+    );
+    Fit {
+        pose: out.state,
+        cost: out.cost,
+        iterations: out.iterations,
+        converged: out.converged,
+    }
+}
+
+/// How far apart two poses are: position, m, and normal, rad.
+fn moved(a: &Pose, b: &Pose) -> (f64, f64) {
+    (
+        (a.position_m - b.position_m).norm(),
+        a.normal.dot(&b.normal).clamp(-1.0, 1.0).acos(),
+    )
+}
+
+/// What the room adds to the point dipole at one pose, per sensor: the
+/// difference of the field and of its pose columns (in the anchor's
+/// tangent basis).
+struct Correction {
+    anchor: Pose,
+    basis: (Vector3<f64>, Vector3<f64>),
+    terms: Vec<(CVector3, [CVector3; 5])>,
+}
+
+fn to_c(x: &Vector3<f64>) -> CVector3 {
+    x.map(|r| Complex64::new(r, 0.0))
+}
+
+impl Correction {
+    /// The room's field at `anchor` (the expensive part) and the exact cost there.
+    fn at(problem: &RoomFitProblem<'_>, anchor: &Pose) -> (Self, f64) {
+        let basis = tangent_basis(&anchor.normal);
+        let inv_sigma = problem.base.sigma_a_per_m.recip();
+        let m = problem.base.moment_am2;
+        let mut cost = 0.0;
+        let terms = problem
+            .base
+            .observations
+            .iter()
+            .zip(problem.geometry)
+            .map(|(o, g)| {
+                let (h, cols) = problem
+                    .model
+                    .sensor_field_with_pose_columns(g, anchor, m, &basis.0, &basis.1);
+                cost += complex_observation_cost(o, &h, inv_sigma);
+                let (hd, cd) = crate::dipole::field_with_pose_columns(
+                    &g.position_m,
+                    anchor,
+                    m,
+                    &basis.0,
+                    &basis.1,
+                );
+                (
+                    h - to_c(&hd),
+                    std::array::from_fn(|j| cols[j] - to_c(&cd[j])),
+                )
+            })
+            .collect();
+        (
+            Self {
+                anchor: *anchor,
+                basis,
+                terms,
+            },
+            cost,
+        )
+    }
+
+    /// The normal equations of the surrogate: the point dipole at `pose`
+    /// plus the room's difference at the anchor, carried to first order.
+    fn normal_equations(
+        &self,
+        problem: &RoomFitProblem<'_>,
+        pose: &Pose,
+    ) -> (f64, Matrix5<f64>, Vector5<f64>) {
+        let (u, v) = tangent_basis(&pose.normal);
+        let (ua, va) = self.basis;
+        let dn = pose.normal.into_inner() - self.anchor.normal.into_inner();
+        let dp = pose.position_m - self.anchor.position_m;
+        let delta = [dp.x, dp.y, dp.z, dn.dot(&ua), dn.dot(&va)];
+        let inv_sigma = problem.base.sigma_a_per_m.recip();
+        let mut jtj = Matrix5::zeros();
+        let mut jtr = Vector5::zeros();
+        let mut cost = 0.0;
+        for ((o, g), (dh, dcols)) in problem
+            .base
+            .observations
+            .iter()
+            .zip(problem.geometry)
+            .zip(&self.terms)
+        {
+            let (hd, cd) = crate::dipole::field_with_pose_columns(
+                &g.position_m,
+                pose,
+                problem.base.moment_am2,
+                &u,
+                &v,
+            );
+            let mut h = to_c(&hd) + dh;
+            for (c, d) in dcols.iter().zip(delta) {
+                h += c * Complex64::new(d, 0.0);
+            }
+            let turn = |w: &Vector3<f64>| {
+                dcols[3] * Complex64::new(w.dot(&ua), 0.0)
+                    + dcols[4] * Complex64::new(w.dot(&va), 0.0)
+            };
+            let cols = [
+                to_c(&cd[0]) + dcols[0],
+                to_c(&cd[1]) + dcols[1],
+                to_c(&cd[2]) + dcols[2],
+                to_c(&cd[3]) + turn(&u),
+                to_c(&cd[4]) + turn(&v),
+            ];
+            let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
+            cost += r.norm_squared();
+            jtj += j.tr_mul(&j);
+            jtr += j.tr_mul(&r);
+        }
+        (cost, jtj, jtr)
+    }
+}
+
+/// The fit of eq. (38) with the room's field, from `start`.
+///
+/// The room's field costs about a hundred point-dipole evaluations per
+/// sensor, so it is not evaluated at every step: Levenberg-Marquardt runs on
+/// the point dipole plus the room's difference from it, taken with its
+/// Jacobian at an anchor pose (a surrogate exact to first order there);
+/// where it lands becomes the next anchor. At a fixed point the surrogate's
+/// value and Jacobian are the room's, so the result is the room's own
+/// maximum-likelihood pose; the difference is smooth and small (a few per
+/// cent of the field), so two or three anchors suffice from a warm start.
+/// The cost reported is the room's exact cost at the returned pose.
+pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
+    const MAX_ANCHORS: u32 = 12;
+    let settings = crate::lm::LmSettings {
+        max_iterations: options.max_iterations,
+        initial_lambda: 1e-3,
+        min_lambda: 1e-12,
+        diagonal_floor: 1e-12,
+    };
+    let done = |step: &Vector5<f64>, before: f64, after: f64| {
+        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
+            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
+        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
+    };
+    // The anchors stop when the surrogate's minimum is the anchor itself to
+    // well below any error the noise allows (the bound is 1e-4 m and above).
+    let (tol_m, tol_rad) = (
+        options.step_tolerance_m.max(1e-8),
+        options.step_tolerance_rad.max(1e-8),
+    );
+    let mut anchor = *start;
+    let mut iterations = 0;
+    let mut converged = false;
+    let mut cost = f64::INFINITY;
+    for _ in 0..MAX_ANCHORS {
+        let (correction, exact_cost) = Correction::at(problem, &anchor);
+        cost = exact_cost;
+        let out = crate::lm::minimize(
+            anchor,
+            &settings,
+            |p| correction.normal_equations(problem, p),
+            retract,
+            done,
+        );
+        iterations += out.iterations;
+        let (dm, da) = moved(&anchor, &out.state);
+        if !out.state.position_m.iter().all(|x| x.is_finite()) {
+            break;
+        }
+        if dm < tol_m && da < tol_rad {
+            converged = out.converged;
+            break;
+        }
+        anchor = out.state;
+    }
+    Fit {
+        pose: anchor,
+        cost,
+        iterations,
+        converged,
+    }
+}
+
+/// A start from nowhere: the point dipole's coarse search of the box (the
+/// room's field differs from it by centimetres, well inside its basin),
+/// then the room's fit from there.
+pub fn fit_pose_global(
+    problem: &RoomFitProblem<'_>,
+    box_min_m: &Vector3<f64>,
+    box_max_m: &Vector3<f64>,
+    options: &SolverOptions,
+) -> Fit {
+    let coarse = crate::solver::fit_pose_global(&problem.base, box_min_m, box_max_m, options);
+    fit_pose(problem, &coarse.pose, options)
+}
+
+/// The Cramér-Rao bound of the pose from sensors of `geometry` with noise
+/// whitenings `W` (one per sensor, same order): `F = Σ (F_pp − F_pα F_αp / F_αα)`
+/// with `F_pp = 2 Re((WJ)ᴴWJ)`, `F_pα = −2 Im((WJ)ᴴWh)`, `F_αα = 2‖Wh‖²`.
+pub fn pose_bound(
+    model: &RoomModel,
+    sensors: &[(SensorGeometry, CMatrix3)],
+    pose: &Pose,
+    moment_am2: f64,
+) -> Option<PoseBound> {
+    let (u, v) = tangent_basis(&pose.normal);
+    let mut info = Matrix5::zeros();
+    for (g, w) in sensors {
+        let (h, cols) = model.sensor_field_with_pose_columns(g, pose, moment_am2, &u, &v);
+        let wh = w * h;
+        let wc = cols.map(|c| w * c);
+        let f_aa = 2.0 * wh.norm_squared();
+        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * wc[i].dotc(&wh).im);
+        for i in 0..5 {
+            for j in 0..5 {
+                let f_pp = 2.0 * wc[i].dotc(&wc[j]).re;
+                info[(i, j)] += f_pp
+                    - if f_aa > 0.0 {
+                        f_pa[i] * f_pa[j] / f_aa
+                    } else {
+                        0.0
+                    };
+            }
+        }
+    }
+    let covariance = info.try_inverse()?;
+    let position = covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)];
+    let angle = covariance[(3, 3)] + covariance[(4, 4)];
+    (position >= 0.0 && angle >= 0.0).then(|| PoseBound {
+        covariance,
+        position_m: position.sqrt(),
+        angle_rad: angle.sqrt(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::room::{CoilModel, Conductor, Side, TxModel};
+    use crate::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+    use nalgebra::Rotation3;
+
+    fn room() -> RoomModel {
+        RoomModel {
+            tx: TxModel::Loop { radius_m: 0.1 },
+            coil: CoilModel::Loop { radius_m: 0.15 },
+            conductors: vec![Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3)],
+            quadrature: Default::default(),
+        }
+    }
+
+    fn geometry() -> Vec<SensorGeometry> {
+        office_sensor_positions()
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| SensorGeometry {
+                position_m: p,
+                rotation: Rotation3::from_euler_angles(0.1 * i as f64, 0.2, -0.3),
+                coil_offsets_m: [
+                    Vector3::new(0.01, -0.004, 0.0),
+                    Vector3::new(-0.012, 0.0, 0.006),
+                    Vector3::new(0.0, 0.015, -0.01),
+                ],
+            })
+            .collect()
+    }
+
+    fn observe(model: &RoomModel, geometry: &[SensorGeometry], pose: &Pose) -> Vec<Observation> {
+        geometry
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let h = model.sensor_field(g, pose, OFFICE_MOMENT_AM2);
+                Observation::new(
+                    g.position_m,
+                    h * Complex64::from_polar(1.0, 0.7 * i as f64 - 2.0),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn noise_free_room_data_give_back_the_pose() {
+        let model = room();
+        let geometry = geometry();
+        let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
+        let obs = observe(&model, &geometry, &truth);
+        let problem = RoomFitProblem {
+            base: FitProblem {
+                observations: &obs,
+                moment_am2: OFFICE_MOMENT_AM2,
+                sigma_a_per_m: office_sigma(),
+            },
+            model: &model,
+            geometry: &geometry,
+        };
+        let start = retract(&truth, &Vector5::new(0.05, -0.03, 0.02, 0.04, -0.03));
+        let fit = fit_pose(&problem, &start, &SolverOptions::default());
+        assert!(fit.converged);
+        assert!(
+            (fit.pose.position_m - truth.position_m).norm() < 1e-7,
+            "{:?}",
+            fit.pose
+        );
+        assert!(fit.cost < 1e-6, "{}", fit.cost);
+        // The point dipole's fit of the same data is centimetres off and its
+        // cost is far beyond the noise: the room is not a dipole.
+        let dipole = crate::solver::fit_pose(&problem.base, &start, &SolverOptions::default());
+        assert!((dipole.pose.position_m - truth.position_m).norm() > 1e-3);
+        assert!(dipole.cost > 1e3, "{}", dipole.cost);
+    }
+
+    #[test]
+    fn the_cached_fit_finds_the_direct_fits_minimum_on_noisy_data() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let model = room();
+        let geometry = geometry();
+        let sigma = office_sigma();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let normal = Normal::new(0.0, sigma / std::f64::consts::SQRT_2).unwrap();
+        for truth in [
+            Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7),
+            Pose::from_angles(Vector3::new(5.2, 1.0, 0.5), 0.3, -2.0),
+            Pose::from_angles(Vector3::new(1.5, 3.8, 2.2), 2.6, 1.9),
+        ] {
+            let mut obs = observe(&model, &geometry, &truth);
+            for o in &mut obs {
+                for c in o.field.iter_mut() {
+                    *c += Complex64::new(normal.sample(&mut rng), normal.sample(&mut rng));
+                }
+            }
+            let problem = RoomFitProblem {
+                base: FitProblem {
+                    observations: &obs,
+                    moment_am2: OFFICE_MOMENT_AM2,
+                    sigma_a_per_m: sigma,
+                },
+                model: &model,
+                geometry: &geometry,
+            };
+            let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
+            let options = SolverOptions::default();
+            let cached = fit_pose(&problem, &start, &options);
+            let direct = fit_pose_direct(&problem, &start, &options);
+            assert!(cached.converged && direct.converged);
+            let (dm, da) = moved(&cached.pose, &direct.pose);
+            assert!(dm < 1e-7 && da < 1e-7, "{dm:e} m, {da:e} rad");
+            assert!((cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0));
+            // The noise moved the pose, by about what the bound says.
+            assert!((cached.pose.position_m - truth.position_m).norm() > 1e-7);
+        }
+    }
+
+    #[test]
+    fn the_room_bound_without_effects_is_the_dipole_bound() {
+        let model = RoomModel::point_dipole();
+        let pose = Pose::from_angles(Vector3::new(2.0, 3.0, 1.2), 0.9, -0.4);
+        let sigma = office_sigma();
+        let w = CMatrix3::identity() * Complex64::new(1.0 / sigma, 0.0);
+        let sensors: Vec<_> = geometry()
+            .into_iter()
+            .map(|g| (SensorGeometry::concentric(g.position_m, g.rotation), w))
+            .collect();
+        let b = pose_bound(&model, &sensors, &pose, OFFICE_MOMENT_AM2).unwrap();
+        let plain =
+            crate::bound::pose_bound(&office_sensor_positions(), &pose, OFFICE_MOMENT_AM2, sigma)
+                .unwrap();
+        assert!((b.position_m / plain.position_m - 1.0).abs() < 1e-9);
+        assert!((b.angle_rad / plain.angle_rad - 1.0).abs() < 1e-9);
+        // With the floor's complex image the phases couple to the pose and
+        // the bound can only loosen or stay, never tighten beyond the
+        // coherent bound of the same field.
+        let room = room();
+        let with_room = pose_bound(&room, &sensors, &pose, OFFICE_MOMENT_AM2).unwrap();
+        assert!(with_room.position_m.is_finite() && with_room.position_m > 0.5 * plain.position_m);
+    }
+}
