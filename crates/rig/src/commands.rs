@@ -27,6 +27,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&a),
         Command::Bound(a) => bound(&a),
         Command::Demo(a) => demo(&a),
+        Command::Plan(c) => crate::plan::command(&c),
+        Command::Report(a) => {
+            let path = crate::report::page::write_report(&a.dir)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
         Command::Sim(SimCommand::Serve(a)) => crate::serve::serve(&a),
         Command::Sim(SimCommand::FaultsReport(a)) => Ok(crate::faults_report::command(&a)?),
         Command::Devices(a) => devices(&a),
@@ -94,7 +100,7 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
     let s = instrument::run_capture(&config, &link_mode(&a.link), &req, bar.as_mut())
         .with_context(|| format!("capture {} stopped; --resume continues it", a.out.display()))?;
     println!(
-        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches, {} TX restarts, {} port reopens; {} points marked with missing sensors",
+        "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches ({} third prisms aimed from two, {} measured again), {} TX restarts, {} port reopens; {} points marked with missing sensors",
         s.points,
         a.out.display(),
         s.written,
@@ -103,10 +109,21 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
         s.node_reboots,
         s.retriggers,
         s.prism_searches,
+        s.prisms_aimed_from_two,
+        s.prism_rounds,
         s.tx_recoveries,
         s.port_reopens,
         s.marked_missing
     );
+    let t = s.link_total();
+    println!(
+        "radio link: {} frames sent, {} retries, {} requests lost, {:.1} % of frames answered",
+        t.frames_sent,
+        t.retries,
+        t.lost,
+        100.0 * t.success_rate()
+    );
+    print!("{}", s.link_report());
     Ok(())
 }
 
@@ -251,7 +268,11 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
         Some(crate::cli::ModelArg::Dipole) => pipeline::point_dipole_host(&config, calibration),
         _ => (config, calibration),
     };
-    let rows = pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?;
+    let rows = if a.filter || a.smooth {
+        crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
+    } else {
+        pipeline::localize(&config, &capture, calibration.as_ref(), start_mode(a.start))?
+    };
     localize::poses_csv::write(&a.out, &rows)?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
@@ -456,7 +477,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?.file;
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
-    // The same field data with every reference ignored (issue 6).
+    // The same field data with every reference ignored: the self-calibration.
     let selfcal = pipeline::calibrate_with(
         &config,
         &cal_capture,
@@ -603,6 +624,8 @@ fn demo(a: &DemoArgs) -> Result<()> {
         "files in {}: rig.toml, calibration.jsonl, trajectory.jsonl, *.truth.json, calibration.toml, poses.*.csv",
         a.out.display()
     );
+    let page = crate::report::page::write_report(&a.out)?;
+    println!("report: {}", page.display());
     println!("took {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

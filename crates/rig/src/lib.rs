@@ -10,6 +10,7 @@ pub mod config;
 pub mod faults_report;
 pub mod oracle;
 pub mod pipeline;
+pub mod plan;
 pub mod report;
 pub mod serve;
-pub mod tomlpath;
+pub mod track;

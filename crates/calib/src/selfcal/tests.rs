@@ -1,11 +1,17 @@
 //! Tests of the self-calibration on synthetic phasor-level office data
 //! (`joint::synthetic`, no ADC), held against model.md's σ-only bounds.
 
+use super::start::read_points;
 use super::*;
+use crate::joint::residuals;
+use crate::joint::sparse_lm;
 use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
+use crate::joint::{JointState, PoseState};
 use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
+use localize::solver::{FitProblem, Observation, fit_pose};
+use nalgebra::UnitQuaternion;
 
 /// The office, true G 70 % off nominal, `n` calibration points with every
 /// reference removed.
@@ -148,7 +154,7 @@ fn show(seed: u64, cal: &SelfCalibration, r: &Evaluation, gerr: f64) -> String {
     )
 }
 
-/// Issue 6: office, nominal G 70 % off, every reference removed: converges
+/// The office, nominal G 70 % off, every reference removed: converges
 /// on each seed and localizes the trajectory within 1.2× the bound that
 /// includes the calibration's uncertainty (σ-only: no ADC here).
 #[test]
@@ -163,7 +169,7 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
             r.error.0 < 1.2 * r.total.0 && r.error.1 < 1.2 * r.total.1,
             "seed {seed}"
         );
-        // About 0.02 cm, about 1.4× the CRB (issue 6).
+        // About 0.02 cm, about 1.4× the CRB.
         assert!(
             r.total.0 < 1.6 * r.crb.0 && r.total.0 > r.crb.0,
             "seed {seed}"
@@ -176,7 +182,7 @@ fn office_without_references_is_within_the_bound_with_the_calibration() {
     }
 }
 
-/// Issue 6: with 100 calibration points, within 1.2× model.md's CRB.
+/// With 100 calibration points, within 1.2× model.md's CRB.
 #[test]
 fn hundred_points_are_within_1_2_times_the_crb() {
     for seed in [1u64, 2] {
@@ -303,7 +309,7 @@ fn anchored(seed: u64, n: usize, anchors: usize) -> (SyntheticSetup, Vec<TruePos
     (setup, poses, capture)
 }
 
-/// Issue 6: four anchors (references, their prisms unused) make a single
+/// Four anchors (references, their prisms unused) make a single
 /// solve enough: G starts from the paper's calibration at them, and one
 /// round of the loop passes the χ² test, on every seed, within 1.2× the
 /// bound with the calibration's uncertainty.
@@ -476,9 +482,10 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
             })
             .collect(),
     };
-    let at_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
-    core::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
-    let from_truth = core::consistency(&problem, &core::block_residuals(&problem, &state));
+    let at_truth = residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
+    sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
+    let from_truth =
+        residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
     println!(
         "χ² at the truth {:.1}, solved from the truth {:.1}, the loop {:.1}",
         at_truth.statistic, from_truth.statistic, cal.consistency.statistic
