@@ -158,17 +158,8 @@ fn normal_equations(
 /// Levenberg-Marquardt on the room's field at every step: the reference
 /// [`fit_pose`] is held against (the same minimum, at several times the cost).
 pub fn fit_pose_direct(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
-    let settings = crate::lm::LmSettings {
-        max_iterations: options.max_iterations,
-        initial_lambda: 1e-3,
-        min_lambda: 1e-12,
-        diagonal_floor: 1e-12,
-    };
-    let done = |step: &Vector5<f64>, before: f64, after: f64| {
-        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
-            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
-        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
-    };
+    let settings = crate::solver::lm_settings(options);
+    let done = crate::solver::stopping_rule(options);
     let out = crate::lm::minimize(
         *start,
         &settings,
@@ -312,17 +303,8 @@ impl Correction {
 /// The cost reported is the room's exact cost at the returned pose.
 pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
     const MAX_ANCHORS: u32 = 12;
-    let settings = crate::lm::LmSettings {
-        max_iterations: options.max_iterations,
-        initial_lambda: 1e-3,
-        min_lambda: 1e-12,
-        diagonal_floor: 1e-12,
-    };
-    let done = |step: &Vector5<f64>, before: f64, after: f64| {
-        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
-            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
-        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
-    };
+    let settings = crate::solver::lm_settings(options);
+    let done = crate::solver::stopping_rule(options);
     // The anchors stop when the surrogate's minimum is the anchor itself to
     // well below any error the noise allows (the bound is 1e-4 m and above).
     let (tol_m, tol_rad) = (
@@ -341,7 +323,7 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
             &settings,
             |p| correction.normal_equations(problem, p),
             retract,
-            done,
+            &done,
         );
         iterations += out.iterations;
         let (dm, da) = moved(&anchor, &out.state);

@@ -273,29 +273,40 @@ fn normal_equations(problem: &FitProblem<'_>, pose: &Pose) -> (f64, Matrix5<f64>
 
 /// Levenberg-Marquardt from `start`.
 pub fn fit_pose(problem: &FitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
-    let settings = crate::lm::LmSettings {
-        max_iterations: options.max_iterations,
-        initial_lambda: 1e-3,
-        min_lambda: 1e-12,
-        diagonal_floor: 1e-12,
-    };
-    let done = |step: &Vector5<f64>, before: f64, after: f64| {
-        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
-            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
-        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
-    };
     let out = crate::lm::minimize(
         *start,
-        &settings,
+        &lm_settings(options),
         |p| normal_equations(problem, p),
         retract,
-        done,
+        stopping_rule(options),
     );
     Fit {
         pose: out.state,
         cost: out.cost,
         iterations: out.iterations,
         converged: out.converged,
+    }
+}
+
+/// The damping of every pose fit.
+pub(crate) fn lm_settings(options: &SolverOptions) -> crate::lm::LmSettings {
+    crate::lm::LmSettings {
+        max_iterations: options.max_iterations,
+        initial_lambda: 1e-3,
+        min_lambda: 1e-12,
+        diagonal_floor: 1e-12,
+    }
+}
+
+/// When a pose fit stops after an accepted step: the step is below both
+/// tolerances, or the cost fell by less than its tolerance.
+pub(crate) fn stopping_rule(
+    options: &SolverOptions,
+) -> impl Fn(&Vector5<f64>, f64, f64) -> bool + '_ {
+    move |step: &Vector5<f64>, before: f64, after: f64| {
+        let small_step = step.fixed_rows::<3>(0).norm() < options.step_tolerance_m
+            && step.fixed_rows::<2>(3).norm() < options.step_tolerance_rad;
+        small_step || before - after <= options.cost_tolerance * before.max(1e-300)
     }
 }
 

@@ -477,14 +477,33 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?.file;
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
+    // A room rig.toml names is beyond what these calibrations model: their
+    // cases run on model.md's point-dipole host, and the oracle shows what
+    // the room model allows on the same capture.
+    let room = config.names_a_room();
+    let (host, _) = pipeline::point_dipole_host(&config, None);
     // The same field data with every reference ignored: the self-calibration.
-    let selfcal = pipeline::calibrate_with(
-        &config,
+    // In a room it does not model it may refuse, which is its verdict.
+    let selfcal = match pipeline::calibrate_with(
+        &host,
         &cal_capture,
         pipeline::CalibrationMethod::SelfCal { anchors: false },
-    )?
-    .file;
-    selfcal.write(&out.join("calibration.self.toml"))?;
+    ) {
+        Ok(r) => Some(r.file),
+        Err(e) if room => {
+            eprintln!("self-calibration refused: {e:#}");
+            None
+        }
+        Err(e) => return Err(e.into()),
+    };
+    if let Some(selfcal) = &selfcal {
+        selfcal.write(&out.join("calibration.self.toml"))?;
+    }
+    let oracle = if room {
+        Some(CalibrationFile::read(&files.true_calibration)?)
+    } else {
+        None
+    };
     let case = |name, calibration, mode, file, paper| DemoCase {
         name,
         calibration,
@@ -535,17 +554,20 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
             "poses.joint.reference.csv",
             None,
         ),
-        case(
+    ];
+    let mut cases = Vec::from(cases);
+    if let Some(selfcal) = &selfcal {
+        cases.push(case(
             "self-calibration (no references), recursive",
-            Some(&selfcal),
+            Some(selfcal),
             StartMode::Recursive,
             "poses.self.recursive.csv",
             None,
-        ),
-    ];
+        ));
+    }
     let mut rows = Vec::new();
     for case in cases {
-        let poses = pipeline::localize(&config, &traj, case.calibration, case.mode)?;
+        let poses = pipeline::localize(&host, &traj, case.calibration, case.mode)?;
         localize::poses_csv::write(&out.join(case.file), &poses)?;
         let e = pipeline::evaluate(&traj, &poses, Some(&truth))?;
         rows.push(Row {
@@ -556,7 +578,29 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
             paper: case.paper,
         });
     }
-    let b = pipeline::bound(&config, &traj, Some(&truth), Some(&joint))?;
+    if let Some(oracle) = &oracle {
+        let poses = pipeline::localize(&config, &traj, Some(oracle), StartMode::Reference)?;
+        localize::poses_csv::write(&out.join("poses.oracle.reference.csv"), &poses)?;
+        let e = pipeline::evaluate(&traj, &poses, Some(&truth))?;
+        rows.push(Row {
+            case: "oracle (the lab's truth, room model), from reference".into(),
+            rmse_position_m: e.rmse_position_m,
+            rmse_angle_deg: e.rmse_angle_deg,
+            converged: Some((e.converged, e.points)),
+            paper: None,
+        });
+        let rms = |f: &dyn Fn(&localize::poses_csv::PoseRow) -> f64| {
+            (poses.iter().map(|r| f(r).powi(2)).sum::<f64>() / poses.len().max(1) as f64).sqrt()
+        };
+        rows.push(Row {
+            case: "bound with the ADC floor, room model".into(),
+            rmse_position_m: rms(&|r| r.bound_position_m),
+            rmse_angle_deg: rms(&|r| r.bound_angle_rad).to_degrees(),
+            converged: None,
+            paper: None,
+        });
+    }
+    let b = pipeline::bound(&host, &traj, Some(&truth), Some(&joint))?;
     rows.push(Row {
         case: "Cramér-Rao bound (field noise σ)".into(),
         rmse_position_m: b.rmse_position_m,
