@@ -251,6 +251,7 @@ mod tests {
             options: Default::default(),
             search_box_m: (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),
             consistency_p: 1e-6,
+            room: None,
         };
         (Capture { header, records }, localizer)
     }

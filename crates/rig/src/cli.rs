@@ -192,6 +192,15 @@ pub enum MethodArg {
     SelfCal,
 }
 
+/// Which forward model the host fits with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModelArg {
+    /// model.md's point dipole, whatever rig.toml says of the room.
+    Dipole,
+    /// The room as rig.toml and the calibration describe it (room.md).
+    Room,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum StartArg {
     /// From the previous point's estimate (the first from its reference).
@@ -211,6 +220,10 @@ pub struct LocalizeArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StartArg::Recursive)]
     pub start: StartArg,
+    /// The forward model: the room where rig.toml names a loop or a
+    /// conductor, else the point dipole.
+    #[arg(long, value_enum)]
+    pub model: Option<ModelArg>,
     /// Track the capture with the filter instead of fitting each point alone
     /// (the bound columns then hold the filter's σ; docs/tracking.md).
     #[arg(long, conflicts_with = "smooth")]

@@ -422,6 +422,8 @@ fn planned_scenario(
                     coupling: None,
                     detuning: None,
                     area_scale: None,
+                    coil_offsets_m: None,
+                    survey_error_m: None,
                 });
             c.position_m = p.position_m;
             c.rotation_deg = p.rotation_deg;
