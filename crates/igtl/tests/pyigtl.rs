@@ -1,0 +1,76 @@
+//! A standard client receives the poses: the Python `pyigtl` package
+//! connects to the server and reads one TRANSFORM. Skipped (passing, with a
+//! note) where Python or pyigtl is absent (`pip install pyigtl`).
+
+use igtl::Transform;
+use igtl::server::Server;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const CLIENT: &str = r#"
+import json, sys, pyigtl
+client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=int(sys.argv[1]))
+msg = client.wait_for_message("TX", timeout=20)
+print(json.dumps({"matrix": msg.matrix.tolist(), "timestamp": msg.timestamp}))
+client.stop()
+"#;
+
+fn have_pyigtl() -> bool {
+    Command::new("python3")
+        .args(["-c", "import pyigtl"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+#[test]
+fn pyigtl_receives_the_position_normal_and_time() {
+    if !have_pyigtl() {
+        eprintln!("skipped: python3 with pyigtl is not available");
+        return;
+    }
+    let server = Server::bind("127.0.0.1:0").expect("binds");
+    let mut child = Command::new("python3")
+        .args(["-c", CLIENT, &server.address().port().to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let (el, az) = (1.2_f64, -0.8_f64);
+    let t = Transform::from_pose([2.5, 1.25, 0.75], el, az);
+    let t_s = 1_765_000_000.5;
+    let start = Instant::now();
+    // Publish at 50 Hz until the client has what it waits for.
+    while child.try_wait().expect("waits").is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "pyigtl got nothing"
+        );
+        server.publish(t.message("TX", t_s));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().expect("output");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The line is {"matrix": [[...] x4], "timestamp": t}.
+    let numbers: Vec<f64> = stdout
+        .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-' || c == 'e' || c == '+'))
+        .filter(|s| !s.is_empty())
+        .filter_map(|s| s.parse().ok())
+        .collect();
+    assert_eq!(numbers.len(), 17, "{stdout}");
+    let m = |r: usize, c: usize| numbers[4 * r + c];
+    let n = [el.sin() * az.cos(), el.sin() * az.sin(), el.cos()];
+    for (r, nr) in n.iter().enumerate() {
+        assert!((m(r, 2) - nr).abs() < 1e-6, "normal row {r}: {stdout}");
+    }
+    for (r, p) in [2500.0, 1250.0, 750.0].iter().enumerate() {
+        assert!((m(r, 3) - p).abs() < 1e-3, "position row {r}: {stdout}");
+    }
+    assert!((numbers[16] - t_s).abs() < 1e-3, "timestamp: {stdout}");
+}
