@@ -23,5 +23,5 @@ pub use paper::{
     calibrate_sensor,
 };
 pub use selfcal::{
-    SelfCalError, SelfCalOptions, SelfCalPose, SelfCalibration, Tachymeter, calibrate_self,
+    PrismGeometry, SelfCalError, SelfCalOptions, SelfCalPose, SelfCalibration, calibrate_self,
 };

@@ -84,7 +84,7 @@ use nalgebra::{Matrix6, Vector3};
 
 /// The tachymeter's geometry, for anchors whose prisms enter the fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Tachymeter {
+pub struct PrismGeometry {
     /// The prisms in the TX body frame, m.
     pub prism_offsets_m: [[f64; 3]; 3],
     /// σ of each measured prism coordinate, m.
@@ -120,7 +120,7 @@ pub struct SelfCalOptions {
     pub anchors: bool,
     /// With anchors, their prisms as observations (and their roll seen);
     /// without it the anchors only start G.
-    pub tachymeter: Option<Tachymeter>,
+    pub tachymeter: Option<PrismGeometry>,
 }
 
 impl Default for SelfCalOptions {

@@ -185,7 +185,7 @@ pub fn calibrate_with(
                 search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
                 anchors,
                 tachymeter: config.tachymeter.as_ref().filter(|_| anchors).map(|t| {
-                    calib::selfcal::Tachymeter {
+                    calib::selfcal::PrismGeometry {
                         prism_offsets_m: t.prisms_m,
                         sigma_m: t.sigma_m,
                     }

@@ -332,7 +332,7 @@ fn four_anchors_with_prisms_enter_the_fit_and_see_their_roll() {
     let (setup, poses, capture) = anchored(3, 40, 4);
     let options = SelfCalOptions {
         anchors: true,
-        tachymeter: Some(Tachymeter {
+        tachymeter: Some(PrismGeometry {
             prism_offsets_m: setup.prism_offsets_m,
             sigma_m: setup.prism_sigma_m,
         }),
