@@ -5,6 +5,21 @@
 use crate::Pose;
 use crate::rotation::tx_body_angles;
 use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// `[tachymeter]` of a scenario and of rig.toml: where the instrument stands,
+/// its noise per coordinate, and the three prisms' offsets on the TX. The lab
+/// and the host read the same table, so it is one type.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TachymeterConfig {
+    /// Where the instrument stands, navigation frame, m.
+    pub station_m: [f64; 3],
+    /// Standard deviation of each measured prism coordinate, m.
+    pub sigma_m: f64,
+    /// The prisms' offsets in the TX body frame, m.
+    pub prisms_m: [[f64; 3]; 3],
+}
 
 /// A reference pose with the roll the prisms see and the field does not.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -225,16 +225,7 @@ impl NodeConfig {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TachymeterConfig {
-    /// Where the instrument stands, navigation frame, m.
-    pub station_m: [f64; 3],
-    /// Standard deviation of each measured prism coordinate, m.
-    pub sigma_m: f64,
-    /// The prisms' offsets in the TX body frame, m.
-    pub prisms_m: [[f64; 3]; 3],
-}
+pub use localize::prisms::TachymeterConfig;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -650,11 +641,7 @@ impl RigConfig {
                 .collect(),
             devices: None,
             capture: None,
-            tachymeter: Some(TachymeterConfig {
-                station_m: view.tachymeter.station_m,
-                sigma_m: view.tachymeter.sigma_m,
-                prisms_m: view.tachymeter.prisms_m,
-            }),
+            tachymeter: Some(view.tachymeter.clone()),
             sensors: view
                 .sensors
                 .iter()
