@@ -58,7 +58,7 @@ use crate::file::{
     CalibrationFile, CovarianceRecord, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration,
 };
 use crate::paper::{CalibrateError, PaperOptions, SensorStart, calibrate_capture};
-use localize::capture::Capture;
+use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
 use localize::{CMatrix3, Pose, SensorAddress};
 use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3};
@@ -347,6 +347,34 @@ impl JointCalibration {
     }
 }
 
+/// The usable readings of one point, each with its coils' ADC floors; a
+/// sensor with a saturated coil is left out and counted in `saturated`
+/// (G mixes all three coils, so one saturated coil spoils the sensor).
+pub fn field_readings(
+    record: &CaptureRecord,
+    sensors: &[SensorStart],
+    saturated: &mut [usize],
+) -> Vec<FieldReading> {
+    let mut readings = Vec::with_capacity(sensors.len());
+    for (i, s) in sensors.iter().enumerate() {
+        let Some(reading) = record.reading(s.address) else {
+            continue;
+        };
+        if reading.any_saturated() {
+            saturated[i] += 1;
+            continue;
+        }
+        readings.push(FieldReading {
+            sensor: i,
+            v_rx: reading.v_rx(),
+            floor_v: s
+                .adc
+                .map_or_else(Vector3::zeros, |a| a.floor_v(&reading.path)),
+        });
+    }
+    readings
+}
+
 /// The joint calibration of every sensor of `capture`, with the poses.
 ///
 /// `prism_offsets_m` are the prisms in the TX body frame, `prism_sigma_m`
@@ -416,24 +444,7 @@ pub fn calibrate_joint(
                 )
             }
         };
-        let mut readings = Vec::with_capacity(record.sensors.len());
-        for (i, s) in sensors.iter().enumerate() {
-            let Some(reading) = record.reading(s.address) else {
-                continue;
-            };
-            // G mixes all three coils: one saturated coil spoils the sensor.
-            if reading.any_saturated() {
-                saturated[i] += 1;
-                continue;
-            }
-            readings.push(FieldReading {
-                sensor: i,
-                v_rx: reading.v_rx(),
-                floor_v: s
-                    .adc
-                    .map_or_else(Vector3::zeros, |a| a.floor_v(&reading.path)),
-            });
-        }
+        let readings = field_readings(record, sensors, &mut saturated);
         if prisms_m.is_none() && readings.len() < 2 {
             // Neither prisms nor enough field: nothing determines the pose.
             continue;

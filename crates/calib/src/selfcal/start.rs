@@ -7,7 +7,7 @@
 use super::rounds::{observations, pose_state, relocalize};
 use super::{MIN_ANCHORS, SelfCalError, SelfCalOptions, Start};
 use crate::joint::{
-    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, SolveOptions,
+    JointProblem, JointState, Loss, PointData, PoseState, SolveOptions, field_readings,
 };
 use crate::paper::{CalibrationPoint, PaperOptions, SensorStart, calibrate_sensor};
 use localize::capture::{Capture, CaptureRecord};
@@ -175,24 +175,7 @@ pub(super) fn read_points(
                 address: r.address,
             });
         }
-        let mut readings = Vec::with_capacity(sensors.len());
-        for (i, s) in sensors.iter().enumerate() {
-            let Some(reading) = record.reading(s.address) else {
-                continue;
-            };
-            // G mixes all three coils: one saturated coil spoils the sensor.
-            if reading.any_saturated() {
-                saturated[i] += 1;
-                continue;
-            }
-            readings.push(FieldReading {
-                sensor: i,
-                v_rx: reading.v_rx(),
-                floor_v: s
-                    .adc
-                    .map_or_else(Vector3::zeros, |a| a.floor_v(&reading.path)),
-            });
-        }
+        let readings = field_readings(record, sensors, &mut saturated);
         let (anchor, prisms) = anchor_of(record, options, offsets.as_ref());
         if prisms.is_none() && readings.len() < 2 {
             // Two sensors give 12 real equations for 5 + 2 unknowns; fewer
