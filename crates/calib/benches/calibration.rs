@@ -4,7 +4,7 @@
 use calib::joint::synthetic::noise_free_points;
 use calib::paper::{CalibrationPoint, PaperOptions, calibrate_sensor};
 use criterion::{Criterion, criterion_group, criterion_main};
-use localize::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+use localize::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::{CMatrix3, Complex64};
 use std::hint::black_box;
 
@@ -18,7 +18,7 @@ fn problem() -> Vec<(Vec<CalibrationPoint>, CMatrix3)> {
                 let t = (s * 9 + r * 3 + c) as f64;
                 Complex64::new(base + 0.3 * t.sin(), 0.4 * (1.3 * t).cos())
             }) * Complex64::new(5e-3, 0.0);
-            let points = noise_free_points(pos, &g_true, 40, OFFICE_MOMENT_AM2);
+            let points = noise_free_points(pos, &g_true, 40, office_moment_am2());
             (points, CMatrix3::identity() * Complex64::new(5e-3, 0.0))
         })
         .collect()

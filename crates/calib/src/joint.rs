@@ -45,6 +45,7 @@ pub mod chi2;
 pub mod problem;
 pub mod residuals;
 pub mod sparse_lm;
+#[cfg(any(test, feature = "test-support"))]
 pub mod synthetic;
 
 pub use bound::{BoundError, BoundSensor, CalibratedBound, GCovariance, bound_with_calibration};

@@ -301,7 +301,7 @@ mod tests {
             &Vector3::new(0.3, 0.3, 0.3),
             &g_true,
             40,
-            testkit::OFFICE_MOMENT_AM2,
+            testkit::office_moment_am2(),
         );
         let fit = calibrate_sensor(
             &points,

@@ -7,7 +7,7 @@ use localize::room::{CoilModel, Conductor, RoomModel, SensorGeometry, Side, TxMo
 use localize::room_fit::{self, RoomFitProblem};
 use localize::solver::Observation;
 use localize::solver::{FitProblem, SolverOptions, fit_pose, retract};
-use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
 use localize::{Complex64, Pose};
 use nalgebra::Rotation3;
 use nalgebra::{Vector3, Vector5};
@@ -17,10 +17,10 @@ fn bench(c: &mut Criterion) {
     let sensors = office_sensor_positions();
     let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
     let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
-    let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &[]);
+    let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &[]);
     let problem = FitProblem {
         observations: &obs,
-        moment_am2: OFFICE_MOMENT_AM2,
+        moment_am2: office_moment_am2(),
         sigma_a_per_m: office_sigma(),
     };
     // A warm start: 2 cm and about 1° from the pose, as the previous point of
@@ -55,7 +55,7 @@ fn bench(c: &mut Criterion) {
         .map(|(g, a)| {
             Observation::new(
                 g.position_m,
-                model.sensor_field(g, &truth, OFFICE_MOMENT_AM2) * Complex64::from_polar(1.0, a),
+                model.sensor_field(g, &truth, office_moment_am2()) * Complex64::from_polar(1.0, a),
             )
         })
         .collect();

@@ -3,7 +3,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use localize::Pose;
-use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
 use localize::track::{TimedObservation, TrackState};
 use nalgebra::{Matrix5, Vector3};
 use std::hint::black_box;
@@ -12,7 +12,7 @@ fn bench(c: &mut Criterion) {
     let sensors = office_sensor_positions();
     let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
     let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
-    let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &[]);
+    let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &[]);
     let timed: Vec<_> = obs
         .iter()
         .enumerate()
@@ -27,7 +27,7 @@ fn bench(c: &mut Criterion) {
     );
     let prior = TrackState::new(0.0, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1);
     c.bench_function("filter_update_8_sensors", |b| {
-        b.iter(|| black_box(&prior).update(black_box(&timed), OFFICE_MOMENT_AM2, office_sigma()))
+        b.iter(|| black_box(&prior).update(black_box(&timed), office_moment_am2(), office_sigma()))
     });
 }
 

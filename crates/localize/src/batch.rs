@@ -190,7 +190,7 @@ mod tests {
         CaptureHeader, CaptureKind, CaptureRecord, HeaderSensor, SensorReading, SignalPath,
         write_capture,
     };
-    use crate::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+    use crate::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
     use crate::{CMatrix3, Pose, Sensor, SensorAddress};
     use nalgebra::{Rotation3, Vector3};
 
@@ -216,7 +216,7 @@ mod tests {
             .map(|k| {
                 let f = f64::from(k) / f64::from(n);
                 let pose = Pose::from_angles(Vector3::new(1.5 + 3.0 * f, 2.0, 1.2), 1.0, 2.0 * f);
-                let obs = observations(&positions, &pose, OFFICE_MOMENT_AM2, &[0.4; 8], &[]);
+                let obs = observations(&positions, &pose, office_moment_am2(), &[0.4; 8], &[]);
                 CaptureRecord {
                     k,
                     reference: None,
@@ -246,7 +246,7 @@ mod tests {
                     adc: None,
                 })
                 .collect(),
-            moment_am2: OFFICE_MOMENT_AM2,
+            moment_am2: office_moment_am2(),
             sigma_a_per_m: office_sigma(),
             options: Default::default(),
             search_box_m: (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),

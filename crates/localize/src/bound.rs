@@ -124,7 +124,7 @@ pub fn pose_bound_whitened(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+    use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
     use crate::{CMatrix3, Complex64};
 
     #[test]
@@ -132,10 +132,10 @@ mod tests {
         let sensors = office_sensor_positions();
         let pose = Pose::from_angles(Vector3::new(2.0, 3.0, 1.2), 0.9, -0.4);
         let sigma = office_sigma();
-        let plain = pose_bound(&sensors, &pose, OFFICE_MOMENT_AM2, sigma).unwrap();
+        let plain = pose_bound(&sensors, &pose, office_moment_am2(), sigma).unwrap();
         let w = CMatrix3::identity() * Complex64::new(1.0 / sigma, 0.0);
         let weighted: Vec<_> = sensors.iter().map(|s| (*s, w)).collect();
-        let b = pose_bound_whitened(&weighted, &pose, OFFICE_MOMENT_AM2).unwrap();
+        let b = pose_bound_whitened(&weighted, &pose, office_moment_am2()).unwrap();
         assert!((b.position_m / plain.position_m - 1.0).abs() < 1e-9);
         assert!((b.angle_rad / plain.angle_rad - 1.0).abs() < 1e-9);
     }
@@ -159,8 +159,8 @@ mod tests {
                 )
             })
             .collect();
-        let a = pose_bound_whitened(&iso, &pose, OFFICE_MOMENT_AM2).unwrap();
-        let b = pose_bound_whitened(&noisy, &pose, OFFICE_MOMENT_AM2).unwrap();
+        let a = pose_bound_whitened(&iso, &pose, office_moment_am2()).unwrap();
+        let b = pose_bound_whitened(&noisy, &pose, office_moment_am2()).unwrap();
         assert!(b.position_m > a.position_m * 1.05);
     }
 }

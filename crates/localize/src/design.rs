@@ -453,7 +453,7 @@ pub fn moment_scale_for_target(bound_m: f64, target_m: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+    use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 
     fn office_room() -> Vector3<f64> {
         Vector3::new(7.0, 5.0, 3.0)
@@ -488,11 +488,11 @@ mod tests {
     fn a_bound_scales_inversely_with_the_moment() {
         let s = office_sensor_positions();
         let t = targets();
-        let a = rms_position_bound(&s, &t, OFFICE_MOMENT_AM2, office_sigma());
-        let b = rms_position_bound(&s, &t, 2.0 * OFFICE_MOMENT_AM2, office_sigma());
+        let a = rms_position_bound(&s, &t, office_moment_am2(), office_sigma());
+        let b = rms_position_bound(&s, &t, 2.0 * office_moment_am2(), office_sigma());
         assert!((a / b - 2.0).abs() < 1e-9, "{a} {b}");
         let k = moment_scale_for_target(a, a / 3.0);
-        let c = rms_position_bound(&s, &t, k * OFFICE_MOMENT_AM2, office_sigma());
+        let c = rms_position_bound(&s, &t, k * office_moment_am2(), office_sigma());
         assert!((c / (a / 3.0) - 1.0).abs() < 1e-9);
     }
 
@@ -500,11 +500,11 @@ mod tests {
     fn the_objective_is_the_pose_bound_of_the_chosen_sensors() {
         let s = office_sensor_positions();
         let t = targets();
-        let rms = rms_position_bound(&s, &t, OFFICE_MOMENT_AM2, office_sigma());
+        let rms = rms_position_bound(&s, &t, office_moment_am2(), office_sigma());
         let direct = (t
             .iter()
             .map(|p| {
-                crate::bound::pose_bound(&s, p, OFFICE_MOMENT_AM2, office_sigma())
+                crate::bound::pose_bound(&s, p, office_moment_am2(), office_sigma())
                     .unwrap()
                     .position_m
                     .powi(2)
@@ -533,15 +533,15 @@ mod tests {
         .map(|c| c.position_m)
         .collect();
         let t = targets();
-        let plan = place_sensors(&cands, &t, 8, OFFICE_MOMENT_AM2, office_sigma()).unwrap();
+        let plan = place_sensors(&cands, &t, 8, office_moment_am2(), office_sigma()).unwrap();
         assert!(plan.rms_m <= plan.greedy_rms_m);
         let chosen: Vec<_> = plan.chosen.iter().map(|&i| cands[i]).collect();
-        let recomputed = rms_position_bound(&chosen, &t, OFFICE_MOMENT_AM2, office_sigma());
+        let recomputed = rms_position_bound(&chosen, &t, office_moment_am2(), office_sigma());
         assert!((recomputed / plan.rms_m - 1.0).abs() < 1e-6);
         let edges = rms_position_bound(
             &office_sensor_positions(),
             &t,
-            OFFICE_MOMENT_AM2,
+            office_moment_am2(),
             office_sigma(),
         );
         assert!(plan.rms_m < 0.6 * edges, "{} vs {}", plan.rms_m, edges);
@@ -553,7 +553,7 @@ mod tests {
                 }
                 let mut s = chosen.clone();
                 s[slot] = *c;
-                let v = rms_position_bound(&s, &t, OFFICE_MOMENT_AM2, office_sigma());
+                let v = rms_position_bound(&s, &t, office_moment_am2(), office_sigma());
                 assert!(v >= plan.rms_m * (1.0 - 1e-6));
             }
         }
@@ -564,11 +564,11 @@ mod tests {
         let t = targets();
         let c = office_sensor_positions();
         assert_eq!(
-            place_sensors(&c, &t, 1, OFFICE_MOMENT_AM2, office_sigma()),
+            place_sensors(&c, &t, 1, office_moment_am2(), office_sigma()),
             Err(DesignError::TooFewSensors(1))
         );
         assert_eq!(
-            place_sensors(&c[..3], &t, 4, OFFICE_MOMENT_AM2, office_sigma()),
+            place_sensors(&c[..3], &t, 4, office_moment_am2(), office_sigma()),
             Err(DesignError::TooFewCandidates {
                 count: 4,
                 candidates: 3

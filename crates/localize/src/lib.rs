@@ -28,6 +28,7 @@ pub mod rotation;
 pub mod sensor;
 pub mod sensor_model;
 pub mod solver;
+#[cfg(any(test, feature = "test-support"))]
 pub mod testkit;
 pub mod track;
 pub mod truth;

@@ -400,7 +400,7 @@ pub fn pose_bound(
 mod tests {
     use super::*;
     use crate::room::{CoilModel, Conductor, Side, TxModel};
-    use crate::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+    use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
     use nalgebra::Rotation3;
 
     fn room() -> RoomModel {
@@ -433,7 +433,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, g)| {
-                let h = model.sensor_field(g, pose, OFFICE_MOMENT_AM2);
+                let h = model.sensor_field(g, pose, office_moment_am2());
                 Observation::new(
                     g.position_m,
                     h * Complex64::from_polar(1.0, 0.7 * i as f64 - 2.0),
@@ -451,7 +451,7 @@ mod tests {
         let problem = RoomFitProblem {
             base: FitProblem {
                 observations: &obs,
-                moment_am2: OFFICE_MOMENT_AM2,
+                moment_am2: office_moment_am2(),
                 sigma_a_per_m: office_sigma(),
             },
             model: &model,
@@ -496,7 +496,7 @@ mod tests {
             let problem = RoomFitProblem {
                 base: FitProblem {
                     observations: &obs,
-                    moment_am2: OFFICE_MOMENT_AM2,
+                    moment_am2: office_moment_am2(),
                     sigma_a_per_m: sigma,
                 },
                 model: &model,
@@ -525,17 +525,21 @@ mod tests {
             .into_iter()
             .map(|g| (SensorGeometry::concentric(g.position_m, g.rotation), w))
             .collect();
-        let b = pose_bound(&model, &sensors, &pose, OFFICE_MOMENT_AM2).unwrap();
-        let plain =
-            crate::bound::pose_bound(&office_sensor_positions(), &pose, OFFICE_MOMENT_AM2, sigma)
-                .unwrap();
+        let b = pose_bound(&model, &sensors, &pose, office_moment_am2()).unwrap();
+        let plain = crate::bound::pose_bound(
+            &office_sensor_positions(),
+            &pose,
+            office_moment_am2(),
+            sigma,
+        )
+        .unwrap();
         assert!((b.position_m / plain.position_m - 1.0).abs() < 1e-9);
         assert!((b.angle_rad / plain.angle_rad - 1.0).abs() < 1e-9);
         // With the floor's complex image the phases couple to the pose and
         // the bound can only loosen or stay, never tighten beyond the
         // coherent bound of the same field.
         let room = room();
-        let with_room = pose_bound(&room, &sensors, &pose, OFFICE_MOMENT_AM2).unwrap();
+        let with_room = pose_bound(&room, &sensors, &pose, office_moment_am2()).unwrap();
         assert!(with_room.position_m.is_finite() && with_room.position_m > 0.5 * plain.position_m);
     }
 }

@@ -4,7 +4,7 @@
 use localize::bound::pose_bound;
 use localize::metrics::{angle_error_rad, position_error_m, rms};
 use localize::solver::{FitProblem, SolverOptions, fit_pose};
-use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
 use localize::{CVector3, Complex64, Pose};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -32,7 +32,7 @@ fn noisy_fits_meet_the_cramer_rao_bound() {
     let sensors = office_sensor_positions();
     let sigma = office_sigma();
     let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
-    let bound = pose_bound(&sensors, &truth, OFFICE_MOMENT_AM2, sigma).unwrap();
+    let bound = pose_bound(&sensors, &truth, office_moment_am2(), sigma).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     // Each of re, im has variance σ²/2, so E|w|² = σ².
     let normal = Normal::new(0.0, sigma / 2f64.sqrt()).unwrap();
@@ -49,10 +49,10 @@ fn noisy_fits_meet_the_cramer_rao_bound() {
                 })
             })
             .collect();
-        let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &noise);
+        let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &noise);
         let problem = FitProblem {
             observations: &obs,
-            moment_am2: OFFICE_MOMENT_AM2,
+            moment_am2: office_moment_am2(),
             sigma_a_per_m: sigma,
         };
         let fit = fit_pose(&problem, &truth, &SolverOptions::default());
@@ -99,7 +99,7 @@ fn whitened_fits_meet_the_whitened_bound() {
         .zip(&whitening)
         .map(|(s, w)| (*s, *w))
         .collect();
-    let bound = pose_bound_whitened(&bound_in, &truth, OFFICE_MOMENT_AM2).unwrap();
+    let bound = pose_bound_whitened(&bound_in, &truth, office_moment_am2()).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let unit = Normal::new(0.0, 1.0 / 2f64.sqrt()).unwrap();
     let (mut pos, mut ang) = (Vec::new(), Vec::new());
@@ -117,13 +117,13 @@ fn whitened_fits_meet_the_whitened_bound() {
                 w.try_inverse().unwrap() * n
             })
             .collect();
-        let mut obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &noise);
+        let mut obs = observations(&sensors, &truth, office_moment_am2(), &phases, &noise);
         for (o, w) in obs.iter_mut().zip(&whitening) {
             o.whitening = Some(*w);
         }
         let problem = FitProblem {
             observations: &obs,
-            moment_am2: OFFICE_MOMENT_AM2,
+            moment_am2: office_moment_am2(),
             sigma_a_per_m: sigma,
         };
         let fit = fit_pose(&problem, &truth, &SolverOptions::default());
@@ -139,10 +139,10 @@ fn warm_start_takes_few_iterations() {
     let sensors = office_sensor_positions();
     let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
     let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
-    let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &phases, &[]);
+    let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &[]);
     let problem = FitProblem {
         observations: &obs,
-        moment_am2: OFFICE_MOMENT_AM2,
+        moment_am2: office_moment_am2(),
         sigma_a_per_m: office_sigma(),
     };
     let start = retract(

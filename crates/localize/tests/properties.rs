@@ -5,7 +5,7 @@ use localize::phase::{optimal_phase_complex, phase_free_residual};
 use localize::solver::{
     FitProblem, SolverOptions, cost, fit_pose, residuals_and_jacobian, retract,
 };
-use localize::testkit::{OFFICE_MOMENT_AM2, observations, office_sensor_positions, office_sigma};
+use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
 use localize::{CVector3, Complex64, Pose};
 use nalgebra::{Vector3, Vector5};
 use proptest::prelude::*;
@@ -88,8 +88,8 @@ proptest! {
     fn cost_is_phase_and_sign_invariant(pose in office_pose(), truth in office_pose(), ph in phases(), turn in -3.2..3.2f64, which in 0usize..8) {
         let sensors = office_sensor_positions();
         let sigma = office_sigma();
-        let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &ph, &[]);
-        let problem = FitProblem { observations: &obs, moment_am2: OFFICE_MOMENT_AM2, sigma_a_per_m: sigma };
+        let obs = observations(&sensors, &truth, office_moment_am2(), &ph, &[]);
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: sigma };
         let c0 = cost(&problem, &pose);
         let mut turned = obs.clone();
         turned[which].field *= Complex64::from_polar(1.0, turn);
@@ -104,8 +104,8 @@ proptest! {
     #[test]
     fn jacobian_matches_finite_differences(pose in office_pose(), truth in office_pose(), ph in phases()) {
         let sensors = office_sensor_positions();
-        let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &ph, &[]);
-        let problem = FitProblem { observations: &obs, moment_am2: OFFICE_MOMENT_AM2, sigma_a_per_m: office_sigma() };
+        let obs = observations(&sensors, &truth, office_moment_am2(), &ph, &[]);
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: office_sigma() };
         check_jacobian(&problem, &pose)?;
     }
 
@@ -113,8 +113,8 @@ proptest! {
     #[test]
     fn noiseless_fit_returns_the_pose(truth in office_pose(), ph in phases(), dir in proptest::array::uniform3(-1.0..1.0f64), turn in proptest::array::uniform2(-1.0..1.0f64), dist in 0.0..0.3f64, ang in 0.0..20.0f64) {
         let sensors = office_sensor_positions();
-        let obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &ph, &[]);
-        let problem = FitProblem { observations: &obs, moment_am2: OFFICE_MOMENT_AM2, sigma_a_per_m: office_sigma() };
+        let obs = observations(&sensors, &truth, office_moment_am2(), &ph, &[]);
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: office_sigma() };
         let d = Vector3::from(dir);
         let d = if d.norm() > 1e-6 { d.normalize() * dist } else { Vector3::zeros() };
         let t = nalgebra::Vector2::from(turn);
@@ -147,13 +147,13 @@ proptest! {
     #[test]
     fn whitened_jacobian_matches_finite_differences(pose in office_pose(), truth in office_pose(), ph in phases(), seed in proptest::array::uniform6(-1.0..1.0f64)) {
         let sensors = office_sensor_positions();
-        let mut obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &ph, &[]);
+        let mut obs = observations(&sensors, &truth, office_moment_am2(), &ph, &[]);
         for (i, o) in obs.iter_mut().enumerate() {
             let mut s = seed;
             s.rotate_left(i % 6);
             o.whitening = Some(random_whitening(s));
         }
-        let problem = FitProblem { observations: &obs, moment_am2: OFFICE_MOMENT_AM2, sigma_a_per_m: office_sigma() };
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: office_sigma() };
         check_jacobian(&problem, &pose)?;
         // And the whitened noiseless fit still returns the pose.
         let start = retract(&truth, &Vector5::new(0.1, -0.1, 0.05, 0.1, 0.05));
@@ -170,13 +170,13 @@ proptest! {
     #[test]
     fn cost_is_the_sum_of_squared_residuals(pose in office_pose(), truth in office_pose(), ph in phases(), seed in proptest::array::uniform6(-1.0..1.0f64), whiten in any::<bool>()) {
         let sensors = office_sensor_positions();
-        let mut obs = observations(&sensors, &truth, OFFICE_MOMENT_AM2, &ph, &[]);
+        let mut obs = observations(&sensors, &truth, office_moment_am2(), &ph, &[]);
         if whiten {
             for o in obs.iter_mut() {
                 o.whitening = Some(random_whitening(seed));
             }
         }
-        let problem = FitProblem { observations: &obs, moment_am2: OFFICE_MOMENT_AM2, sigma_a_per_m: office_sigma() };
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: office_sigma() };
         let (res, _) = residuals_and_jacobian(&problem, &pose);
         let ss: f64 = res.iter().map(|r| r * r).sum();
         prop_assert!((cost(&problem, &pose) - ss).abs() <= 1e-9 * ss.max(1.0));

@@ -165,35 +165,6 @@ pub struct SyntheticCalibration {
     pub poses: Vec<TruePose>,
 }
 
-/// The office's sensor rotations (office.toml), in the order of
-/// `localize::testkit::office_sensor_positions`.
-pub const OFFICE_ROTATIONS_DEG: [[f64; 3]; 8] = [
-    [45.0, 0.0, 0.0],
-    [90.0, 10.0, 0.0],
-    [135.0, 0.0, 5.0],
-    [180.0, -10.0, 0.0],
-    [-135.0, 0.0, 0.0],
-    [-90.0, 10.0, -5.0],
-    [-45.0, 0.0, 0.0],
-    [0.0, -10.0, 0.0],
-];
-
-/// The office's prisms in the TX body frame (office.toml `[tachymeter]`).
-pub const OFFICE_PRISMS_M: [[f64; 3]; 3] = [
-    [0.12, 0.0, 0.08],
-    [-0.06, 0.104, 0.08],
-    [-0.06, -0.104, 0.08],
-];
-
-/// The office trajectory's waypoints `[x, y, z, elevation_deg, azimuth_deg]`.
-pub const OFFICE_WAYPOINTS: [[f64; 5]; 5] = [
-    [1.5, 1.2, 1.0, 90.0, 0.0],
-    [5.5, 1.2, 1.2, 60.0, 45.0],
-    [5.5, 3.8, 1.4, 30.0, 120.0],
-    [1.5, 3.8, 1.2, 60.0, -150.0],
-    [1.5, 1.8, 1.0, 90.0, -60.0],
-];
-
 /// A G that is `relative_offset` off `g_start` (Frobenius, relative): per
 /// coil a gain and phase error (detuning times the coil Q) and some
 /// cross-coupling, `G = G_start·(I + E)`.
@@ -223,9 +194,12 @@ impl SyntheticSetup {
     pub fn office(seed: u64, relative_offset: f64) -> Self {
         let mut rng = Rng::new(seed);
         let ideal = SensorElectronics::ideal(office_coil()).ideal_model_matrix();
-        let sensors = localize::testkit::office_sensor_positions()
-            .into_iter()
-            .zip(OFFICE_ROTATIONS_DEG)
+        let office = localize::testkit::office();
+        let sensors = office
+            .sensor_positions_m
+            .iter()
+            .copied()
+            .zip(office.sensor_rotations_deg.iter().copied())
             .enumerate()
             .map(|(i, (position_m, rotation_deg))| {
                 SyntheticSensor::mounted(
@@ -240,11 +214,11 @@ impl SyntheticSetup {
             .collect();
         Self {
             sensors,
-            moment_am2: localize::testkit::OFFICE_MOMENT_AM2,
-            sigma_a_per_m: localize::testkit::office_sigma(),
-            prism_offsets_m: OFFICE_PRISMS_M,
-            prism_sigma_m: 0.003,
-            room_m: Vector3::new(7.0, 5.0, 3.0),
+            moment_am2: office.moment_am2,
+            sigma_a_per_m: office.sigma_a_per_m,
+            prism_offsets_m: office.prisms_m,
+            prism_sigma_m: office.tachymeter_sigma_m,
+            room_m: office.room_m,
         }
     }
 
@@ -394,7 +368,8 @@ impl SyntheticSetup {
     /// The office trajectory: `n` poses evenly spaced by arc length along the
     /// waypoints, both ends included, the normal interpolated by slerp.
     pub fn trajectory(&self, n: usize) -> Vec<Pose> {
-        let wp: Vec<(Vector3<f64>, Vector3<f64>)> = OFFICE_WAYPOINTS
+        let wp: Vec<(Vector3<f64>, Vector3<f64>)> = localize::testkit::office()
+            .waypoints
             .iter()
             .map(|w| {
                 (
@@ -514,11 +489,12 @@ impl std::fmt::Display for RoomDraw {
 
 /// The sensor coil of the office (office.toml `[node]`), also the random rooms'.
 pub fn office_coil() -> Coil {
+    let node = localize::testkit::office().node;
     Coil {
-        area_m2: 20.0 * PI * 0.15 * 0.15,
-        inductance_h: 258e-6,
-        resistance_ohm: 1.48,
-        capacitance_f: 6.283e-9,
+        area_m2: node.turns * PI * node.coil_radius_m.powi(2),
+        inductance_h: node.inductance_h,
+        resistance_ohm: node.resistance_ohm,
+        capacitance_f: node.capacitance_f,
     }
 }
 
@@ -592,12 +568,12 @@ impl SyntheticSetup {
                 SyntheticSensor::mounted(i, position_m, rotation_deg, &ideal, g_offset, &mut rng)
             })
             .collect();
-        let moment_am2 = localize::testkit::OFFICE_MOMENT_AM2;
+        let moment_am2 = localize::testkit::office_moment_am2();
         let setup = Self {
             sensors,
             moment_am2,
             sigma_a_per_m: moment_am2 / (4.0 * PI * 64.0) / 10f64.powf(snr_db / 20.0),
-            prism_offsets_m: OFFICE_PRISMS_M,
+            prism_offsets_m: localize::testkit::office().prisms_m,
             prism_sigma_m: 0.003,
             room_m,
         };

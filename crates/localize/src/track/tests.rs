@@ -6,7 +6,7 @@ use super::*;
 use crate::bound::pose_bound;
 use crate::metrics::{angle_error_rad, position_error_m, rms};
 use crate::solver::{FitProblem, Observation, SolverOptions, fit_pose};
-use crate::testkit::{OFFICE_MOMENT_AM2, office_sensor_positions, office_sigma};
+use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use crate::{CVector3, Complex64, Pose};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -18,7 +18,7 @@ const EPOCH_S: f64 = 0.15;
 
 fn settings() -> TrackerSettings {
     let mut s = TrackerSettings::new(
-        OFFICE_MOMENT_AM2,
+        office_moment_am2(),
         office_sigma(),
         (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),
         8,
@@ -93,7 +93,7 @@ fn walk(t: f64) -> (Pose, f64) {
     let axis = nalgebra::Unit::new_normalize(Vector3::new(1.0, 1.0, 0.5));
     let n0 = Vector3::new(1.0, -1.0, 0.0).normalize();
     let turn = nalgebra::Rotation3::from_axis_angle(&axis, 10f64.to_radians() * t);
-    (Pose::new(p, turn * n0), OFFICE_MOMENT_AM2)
+    (Pose::new(p, turn * n0), office_moment_am2())
 }
 
 /// Per-epoch fits from the previous estimate, the tracker's filtered and
@@ -142,7 +142,7 @@ fn run(
             let obs: Vec<_> = m.iter().map(|o| o.observation).collect();
             let problem = FitProblem {
                 observations: &obs,
-                moment_am2: OFFICE_MOMENT_AM2,
+                moment_am2: office_moment_am2(),
                 sigma_a_per_m: office_sigma(),
             };
             let start = last_fit.unwrap_or(st.pose);
@@ -224,11 +224,11 @@ fn a_still_tx_is_averaged_as_its_covariance_says() {
     // number it averages, n = (bound / filter σ)², must show in the error:
     // RMS error within 1.5× of bound/sqrt(n).
     let pose = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
-    let still = move |_t: f64| (pose, OFFICE_MOMENT_AM2);
+    let still = move |_t: f64| (pose, office_moment_am2());
     let bound = pose_bound(
         &office_sensor_positions(),
         &pose,
-        OFFICE_MOMENT_AM2,
+        office_moment_am2(),
         office_sigma(),
     )
     .unwrap();
@@ -277,7 +277,7 @@ fn a_tx_out_of_range_is_lost_and_found_again_elsewhere() {
         } else if t < 5.0 {
             (walk(t).0, 0.0)
         } else {
-            (elsewhere, OFFICE_MOMENT_AM2)
+            (elsewhere, office_moment_am2())
         }
     };
     for seed in 0..3 {
