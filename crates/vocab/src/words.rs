@@ -12,6 +12,18 @@ use std::fmt;
 #[serde(transparent)]
 pub struct SensorAddress(pub u8);
 
+impl From<u8> for SensorAddress {
+    fn from(address: u8) -> Self {
+        SensorAddress(address)
+    }
+}
+
+impl From<SensorAddress> for u8 {
+    fn from(address: SensorAddress) -> Self {
+        address.0
+    }
+}
+
 impl fmt::Display for SensorAddress {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}", self.0)

@@ -25,6 +25,7 @@ use super::message::{
     RawChunk, Reply, Request, Status,
 };
 use crate::transport::{Transport, TransportError};
+use vocab::SensorAddress;
 
 /// Timing and retry policy.
 #[derive(Debug, Clone)]
@@ -246,7 +247,11 @@ impl<T: Transport> SensorNetwork<T> {
     }
 
     /// Asks a node who it is.
-    pub fn identify(&mut self, address: u8) -> Result<Identity, SensorNetError> {
+    pub fn identify(
+        &mut self,
+        address: impl Into<SensorAddress>,
+    ) -> Result<Identity, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::Identify)? {
             Reply::Identity(id) if id.address == address => Ok(id),
             Reply::Identity(id) => Err(SensorNetError::Protocol {
@@ -262,14 +267,19 @@ impl<T: Transport> SensorNetwork<T> {
     }
 
     /// Reads a node's uptime and latest point (to detect a reboot).
-    pub fn status(&mut self, address: u8) -> Result<Status, SensorNetError> {
+    pub fn status(&mut self, address: impl Into<SensorAddress>) -> Result<Status, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::GetStatus)? {
             Reply::Status(s) => Ok(s),
             other => Err(self.unexpected(address, "get status", &other)),
         }
     }
 
-    pub fn mux_threshold(&mut self, address: u8) -> Result<f32, SensorNetError> {
+    pub fn mux_threshold(
+        &mut self,
+        address: impl Into<SensorAddress>,
+    ) -> Result<f32, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::GetMuxThreshold)? {
             Reply::MuxThreshold(v) => Ok(v),
             other => Err(self.unexpected(address, "get mux threshold", &other)),
@@ -280,9 +290,10 @@ impl<T: Transport> SensorNetwork<T> {
     /// the node applied.
     pub fn set_mux_threshold(
         &mut self,
-        address: u8,
+        address: impl Into<SensorAddress>,
         threshold: f32,
     ) -> Result<f32, SensorNetError> {
+        let address = address.into().0;
         if !(threshold.is_finite() && (0.0..=1.0).contains(&threshold)) {
             return Err(SensorNetError::InvalidArgument {
                 device: self.device(),
@@ -297,7 +308,11 @@ impl<T: Transport> SensorNetwork<T> {
         }
     }
 
-    pub fn dft_length(&mut self, address: u8) -> Result<DftLength, SensorNetError> {
+    pub fn dft_length(
+        &mut self,
+        address: impl Into<SensorAddress>,
+    ) -> Result<DftLength, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::GetDftLength)? {
             Reply::DftLength(d) => Ok(d),
             other => Err(self.unexpected(address, "get DFT length", &other)),
@@ -306,16 +321,21 @@ impl<T: Transport> SensorNetwork<T> {
 
     pub fn set_dft_length(
         &mut self,
-        address: u8,
+        address: impl Into<SensorAddress>,
         length: DftLength,
     ) -> Result<DftLength, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::SetDftLength(length))? {
             Reply::DftLength(d) => Ok(d),
             other => Err(self.unexpected(address, "set DFT length", &other)),
         }
     }
 
-    pub fn path_mode(&mut self, address: u8) -> Result<PathMode, SensorNetError> {
+    pub fn path_mode(
+        &mut self,
+        address: impl Into<SensorAddress>,
+    ) -> Result<PathMode, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::GetPathMode)? {
             Reply::PathMode(m) => Ok(m),
             other => Err(self.unexpected(address, "get path mode", &other)),
@@ -324,9 +344,10 @@ impl<T: Transport> SensorNetwork<T> {
 
     pub fn set_path_mode(
         &mut self,
-        address: u8,
+        address: impl Into<SensorAddress>,
         mode: PathMode,
     ) -> Result<PathMode, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::SetPathMode(mode))? {
             Reply::PathMode(m) => Ok(m),
             other => Err(self.unexpected(address, "set path mode", &other)),
@@ -352,7 +373,12 @@ impl<T: Transport> SensorNetwork<T> {
     }
 
     /// Triggers one node for `point`, with acknowledgement and retries.
-    pub fn trigger_node(&mut self, address: u8, point: u32) -> Result<(), SensorNetError> {
+    pub fn trigger_node(
+        &mut self,
+        address: impl Into<SensorAddress>,
+        point: u32,
+    ) -> Result<(), SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::Trigger { point })? {
             Reply::Triggered { point: p } if p == point => Ok(()),
             Reply::Triggered { point: p } => Err(SensorNetError::Protocol {
@@ -365,7 +391,12 @@ impl<T: Transport> SensorNetwork<T> {
     }
 
     /// Reads a node's result for `point`.
-    pub fn read_result(&mut self, address: u8, point: u32) -> Result<ResultPoll, SensorNetError> {
+    pub fn read_result(
+        &mut self,
+        address: impl Into<SensorAddress>,
+        point: u32,
+    ) -> Result<ResultPoll, SensorNetError> {
+        let address = address.into().0;
         match self.request(address, &Request::ReadResult { point })? {
             Reply::Result(r) if r.point == point => Ok(ResultPoll::Ready(r)),
             Reply::NotReady { point: p } if p == point => Ok(ResultPoll::NotReady),
@@ -385,11 +416,12 @@ impl<T: Transport> SensorNetwork<T> {
     /// Reads one chunk of raw samples of `coil` from the latest acquisition.
     pub fn read_raw(
         &mut self,
-        address: u8,
+        address: impl Into<SensorAddress>,
         coil: Coil,
         offset: u16,
         count: u8,
     ) -> Result<RawChunk, SensorNetError> {
+        let address = address.into().0;
         if !(1..=MAX_RAW_SAMPLES).contains(&count) {
             return Err(SensorNetError::InvalidArgument {
                 device: self.device(),
@@ -422,7 +454,12 @@ impl<T: Transport> SensorNetwork<T> {
     /// Reads the whole latest acquisition of `coil`, chunk by chunk. Every
     /// chunk must come from the same point and path, or the read fails
     /// (the node sampled again in between).
-    pub fn read_raw_all(&mut self, address: u8, coil: Coil) -> Result<RawCapture, SensorNetError> {
+    pub fn read_raw_all(
+        &mut self,
+        address: impl Into<SensorAddress>,
+        coil: Coil,
+    ) -> Result<RawCapture, SensorNetError> {
+        let address = address.into().0;
         let first = self.read_raw(address, coil, 0, MAX_RAW_SAMPLES)?;
         let total = first.total.samples();
         let (point, path) = (first.point, first.path);
@@ -465,7 +502,12 @@ impl<T: Transport> SensorNetwork<T> {
     /// Every attempt reuses the request's sequence number, so a late reply
     /// to an earlier attempt answers it just as well (all requests are
     /// idempotent), and any reply to an older request is stale.
-    pub fn request(&mut self, address: u8, request: &Request) -> Result<Reply, SensorNetError> {
+    pub fn request(
+        &mut self,
+        address: impl Into<SensorAddress>,
+        request: &Request,
+    ) -> Result<Reply, SensorNetError> {
+        let address = address.into().0;
         let name = request.name();
         if !is_node_address(address) {
             return Err(SensorNetError::InvalidAddress {

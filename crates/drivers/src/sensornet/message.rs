@@ -11,7 +11,7 @@
 use std::fmt;
 
 use super::frame::{Frame, FrameError};
-pub use vocab::{PathMode, SignalPath};
+pub use vocab::{PathMode, SensorAddress, SignalPath};
 
 /// Message type bytes. Requests have the high bit clear, replies set.
 pub mod kind {

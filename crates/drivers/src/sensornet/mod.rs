@@ -27,7 +27,7 @@ pub use frame::{
 };
 pub use message::{
     Coil, CoilResult, DecodeError, DftLength, Identity, NodeErrorCode, PathMode, PointResult,
-    RawChunk, Reply, Request, SignalPath, Status,
+    RawChunk, Reply, Request, SensorAddress, SignalPath, Status,
 };
 
 #[cfg(test)]
