@@ -139,6 +139,10 @@ pub struct CaptureConfig {
     /// Read every node's status before each point, to find a node that
     /// rebooted (its settings are back to defaults) before it is triggered.
     pub check_status: bool,
+    /// Where the TX moves in small steps (under a metre from the last
+    /// reference), measure the prisms while the nodes acquire, aimed from the
+    /// last reference; off, they are measured after the nodes, as before.
+    pub early_prisms: bool,
 }
 
 impl Default for CaptureConfig {
@@ -163,6 +167,7 @@ impl Default for CaptureConfig {
             fine_adjust_rad: 0.02,
             search_rad: 0.1,
             check_status: true,
+            early_prisms: true,
         }
     }
 }

@@ -24,6 +24,8 @@ pub type Stage = Positioner<BoxTransport>;
 pub struct Instrument<D> {
     worker: PortWorker<Reconnecting<D>>,
     label: String,
+    /// Reopenings of the port not yet told to the operator.
+    reopened: Mutex<Vec<Duration>>,
 }
 
 impl<D> std::fmt::Debug for Instrument<D> {
@@ -50,7 +52,27 @@ impl<D: Send + 'static> Instrument<D> {
         R: Send + 'static,
         E: LinkFault + Into<CaptureError> + 'static,
     {
-        self.worker.call(move |dev| dev.run(f)).await?
+        let (r, reopened) = self
+            .worker
+            .call(move |dev| {
+                let r = dev.run(f);
+                (r, dev.take_reopened())
+            })
+            .await?;
+        if !reopened.is_empty() {
+            if let Ok(mut v) = self.reopened.lock() {
+                v.extend(reopened);
+            }
+        }
+        r
+    }
+
+    /// How long each reopening of the port took since the last call.
+    pub fn take_reopened(&self) -> Vec<Duration> {
+        self.reopened
+            .lock()
+            .map(|mut v| std::mem::take(&mut *v))
+            .unwrap_or_default()
     }
 
     /// How often the port was reopened.
@@ -109,7 +131,11 @@ fn spawn<D: Send + 'static>(
     let grace = Duration::from_secs_f64(settings.port_grace_s.max(0.0));
     let device = Reconnecting::new(label.clone(), open, Box::new(build), grace)?;
     let worker = PortWorker::spawn(role, device)?;
-    Ok(Instrument { worker, label })
+    Ok(Instrument {
+        worker,
+        label,
+        reopened: Mutex::new(Vec::new()),
+    })
 }
 
 impl Instruments {

@@ -268,6 +268,8 @@ pub struct Reconnecting<D> {
     grace: Duration,
     segment: u32,
     reopens: u32,
+    /// How long each reopening took, not yet told.
+    reopened: Vec<Duration>,
 }
 
 impl<D> std::fmt::Debug for Reconnecting<D> {
@@ -297,6 +299,7 @@ impl<D> Reconnecting<D> {
             grace,
             segment: 0,
             reopens: 0,
+            reopened: Vec::new(),
         })
     }
 
@@ -307,6 +310,12 @@ impl<D> Reconnecting<D> {
     /// How often the port was reopened.
     pub fn reopens(&self) -> u32 {
         self.reopens
+    }
+
+    /// How long each reopening since the last call took, for the
+    /// operator's progress (this runs on the port's thread, which has none).
+    pub fn take_reopened(&mut self) -> Vec<Duration> {
+        std::mem::take(&mut self.reopened)
     }
 
     /// The driver, for code that does not want recovery.
@@ -354,11 +363,7 @@ impl<D> Reconnecting<D> {
                 Ok(t) => {
                     self.driver = Some((self.build)(t));
                     self.reopens += 1;
-                    eprintln!(
-                        "note: {}: port reopened after {:.1} s",
-                        self.label,
-                        started.elapsed().as_secs_f64()
-                    );
+                    self.reopened.push(started.elapsed());
                     return Ok(());
                 }
                 // A replay cannot lose its link: nothing to wait for.

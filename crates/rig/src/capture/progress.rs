@@ -38,6 +38,8 @@ pub enum CaptureEvent {
     PrismsMeasuredAgain { k: u32, reason: String },
     /// No positioner: the operator moves the TX and presses Enter.
     MoveTx { kind: CaptureKind, k: u32 },
+    /// A device's port vanished and was opened again after `after_s`.
+    PortReopened { device: String, after_s: f64 },
 }
 
 impl std::fmt::Display for CaptureEvent {
@@ -79,6 +81,9 @@ impl std::fmt::Display for CaptureEvent {
                 f,
                 "note: point k={k}: {reason}; the prisms are measured again"
             ),
+            CaptureEvent::PortReopened { device, after_s } => {
+                write!(f, "note: {device}: port reopened after {after_s:.1} s")
+            }
             CaptureEvent::MoveTx { kind, k } => write!(
                 f,
                 "{kind} point k={k}: put the TX at its next pose, then press Enter"

@@ -3,15 +3,20 @@
 //! the record, flushed and synced. `--resume` continues after the last
 //! complete record of an existing capture.
 //!
+//! Where the TX moves in small steps (a trajectory), the tachymeter measures
+//! the prisms, aimed from the last reference, while the nodes acquire: the
+//! two devices work at once on their own port threads, and each sees the
+//! traffic it would have seen in turn (`[capture] early_prisms`).
+//!
 //! A point is written only whole: every configured sensor (unless rig.toml
 //! allows a marked point without some), the reference where a tachymeter is
 //! configured, and a TX that was on throughout. Nothing is filled in: each
 //! `v_rx` is a node's reply for this point divided by the configured gain of
 //! the path it names.
 
-use super::aim::{self, AimError, AimParams, Prior};
+use super::aim::{self, AimError, AimParams, Prior, PrismMeasurement};
 use super::error::CaptureError;
-use super::instruments::Instruments;
+use super::instruments::{Instrument, Instruments, TachymeterDriver};
 use super::nodes::{self, AcquireParams, Acquisition, NodeEvent, NodeHealth, WireSettings};
 use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
@@ -82,6 +87,12 @@ pub struct CaptureSummary {
     pub link: BTreeMap<u8, NodeLinkStats>,
     /// Points written with a sensor missing (allowed by rig.toml).
     pub marked_missing: u32,
+    /// Points whose prisms were measured while the nodes acquired, aimed
+    /// from the last reference.
+    pub prisms_measured_early: u32,
+    /// Early prism measurements not used, because the field then placed the
+    /// TX more than a metre from the last reference (measured again).
+    pub early_prisms_dropped: u32,
     pub elapsed_s: f64,
 }
 
@@ -231,6 +242,9 @@ struct Session<'a> {
     aim: Option<AimParams>,
     /// The mirror labelling of the reference just measured, if ambiguous.
     pending_mirror: Option<[[f64; 3]; 3]>,
+    /// The last point's prisms were aimed from the reference before it (the
+    /// TX moved less than a metre): the capture moves in small steps.
+    small_steps: bool,
     summary: CaptureSummary,
 }
 
@@ -290,6 +304,7 @@ pub async fn capture(
         }),
         settings,
         pending_mirror: None,
+        small_steps: false,
         summary: CaptureSummary {
             kind: Some(req.kind),
             resumed_from: done,
@@ -398,12 +413,16 @@ impl Session<'_> {
     ) -> Result<(), CaptureError> {
         self.set_up(progress).await?;
         for k in from..to {
-            let record = self
-                .point(k, progress)
-                .await
-                .map_err(|e| e.at_point(self.kind, k))?;
+            let record = match self.point(k, progress).await {
+                Ok(r) => r,
+                Err(e) => {
+                    self.tell_reopened(progress);
+                    return Err(e.at_point(self.kind, k));
+                }
+            };
             writer.write_record(&record)?;
             self.summary.written += 1;
+            self.tell_reopened(progress);
             progress.point(k);
         }
         // Leave the coil cold; a failure here costs no data.
@@ -413,6 +432,27 @@ impl Session<'_> {
             });
         }
         Ok(())
+    }
+
+    /// Tells the operator of every port reopened since the last point.
+    fn tell_reopened(&self, progress: &mut dyn Progress) {
+        let inst = self.inst;
+        let mut told = |label: &str, reopened: Vec<Duration>| {
+            for d in reopened {
+                progress.event(&CaptureEvent::PortReopened {
+                    device: label.to_owned(),
+                    after_s: d.as_secs_f64(),
+                });
+            }
+        };
+        told(inst.gateway.label(), inst.gateway.take_reopened());
+        told(inst.tx.label(), inst.tx.take_reopened());
+        if let Some(t) = &inst.tachymeter {
+            told(t.label(), t.take_reopened());
+        }
+        if let Some(p) = &inst.positioner {
+            told(p.label(), p.take_reopened());
+        }
     }
 
     fn acquisition_time(&self) -> Duration {
@@ -601,15 +641,15 @@ impl Session<'_> {
         Ok(acq)
     }
 
-    /// Takes point `k` whole.
-    async fn point(
+    /// Triggers and reads every node with the TX checked before and after;
+    /// an acquisition during which the TX tripped is dropped and taken again.
+    async fn acquire_checked(
         &mut self,
         k: u32,
         progress: &mut dyn Progress,
-    ) -> Result<CaptureRecord, CaptureError> {
-        self.move_to(k, progress).await?;
+    ) -> Result<Acquisition, CaptureError> {
         let mut attempt = 0u32;
-        let acq = loop {
+        loop {
             // A TX that tripped before the trigger is switched on again and
             // checked once more before anything is sampled.
             if !self.check_tx(k, progress).await? && !self.check_tx(k, progress).await? {
@@ -628,7 +668,7 @@ impl Session<'_> {
             // between latches the questionable register, which tells; the
             // values of that acquisition are dropped, never written.
             if self.check_tx(k, progress).await? {
-                break acq;
+                return Ok(acq);
             }
             attempt += 1;
             if attempt > self.settings.tx_fault_retries {
@@ -643,7 +683,38 @@ impl Session<'_> {
                 });
             }
             progress.event(&CaptureEvent::TxTrippedDuringAcquisition { k });
+        }
+    }
+
+    /// Takes point `k` whole.
+    async fn point(
+        &mut self,
+        k: u32,
+        progress: &mut dyn Progress,
+    ) -> Result<CaptureRecord, CaptureError> {
+        self.move_to(k, progress).await?;
+        // In small steps the prisms will be aimed from the last reference,
+        // which is known now: the tachymeter measures them while the nodes
+        // acquire. Where the field agrees, every device sees the traffic the
+        // point would have had in turn; where the field puts the TX more than
+        // a metre away, that round is dropped and the prisms are aimed from
+        // the field as usual.
+        let early_prior = match (self.small_steps && self.settings.early_prisms, self.last) {
+            (true, Some((r, t))) => Some(Prior::Named(r, t)),
+            _ => None,
         };
+        let inst = self.inst;
+        let early_params = self.aim.clone();
+        let early = async move {
+            match (early_prior, &inst.tachymeter, early_params) {
+                (Some(prior), Some(geo), Some(params)) => {
+                    Some(prism_round(geo, params, prior).await)
+                }
+                _ => None,
+            }
+        };
+        let (acq, early) = tokio::join!(self.acquire_checked(k, progress), early);
+        let acq = acq?;
         if !acq.missing.is_empty() && !self.settings.allow_missing_sensors {
             if let Some((&address, reason)) = acq.missing.iter().next() {
                 return Err(CaptureError::MissingSensor {
@@ -679,7 +750,7 @@ impl Session<'_> {
             });
         }
         if self.aim.is_some() {
-            record.reference = Some(self.reference(k, &record, progress).await?);
+            record.reference = Some(self.reference(k, &record, early, progress).await?);
             if let Some(m) = self.pending_mirror.take() {
                 record.extra.insert(MIRROR_KEY.into(), serde_json::json!(m));
             }
@@ -718,11 +789,13 @@ impl Session<'_> {
         if c.is_finite() { c } else { f64::INFINITY }
     }
 
-    /// The prisms measured and the reference fitted.
+    /// The prisms measured and the reference fitted; `early` is a round
+    /// measured while the nodes acquired, aimed from the last reference.
     async fn reference(
         &mut self,
         k: u32,
         record: &CaptureRecord,
+        early: Option<PrismRound>,
         progress: &mut dyn Progress,
     ) -> Result<Reference, CaptureError> {
         let (Some(geo), Some(params)) = (&self.inst.tachymeter, self.aim.clone()) else {
@@ -752,17 +825,27 @@ impl Session<'_> {
                 normal: Vector3::z(),
             },
         };
+        self.small_steps = matches!(prior, Prior::Named(..));
+        // The early round was aimed from the last reference: it is this
+        // point's first round exactly when the field agrees.
+        let mut early = match early {
+            Some(round) if self.small_steps => {
+                self.summary.prisms_measured_early += 1;
+                Some(round)
+            }
+            Some(_) => {
+                self.summary.early_prisms_dropped += 1;
+                None
+            }
+            None => None,
+        };
         let label = geo.label().to_owned();
         let mut round = 0;
         let m = loop {
-            let params = params.clone();
-            let m = geo
-                .run(move |g| match aim::measure_prisms(g, &params, &prior) {
-                    Ok(m) => Ok(Ok(m)),
-                    Err(AimError::Device(e)) => Err(*e),
-                    Err(other) => Ok(Err(other)),
-                })
-                .await?;
+            let m = match early.take() {
+                Some(m) => m?,
+                None => prism_round(geo, params.clone(), prior).await?,
+            };
             round += 1;
             match m {
                 // A prism missed at every aim (a lock that failed where it
@@ -836,6 +919,24 @@ impl Session<'_> {
             prisms_m: m.prisms_m.map(Into::into),
         })
     }
+}
+
+/// One round of a point's prism measurement: a device error, or what the
+/// aiming found.
+type PrismRound = Result<Result<PrismMeasurement, AimError>, CaptureError>;
+
+/// Measures the prisms once, aimed from `prior`.
+async fn prism_round(
+    geo: &Instrument<TachymeterDriver>,
+    params: AimParams,
+    prior: Prior,
+) -> PrismRound {
+    geo.run(move |g| match aim::measure_prisms(g, &params, &prior) {
+        Ok(m) => Ok(Ok(m)),
+        Err(AimError::Device(e)) => Err(*e),
+        Err(other) => Ok(Err(other)),
+    })
+    .await
 }
 
 /// Errors that must stop a capture even where missing sensors are allowed:

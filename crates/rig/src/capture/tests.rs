@@ -69,6 +69,27 @@ fn capture(
     resume: bool,
     tweak: fn(&mut CaptureConfig),
 ) -> Run {
+    capture_kind(
+        CaptureKind::Calibration,
+        dir,
+        faults,
+        out,
+        points,
+        resume,
+        tweak,
+    )
+}
+
+/// [`capture`] of either kind.
+fn capture_kind(
+    kind: CaptureKind,
+    dir: &Path,
+    faults: Faults,
+    out: &Path,
+    points: u32,
+    resume: bool,
+    tweak: fn(&mut CaptureConfig),
+) -> Run {
     let scenario = office();
     let mut options = ServeOptions::new(scenario.seed());
     options.speed = 0.0;
@@ -82,7 +103,7 @@ fn capture(
         ports.connect(device).map(|t| Box::new(t) as BoxTransport)
     }));
     let req = CaptureRequest {
-        kind: CaptureKind::Calibration,
+        kind,
         out: out.to_owned(),
         points: Some(points),
         resume,
@@ -310,4 +331,89 @@ fn a_torn_last_line_is_cut_off_and_that_point_taken_again() {
         again.progress.events
     );
     assert_measured(&read(&out(&dir)));
+}
+
+/// Along the trajectory (steps of a few centimetres) the prisms are measured
+/// while the nodes acquire, aimed from the last reference: the capture is the
+/// one measured in turn, value by value, and no early round is dropped.
+#[test]
+fn prisms_measured_while_the_nodes_acquire_are_those_measured_after() {
+    const STEPS: u32 = 6;
+    let dir = tempfile::tempdir().expect("temp dir");
+    let early_out = dir.path().join("early.jsonl");
+    let early = capture_kind(
+        CaptureKind::Trajectory,
+        &dir.path().join("early"),
+        Faults::none(),
+        &early_out,
+        STEPS,
+        false,
+        fast,
+    );
+    let early = early.result.expect("the capture completes");
+    let in_turn_out = dir.path().join("in_turn.jsonl");
+    let in_turn = capture_kind(
+        CaptureKind::Trajectory,
+        &dir.path().join("in_turn"),
+        Faults::none(),
+        &in_turn_out,
+        STEPS,
+        false,
+        |c| {
+            fast(c);
+            c.early_prisms = false;
+        },
+    );
+    let in_turn = in_turn.result.expect("the capture completes");
+    // The first point has no reference to aim from, the second no step yet.
+    assert_eq!(early.prisms_measured_early, STEPS - 2, "{early:?}");
+    assert_eq!(early.early_prisms_dropped, 0);
+    assert_eq!(in_turn.prisms_measured_early, 0);
+    assert_eq!(early.prism_searches, in_turn.prism_searches);
+    let (a, b) = (read(&early_out), read(&in_turn_out));
+    assert_eq!(a.records.len(), STEPS as usize);
+    assert_eq!(a.records, b.records);
+}
+
+/// Calibration poses lie metres apart: nothing is aimed early there, so the
+/// traffic of a recorded calibration session stays what it was.
+#[test]
+fn nothing_is_aimed_early_between_distant_poses() {
+    let summary = run_counters_fault_free();
+    assert_eq!(summary.prisms_measured_early, 0);
+    assert_eq!(summary.early_prisms_dropped, 0);
+}
+
+/// The gateway's port vanishes for a second while the radio is lossy, with
+/// a radio budget no longer than the outage: the port is reopened and the
+/// point taken whole.
+#[test]
+fn the_gateway_port_gone_on_a_lossy_radio_is_reopened() {
+    let dir = tempfile::tempdir().unwrap();
+    let faults = Faults {
+        frame_loss: 0.05,
+        byte_corruption: 0.005,
+        port_drop: Some(fixtures::faults::PortDrop {
+            device: Device::Gateway,
+            at_point: 2,
+            seconds: 1.0,
+            plan: PlanFilter::Any,
+        }),
+        ..Faults::none()
+    };
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, |c| {
+        c.reply_timeout_ms = 50;
+        c.radio_budget_ms = 1000;
+    });
+    let s = run.result.expect("completes");
+    assert_measured(&read(&out(&dir)));
+    assert!(s.port_reopens >= 1, "{s:?}");
+    assert!(
+        run.progress
+            .events
+            .iter()
+            .any(|e| matches!(e, CaptureEvent::PortReopened { .. })),
+        "{:?}",
+        run.progress.events
+    );
 }
