@@ -45,7 +45,9 @@ fn early_prisms(c: &mut Criterion) {
     let lab = rig::serve::start(&scenario, dir.path(), options).expect("the virtual lab starts");
     let mut group = c.benchmark_group("capture at lab speed 10");
     group.sample_size(10);
-    group.throughput(Throughput::Elements(u64::from(POINTS)));
+    // A point takes seconds here (the telescope's motion dominates).
+    const STEPS: u32 = 4;
+    group.throughput(Throughput::Elements(u64::from(STEPS)));
     let mut n = 0u32;
     for early in [true, false] {
         let mut config = lab.config.clone();
@@ -64,7 +66,7 @@ fn early_prisms(c: &mut Criterion) {
                 let out = dir.path().join(format!("t{n}.jsonl"));
                 hil_tests::capture(
                     &config,
-                    &hil_tests::request(CaptureKind::Trajectory, out, Some(POINTS)),
+                    &hil_tests::request(CaptureKind::Trajectory, out, Some(STEPS)),
                 )
                 .unwrap()
             })
