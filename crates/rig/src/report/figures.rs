@@ -82,16 +82,83 @@ fn e<T: std::fmt::Debug>(x: T) -> String {
     format!("{x:?}")
 }
 
+/// Width of the legend column beside the room views, px.
+const LEGEND_W: u32 = 200;
+
+/// A legend key.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Dot(RGBColor),
+    Line(RGBColor),
+    Cross(RGBColor),
+    Triangle,
+}
+
+/// Split `text` into lines of at most `width` characters at spaces (a
+/// longer word stays whole).
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    let mut line = String::new();
+    for word in text.split(' ') {
+        if !line.is_empty() && line.chars().count() + 1 + word.chars().count() > width {
+            lines.push(std::mem::take(&mut line));
+        }
+        if !line.is_empty() {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    if !line.is_empty() {
+        lines.push(line);
+    }
+    lines
+}
+
+/// The legend in its own column beside the plot, so that no key hides a
+/// point: the room views are full of data up to their edges, and every
+/// corner holds a sensor.
+fn side_legend(
+    area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+    entries: &[(String, Key)],
+    top: i32,
+) -> Result<(), String> {
+    const LINE: i32 = 13;
+    let font = ("sans-serif", 11).into_font().color(&BLACK);
+    let mut y = top;
+    for (name, key) in entries {
+        let lines = wrap(name, 30);
+        let (x, cy) = (10, y + LINE / 2);
+        match *key {
+            Key::Dot(c) => area.draw(&Circle::new((x, cy), 3, c.filled())),
+            Key::Line(c) => area.draw(&PathElement::new(vec![(x - 7, cy), (x + 7, cy)], c)),
+            Key::Cross(c) => area.draw(&Cross::new((x, cy), 4, c)),
+            Key::Triangle => area.draw(&TriangleMarker::new((x, cy), 5, BLACK.filled())),
+        }
+        .map_err(e)?;
+        for (i, l) in lines.iter().enumerate() {
+            area.draw(&Text::new(
+                l.clone(),
+                (24, y + LINE * i as i32),
+                font.clone(),
+            ))
+            .map_err(e)?;
+        }
+        y += LINE * lines.len() as i32 + 6;
+    }
+    Ok(())
+}
+
 /// The room from above (`axes = (0, 1)`) or from the side (`(0, 2)`).
 pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, FigureError> {
     let (a, b) = axes;
     let name = ["x", "y", "z"];
     let figure = if b == 1 { "top view" } else { "side view" };
     svg(figure, |root| {
-        let mut chart = ChartBuilder::on(root)
+        let (plot, side) = root.split_horizontally(W - LEGEND_W);
+        let mut chart = ChartBuilder::on(&plot)
             .caption(
                 format!(
-                    "The room {} ({}–{}): sensors, calibration poses, trajectory, estimates",
+                    "The room {} ({}–{})",
                     if b == 1 {
                         "from above"
                     } else {
@@ -116,6 +183,7 @@ pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, Fi
             .draw()
             .map_err(e)?;
         let p = |q: &[f64; 3]| (q[a], q[b]);
+        let mut keys: Vec<(String, Key)> = Vec::new();
         for (i, s) in view.series.iter().enumerate() {
             let c = colour(i);
             chart
@@ -124,45 +192,35 @@ pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, Fi
                         .iter()
                         .map(|q| Circle::new(p(q), 2, c.filled())),
                 )
-                .map_err(e)?
-                .label(s.name.clone())
-                .legend(move |(x, y)| Circle::new((x + 6, y), 3, c.filled()));
+                .map_err(e)?;
+            keys.push((s.name.clone(), Key::Dot(c)));
         }
         chart
             .draw_series(LineSeries::new(
                 view.trajectory_m.iter().map(p),
                 BLACK.stroke_width(1),
             ))
-            .map_err(e)?
-            .label("trajectory (truth)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], BLACK));
+            .map_err(e)?;
+        keys.push(("trajectory (truth)".into(), Key::Line(BLACK)));
+        let grey = RGBColor(60, 60, 60);
         chart
             .draw_series(
                 view.calibration_m
                     .iter()
-                    .map(|q| Cross::new(p(q), 4, RGBColor(60, 60, 60).stroke_width(1))),
+                    .map(|q| Cross::new(p(q), 4, grey.stroke_width(1))),
             )
-            .map_err(e)?
-            .label("calibration poses")
-            .legend(|(x, y)| Cross::new((x + 6, y), 4, RGBColor(60, 60, 60)));
+            .map_err(e)?;
+        keys.push(("calibration poses".into(), Key::Cross(grey)));
         chart
             .draw_series(
                 view.sensors_m
                     .iter()
                     .map(|q| TriangleMarker::new(p(q), 7, BLACK.filled())),
             )
-            .map_err(e)?
-            .label("sensors")
-            .legend(|(x, y)| TriangleMarker::new((x + 6, y), 5, BLACK.filled()));
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
             .map_err(e)?;
-        Ok(())
+        keys.push(("sensors".into(), Key::Triangle));
+        // Level with the top of the plot area, below the caption.
+        side_legend(&side, &keys, 40)
     })
 }
 
@@ -480,4 +538,72 @@ pub fn bound_map(map: &BoundMap) -> Result<String, FigureError> {
             .map_err(e)?;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_breaks_at_spaces_within_the_width() {
+        assert_eq!(
+            wrap("self-calibration (no references), recursive", 30),
+            vec!["self-calibration (no", "references), recursive"]
+        );
+        assert_eq!(wrap("sensors", 30), vec!["sensors"]);
+        assert_eq!(
+            wrap("averyveryverylongword x", 5),
+            vec!["averyveryverylongword", "x"]
+        );
+    }
+
+    /// The `cx` of every circle of radius `r` in an SVG.
+    fn circles(svg: &str, r: &str) -> Vec<f64> {
+        svg.split("<circle")
+            .skip(1)
+            .filter(|c| c.contains(&format!("r=\"{r}\"")))
+            .map(|c| {
+                let at = c.find("cx=\"").unwrap() + 4;
+                c[at..].split('"').next().unwrap().parse().unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_room_views_keep_their_legend_beside_the_data() {
+        let sensors = [[0.3, 0.3, 0.3], [6.7, 4.7, 2.7], [6.7, 0.3, 2.7]];
+        let trajectory: Vec<[f64; 3]> = (0..20)
+            .map(|k| [0.4 + 0.32 * f64::from(k), 4.6, 2.6])
+            .collect();
+        let series = [Series {
+            name: "an estimate in the upper right corner".into(),
+            positions_m: trajectory.clone(),
+            errors_cm: vec![],
+        }];
+        let view = RoomView {
+            room_m: [7.0, 5.0, 3.0],
+            sensors_m: &sensors,
+            calibration_m: &[[6.6, 4.6, 2.6]],
+            trajectory_m: &trajectory,
+            series: &series,
+        };
+        let edge = f64::from(W - LEGEND_W);
+        for axes in [(0, 1), (0, 2)] {
+            let svg = room_view(&view, axes).unwrap();
+            let data = circles(&svg, "2");
+            assert_eq!(data.len(), 20);
+            assert!(data.iter().all(|&x| x < edge), "{data:?}");
+            let keys = circles(&svg, "3");
+            assert_eq!(keys.len(), 1);
+            assert!(keys[0] > edge);
+            // Every legend text starts in the legend column.
+            for t in svg.split("<text").skip(1) {
+                if t.contains(">sensors<") || t.contains(">calibration poses<") {
+                    let at = t.find("x=\"").unwrap() + 3;
+                    let x: f64 = t[at..].split('"').next().unwrap().parse().unwrap();
+                    assert!(x > edge, "{t}");
+                }
+            }
+        }
+    }
 }
