@@ -60,6 +60,10 @@ check:
 plan-sensors SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/plan" COUNT="8" *ARGS:
     cargo run --release -p rig -- plan sensors --scenario {{SCENARIO}} --count {{COUNT}} --out {{OUT}} {{ARGS}}
 
+# Plan K calibration poses for a scenario's trajectory from the bound (see docs/planning.md).
+plan-calibration SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/plancal" POINTS="40" *ARGS:
+    cargo run --release -p rig -- plan calibration --scenario {{SCENARIO}} --points {{POINTS}} --out {{OUT}} {{ARGS}}
+
 # One HTML page with the paper's figures of a demo's or a capture's folder.
 report DIR="out/demo":
     cargo run --release -p rig -- report --dir {{DIR}}

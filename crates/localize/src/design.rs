@@ -27,8 +27,13 @@
 //!    second start, greedy on the A-criterion, and the lower of the two
 //!    local optima is kept (still never worse than stage 1's set).
 //!
+//! The calibration poses that lower the bound including the calibration's
+//! own uncertainty are chosen by [`calibration`].
+//!
 //! The bound scales with the TX moment: `F ∝ (m/σ)²`, so at fixed σ every
 //! bound is `∝ 1/m ∝ 1/(I·N)` ([`moment_scale_for_target`]).
+
+pub mod calibration;
 
 use crate::Pose;
 use crate::dipole::field_with_jacobian;
@@ -287,6 +292,16 @@ pub enum DesignError {
     NoTargets,
     #[error("the chosen sensors do not determine every target pose")]
     Undetermined,
+    #[error("the candidate calibration points do not determine every sensor's G")]
+    GUndetermined,
+    #[error("no calibration points asked for")]
+    NoPoints,
+    #[error("start {start} of the exchange: expected {count} distinct indices below {candidates}")]
+    BadStart {
+        start: usize,
+        count: usize,
+        candidates: usize,
+    },
 }
 
 /// Choose `count` of `candidates` minimising the RMS position bound over

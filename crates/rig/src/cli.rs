@@ -30,7 +30,7 @@ pub enum Command {
     Demo(DemoArgs),
     /// One HTML page with the paper's figures of a demo's or a capture's folder.
     Report(ReportArgs),
-    /// Plan from the Cramér-Rao bound: the sensors' layout, the TX drive.
+    /// Plan from the Cramér-Rao bound: the sensors' layout, the calibration poses, the TX drive.
     #[command(subcommand)]
     Plan(crate::plan::PlanCommand),
     /// The virtual lab: `rig sim serve` serves the instruments on pseudo-terminals.

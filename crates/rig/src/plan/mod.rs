@@ -1,7 +1,10 @@
-//! `rig plan`: the layout of the sensors and the TX drive that the
-//! Cramér-Rao bound recommends, before anything is mounted. The design math
-//! is `localize::design` (greedy log-det, then exchange); this module reads
+//! `rig plan`: the layout of the sensors, the calibration poses and the TX
+//! drive that the Cramér-Rao bound recommends, before anything is mounted
+//! or captured. The design math is `localize::design` (greedy log-det, then
+//! exchange; for the calibration poses [`calibration`]); this module reads
 //! the scenario or rig.toml, chooses the target poses and writes the plan.
+
+pub mod calibration;
 
 use crate::config::{RigConfig, SensorConfig};
 use anyhow::{Context, Result, bail};
@@ -18,6 +21,11 @@ pub enum PlanCommand {
     /// over the trajectory or a volume; write rig.toml (and from a scenario
     /// the scenario) with that layout and the bound maps of both layouts.
     Sensors(PlanSensorsArgs),
+    /// Choose K calibration poses (position and TX normal) that minimise the
+    /// RMS bound including the calibration's uncertainty over the trajectory
+    /// or a volume; write them for the positioner and, from a scenario, the
+    /// scenario with them.
+    Calibration(calibration::PlanCalibrationArgs),
     /// The TX current (or turns) that brings the RMS bound over the targets to X cm.
     Tx(PlanTxArgs),
 }
@@ -97,6 +105,11 @@ pub fn command(c: &PlanCommand) -> Result<()> {
     match c {
         PlanCommand::Sensors(a) => {
             let plan = plan_sensors(a)?;
+            print!("{}", plan.summary());
+            Ok(())
+        }
+        PlanCommand::Calibration(a) => {
+            let plan = calibration::plan_calibration(a)?;
             print!("{}", plan.summary());
             Ok(())
         }

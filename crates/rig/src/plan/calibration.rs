@@ -1,0 +1,759 @@
+//! `rig plan calibration`: the calibration poses that lower the bound
+//! including the calibration's own uncertainty over a trajectory or a
+//! volume, before the calibration is captured.
+//!
+//! The model is the joint calibration's (`calib::joint`): per calibration
+//! point the field residuals of eq. (36) with the phase of eq. (42) removed,
+//! whitened by σ and the ADC floors of the paths the node would pick, and
+//! the prisms; the point's 6-DoF pose is a nuisance, eliminated by the
+//! Schur complement (the same elimination the joint solver makes). What is
+//! left is the point's information about every G. At a target pose, the
+//! pose fit of eq. (38) with the calibrated G moves by `A·ΔG`
+//! (`calib::joint::bound`), so the calibration adds `A·Cov_G·Aᵀ` to the
+//! bound. `localize::design::calibration` chooses the points (greedy, then
+//! exchange, also from the given poses).
+
+use super::{LabArgs, TargetArgs, load_lab, targets};
+use crate::config::RigConfig;
+use anyhow::{Context, Result, bail};
+use calib::joint::problem::{G_PARAMS, g_to_params};
+use calib::joint::residuals::{field_block, whitening};
+use clap::Args;
+use fixtures::poses::TxPose;
+use localize::capture::SignalPath;
+use localize::design::calibration::{
+    ExchangeOptions, PointSelection, choose_points, criterion, exchange_from,
+};
+use localize::dipole::field_with_jacobian;
+use localize::{CMatrix3, CVector3, Complex64, Pose};
+use nalgebra::{DMatrix, Matrix3, Matrix5, SMatrix, Vector3};
+use std::f64::consts::PI;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct PlanCalibrationArgs {
+    #[command(flatten)]
+    pub lab: LabArgs,
+    /// Calibration poses to choose.
+    #[arg(long)]
+    pub points: usize,
+    /// What the calibration is for: a trajectory (a truth file .json or a
+    /// capture with references .jsonl) or a box `x0,y0,z0,x1,y1,z1` (m).
+    /// Default with --scenario: the scenario's trajectory.
+    #[arg(long = "for", allow_hyphen_values = true)]
+    pub target: Option<String>,
+    /// Points per axis of a box's grid.
+    #[arg(long, default_value_t = 4)]
+    pub grid: usize,
+    /// Folder for the poses list and, from a scenario, the scenario.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Candidate poses drawn in the room.
+    #[arg(long, default_value_t = 400)]
+    pub candidates: usize,
+    /// Least distance of a pose from the room's walls, floor and ceiling, m
+    /// (default: the scenario's calibration.margin_m, else 0.4 m).
+    #[arg(long)]
+    pub margin: Option<f64>,
+    /// Least distance of a pose from every sensor, m (default: the
+    /// scenario's calibration.min_sensor_distance_m, else 1 m).
+    #[arg(long)]
+    pub min_distance: Option<f64>,
+    /// With --config: a calibration whose G the plan uses (else the nominal G).
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Seed of the candidate poses.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Passes of the exchange at most.
+    #[arg(long, default_value_t = 20)]
+    pub passes: usize,
+    /// Rounds of refinement: the exchange again over poses near the chosen
+    /// ones (the pool is a coarse sample of a continuous choice).
+    #[arg(long, default_value_t = 2)]
+    pub refine: usize,
+}
+
+/// A sensor's reading at a pose as the plan predicts it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PredictedReading {
+    /// The noise-free field, A/m.
+    pub h: Vector3<f64>,
+    /// The coil voltages `G⁻¹·H`.
+    pub v_rx: CVector3,
+    /// The path each coil would be read through.
+    pub paths: [SignalPath; 3],
+    /// Those paths' ADC floors, volts of `V_RX` (zero without the floor).
+    pub floor_v: Vector3<f64>,
+}
+
+/// What the plan knows of the lab: each sensor's position, G and path
+/// gains, the node's ADC, the prisms.
+#[derive(Debug, Clone)]
+pub struct CalibrationModel {
+    pub sensors_m: Vec<Vector3<f64>>,
+    pub g: Vec<CMatrix3>,
+    /// `|a|` of the amplifier and the divider path of each coil, per sensor.
+    pub amp_gain_abs: Vec<[f64; 3]>,
+    pub at_gain_abs: Vec<[f64; 3]>,
+    /// κ·LSB, V; `None` without the ADC floor (model.md's σ alone).
+    pub dft_error_v: Option<f64>,
+    pub full_scale_v: f64,
+    pub mux_threshold: f64,
+    pub moment_am2: f64,
+    pub sigma_a_per_m: f64,
+    pub prisms_m: [Vector3<f64>; 3],
+    pub prism_sigma_m: f64,
+}
+
+impl CalibrationModel {
+    /// From rig.toml with the G to plan with (one per configured sensor).
+    pub fn new(config: &RigConfig, g: Vec<CMatrix3>) -> Result<Self> {
+        let t = config.tachymeter.as_ref().context(
+            "planning calibration poses needs the [tachymeter] table (the prisms and their σ)",
+        )?;
+        let abs = |g: &[[f64; 2]; 3]| g.map(|x| x[0].hypot(x[1]));
+        Ok(Self {
+            sensors_m: config.sensors.iter().map(|s| s.position()).collect(),
+            g,
+            amp_gain_abs: config.sensors.iter().map(|s| abs(&s.amp_gain)).collect(),
+            at_gain_abs: config.sensors.iter().map(|s| abs(&s.at_gain)).collect(),
+            dft_error_v: crate::pipeline::dft_error_v(config),
+            full_scale_v: config.node.adc_full_scale_v,
+            mux_threshold: config.node.mux_threshold,
+            moment_am2: config.moment_am2,
+            sigma_a_per_m: config.sigma_a_per_m(),
+            prisms_m: t.prisms_m.map(Vector3::from),
+            prism_sigma_m: t.sigma_m,
+        })
+    }
+
+    fn parameters(&self) -> usize {
+        G_PARAMS * self.g.len()
+    }
+
+    /// Sensor `i`'s noise-free coil voltages at `pose`, the paths the node
+    /// would read them through (model.md: the divider where the amplified
+    /// peak exceeds `mux_threshold` × full scale) and the floors of those
+    /// paths; `None` where a coil would clip, since the calibration then
+    /// leaves the sensor out.
+    pub fn reading(&self, i: usize, pose: &Pose) -> Option<PredictedReading> {
+        let h = localize::dipole::field(&self.sensors_m[i], pose, self.moment_am2);
+        let v = self.g[i].try_inverse()? * h.map(|x| Complex64::new(x, 0.0));
+        let mut paths = [SignalPath::Amp; 3];
+        for c in 0..3 {
+            let a = v[c].norm();
+            if a * self.amp_gain_abs[i][c] > self.mux_threshold * self.full_scale_v {
+                paths[c] = SignalPath::At;
+                if a * self.at_gain_abs[i][c] > self.full_scale_v {
+                    return None;
+                }
+            }
+        }
+        let floor = self.dft_error_v.map_or_else(Vector3::zeros, |e| {
+            Vector3::from_fn(|c, _| {
+                let gain = match paths[c] {
+                    SignalPath::Amp => self.amp_gain_abs[i][c],
+                    SignalPath::At => self.at_gain_abs[i][c],
+                };
+                e / gain
+            })
+        });
+        Some(PredictedReading {
+            h,
+            v_rx: v,
+            paths,
+            floor_v: floor,
+        })
+    }
+
+    /// A calibration point's information about all G, as a factor `L`
+    /// (`LᵀL`, in the joint solver's Gauss-Newton scale): its field and
+    /// prism rows with the pose's six columns projected out.
+    pub fn point_factor(&self, pose: &TxPose) -> DMatrix<f64> {
+        let n = self.parameters();
+        let r = pose.body_rotation().into_inner();
+        let p = pose.pose;
+        let mut rows: Vec<(SMatrix<f64, 6, 6>, usize, SMatrix<f64, 6, 18>)> = Vec::new();
+        for i in 0..self.g.len() {
+            let Some(PredictedReading {
+                h,
+                v_rx: v,
+                floor_v: floor,
+                ..
+            }) = self.reading(i, &p)
+            else {
+                continue;
+            };
+            let fj = field_with_jacobian(&self.sensors_m[i], &p, self.moment_am2);
+            // The joint solver's pose chart: δ turns the body frame, so the
+            // normal R·e_z moves by R·(δ × e_z).
+            let mut dh = SMatrix::<f64, 3, 6>::zeros();
+            dh.fixed_columns_mut::<3>(0).copy_from(&fj.d_position);
+            dh.set_column(3, &(-(fj.d_normal * (r * Vector3::y()))));
+            dh.set_column(4, &(fj.d_normal * (r * Vector3::x())));
+            let w = whitening(&self.g[i], self.sigma_a_per_m, &floor);
+            let (_, jg, jp) = field_block(&self.g[i], &v, &h, &dh, &w);
+            rows.push((jp, i, jg));
+        }
+        let m = 6 * rows.len() + 9;
+        let mut jpose = DMatrix::<f64>::zeros(m, 6);
+        let mut jg = DMatrix::<f64>::zeros(m, n);
+        for (k, (jp, i, g)) in rows.iter().enumerate() {
+            jpose.view_mut((6 * k, 0), (6, 6)).copy_from(jp);
+            jg.view_mut((6 * k, G_PARAMS * i), (6, G_PARAMS))
+                .copy_from(g);
+        }
+        // The prisms' rows, weighted ½ as the joint solver weighs them (each
+        // coordinate is real with variance σ_p²).
+        let wp = (0.5f64).sqrt() / self.prism_sigma_m;
+        let base = 6 * rows.len();
+        for (j, b) in self.prisms_m.iter().enumerate() {
+            jpose
+                .view_mut((base + 3 * j, 0), (3, 3))
+                .copy_from(&(Matrix3::identity() * wp));
+            jpose
+                .view_mut((base + 3 * j, 3), (3, 3))
+                .copy_from(&(-(r * b.cross_matrix()) * wp));
+        }
+        // S_k = J_Gᵀ (I − Q Qᵀ) J_G with Q spanning the pose columns.
+        let q = jpose.qr().q();
+        &jg - &q * (q.transpose() * &jg)
+    }
+
+    /// The phase gauge of every G, weighed as the joint solver weighs it.
+    /// The bound does not depend on it (a phase of G moves no pose), it
+    /// only makes `S` invertible.
+    pub fn gauge_base(&self) -> DMatrix<f64> {
+        let n = self.parameters();
+        let mut base = DMatrix::<f64>::zeros(n, n);
+        let h_scale = self.moment_am2 / (4.0 * PI);
+        for (i, g) in self.g.iter().enumerate() {
+            let d = g_to_params(&(g * Complex64::new(0.0, 1.0)));
+            // Any row not orthogonal to the phase direction pins it; this
+            // one is the phase direction itself.
+            let row = d.normalize() * (h_scale / self.sigma_a_per_m);
+            base.view_mut((G_PARAMS * i, G_PARAMS * i), (G_PARAMS, G_PARAMS))
+                .copy_from(&(row * row.transpose()));
+        }
+        base
+    }
+
+    /// Over `targets`: the weight `M = mean_p ½ A_pᵀ E A_p` of the
+    /// calibration's share and the mean known-G position variance
+    /// `mean_p tr₃ CRB`, m² (the bound of `calib::joint::bound`).
+    pub fn target_terms(&self, targets: &[Pose]) -> Result<(DMatrix<f64>, f64)> {
+        let n = self.parameters();
+        let mut weight = DMatrix::<f64>::zeros(n, n);
+        let mut known = 0.0;
+        for (k, pose) in targets.iter().enumerate() {
+            let (u, v) = pose.tangent_basis();
+            let mut jtj = Matrix5::<f64>::zeros();
+            let mut jpg = DMatrix::<f64>::zeros(5, n);
+            for i in 0..self.g.len() {
+                let Some(PredictedReading {
+                    h,
+                    v_rx: vr,
+                    floor_v: floor,
+                    ..
+                }) = self.reading(i, pose)
+                else {
+                    continue;
+                };
+                let fj = field_with_jacobian(&self.sensors_m[i], pose, self.moment_am2);
+                let mut dh = SMatrix::<f64, 3, 5>::zeros();
+                dh.fixed_columns_mut::<3>(0).copy_from(&fj.d_position);
+                dh.set_column(3, &(fj.d_normal * u));
+                dh.set_column(4, &(fj.d_normal * v));
+                let w = whitening(&self.g[i], self.sigma_a_per_m, &floor);
+                let (_, jg, jp) = field_block(&self.g[i], &vr, &h, &dh, &w);
+                jtj += jp.tr_mul(&jp);
+                jpg.view_mut((0, G_PARAMS * i), (5, G_PARAMS))
+                    .copy_from(&jp.tr_mul(&jg));
+            }
+            let inv = jtj
+                .try_inverse()
+                .with_context(|| format!("target pose {k} is not determined by the sensors"))?;
+            known += 0.5 * (inv[(0, 0)] + inv[(1, 1)] + inv[(2, 2)]);
+            let a = DMatrix::from_fn(5, 5, |i, j| inv[(i, j)]) * jpg;
+            let ap = a.rows(0, 3);
+            weight += ap.transpose() * ap * 0.5;
+        }
+        let np = targets.len().max(1) as f64;
+        Ok((weight / np, known / np))
+    }
+}
+
+/// The terms of the predicted bound for one set of targets.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    pub factors: Vec<DMatrix<f64>>,
+    pub base: DMatrix<f64>,
+    pub weight: DMatrix<f64>,
+    pub known: f64,
+}
+
+impl Prediction {
+    pub fn new(model: &CalibrationModel, poses: &[TxPose], targets: &[Pose]) -> Result<Self> {
+        let (weight, known) = model.target_terms(targets)?;
+        Ok(Self {
+            factors: poses.iter().map(|p| model.point_factor(p)).collect(),
+            base: model.gauge_base(),
+            weight,
+            known,
+        })
+    }
+
+    /// The RMS position bound including the calibration's uncertainty, m,
+    /// of calibrating with the poses `set` (indices).
+    pub fn bound(&self, set: &[usize]) -> f64 {
+        (self.known + criterion(&self.factors, &self.base, &self.weight, set)).sqrt()
+    }
+}
+
+/// A small deterministic generator for the candidate pool (splitmix64), so
+/// that a plan is repeated exactly from its seed.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Where a calibration pose may be: in the room shrunk by `margin_m`, at
+/// least `min_distance_m` from every sensor (a nearer one saturates).
+#[derive(Debug, Clone, Copy)]
+pub struct Allowed<'a> {
+    pub room_m: Vector3<f64>,
+    pub sensors_m: &'a [Vector3<f64>],
+    pub margin_m: f64,
+    pub min_distance_m: f64,
+}
+
+/// `count` candidate poses: positions uniform in the room shrunk by
+/// `margin_m`, at least `min_distance_m` from every sensor; normals uniform
+/// on the sphere; rolls uniform.
+pub fn candidate_poses(
+    room_m: Vector3<f64>,
+    sensors_m: &[Vector3<f64>],
+    margin_m: f64,
+    min_distance_m: f64,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<TxPose>> {
+    let lo = Vector3::repeat(margin_m);
+    let hi = room_m - lo;
+    if (0..3).any(|i| hi[i] < lo[i]) {
+        bail!("a margin of {margin_m} m leaves no room in a room of {room_m:?} m");
+    }
+    let mut rng = SplitMix(seed ^ 0x6361_6c69_6272_6174);
+    let mut out = Vec::with_capacity(count);
+    let mut draws = 0usize;
+    while out.len() < count {
+        draws += 1;
+        if draws > 1000 * count.max(1) {
+            bail!(
+                "no candidate pose at least {min_distance_m} m from every sensor within a margin of {margin_m} m"
+            );
+        }
+        let p = Vector3::from_fn(|i, _| lo[i] + (hi[i] - lo[i]) * rng.next());
+        if sensors_m.iter().any(|s| (s - p).norm() < min_distance_m) {
+            continue;
+        }
+        let cos_t = 2.0 * rng.next() - 1.0;
+        let azimuth = PI - 2.0 * PI * rng.next();
+        let roll = PI - 2.0 * PI * rng.next();
+        out.push(TxPose::from_angles(
+            p,
+            cos_t.clamp(-1.0, 1.0).acos(),
+            azimuth,
+            roll,
+        ));
+    }
+    Ok(out)
+}
+
+/// `per_pose` poses near each of `poses`: moved up to `radius_m` and
+/// turned up to `angle_rad`, within the same margins and sensor distance.
+pub fn neighbour_poses(
+    poses: &[TxPose],
+    room: &Allowed<'_>,
+    per_pose: usize,
+    (radius_m, angle_rad): (f64, f64),
+    seed: u64,
+) -> Vec<TxPose> {
+    let mut rng = SplitMix(seed ^ 0x6e65_6967_6862_6f75);
+    let lo = Vector3::repeat(room.margin_m);
+    let hi = room.room_m - lo;
+    let mut out = Vec::with_capacity(poses.len() * per_pose);
+    for p in poses {
+        let mut made = 0;
+        for _ in 0..50 * per_pose {
+            if made == per_pose {
+                break;
+            }
+            let d = Vector3::from_fn(|_, _| 2.0 * rng.next() - 1.0);
+            if d.norm() > 1.0 {
+                continue;
+            }
+            let q = p.pose.position_m + d * radius_m;
+            if (0..3).any(|i| q[i] < lo[i] || q[i] > hi[i])
+                || room
+                    .sensors_m
+                    .iter()
+                    .any(|s| (s - q).norm() < room.min_distance_m)
+            {
+                continue;
+            }
+            // A turn about a random axis across the normal.
+            let n = p.pose.normal.into_inner();
+            let (u, v) = localize::pose::tangent_basis(&n);
+            let phi = 2.0 * PI * rng.next();
+            let axis = nalgebra::Unit::new_normalize(u * phi.cos() + v * phi.sin());
+            let turn = nalgebra::Rotation3::from_axis_angle(&axis, angle_rad * rng.next());
+            let normal = turn * n;
+            let roll = PI - 2.0 * PI * rng.next();
+            out.push(TxPose {
+                pose: Pose {
+                    position_m: q,
+                    normal: nalgebra::Unit::new_normalize(normal),
+                },
+                roll_rad: roll,
+            });
+            made += 1;
+        }
+    }
+    out
+}
+
+/// A pose as a scenario lists it: `[x, y, z, elevation_deg, azimuth_deg,
+/// roll_deg]`, rounded to 0.1 mm and 0.001°.
+pub fn pose_row(p: &TxPose) -> Vec<f64> {
+    let m = |x: f64| (x * 1e4).round() / 1e4;
+    let d = |x: f64| (x.to_degrees() * 1e3).round() / 1e3;
+    let q = p.pose.position_m;
+    vec![
+        m(q.x),
+        m(q.y),
+        m(q.z),
+        d(p.pose.elevation_rad()),
+        d(p.pose.azimuth_rad()),
+        d(p.roll_rad),
+    ]
+}
+
+fn from_row(r: &[f64]) -> TxPose {
+    TxPose::from_angles(
+        Vector3::new(r[0], r[1], r[2]),
+        r[3].to_radians(),
+        r[4].to_radians(),
+        r.get(5).copied().unwrap_or(0.0).to_radians(),
+    )
+}
+
+/// What `rig plan calibration` found and wrote.
+#[derive(Debug, Clone)]
+pub struct CalibrationPlan {
+    /// As the scenario lists them (degrees).
+    pub poses: Vec<Vec<f64>>,
+    /// The predicted RMS position bound including the calibration's
+    /// uncertainty, m: with the given poses (from a scenario), greedy, planned.
+    pub given_m: Option<f64>,
+    pub greedy_m: f64,
+    /// After the exchange over the pool, before the refinement.
+    pub exchanged_m: f64,
+    /// Swaps the refinement accepted.
+    pub refine_swaps: usize,
+    pub planned_m: f64,
+    /// The same bound with G known exactly, m: what no calibration beats.
+    pub known_g_m: f64,
+    pub selection: PointSelection,
+    pub candidates: usize,
+    pub targets: usize,
+    pub files: Vec<PathBuf>,
+}
+
+impl CalibrationPlan {
+    pub fn ratio(&self) -> Option<f64> {
+        self.given_m.map(|g| self.planned_m / g)
+    }
+
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "{} candidate poses, {} target poses; greedy then exchange ({} swaps, from {})",
+            self.candidates,
+            self.targets,
+            self.selection.swaps,
+            if self.selection.from_start == 0 {
+                "the greedy set"
+            } else {
+                "the given poses"
+            }
+        );
+        let _ = writeln!(
+            s,
+            "RMS position bound with the calibration's uncertainty: greedy {:.5} cm, exchanged {:.5} cm, refined ({} swaps) {:.5} cm (G known: {:.5} cm)",
+            self.greedy_m * 100.0,
+            self.exchanged_m * 100.0,
+            self.refine_swaps,
+            self.planned_m * 100.0,
+            self.known_g_m * 100.0
+        );
+        if let (Some(given), Some(r)) = (self.given_m, self.ratio()) {
+            let _ = writeln!(
+                s,
+                "the given {} poses: {:.5} cm; planned {:.3}× the given",
+                self.poses.len(),
+                given * 100.0,
+                r
+            );
+        }
+        let names: Vec<String> = self.files.iter().map(|f| f.display().to_string()).collect();
+        let _ = writeln!(s, "wrote {}", names.join(", "));
+        s
+    }
+}
+
+fn target_args(a: &PlanCalibrationArgs) -> Result<TargetArgs> {
+    let mut t = TargetArgs {
+        volume: None,
+        grid: a.grid,
+        trajectory: None,
+    };
+    if let Some(f) = &a.target {
+        let parts: Vec<&str> = f.split(',').collect();
+        if parts.len() > 1 {
+            let v: Result<Vec<f64>, _> = parts.iter().map(|p| p.trim().parse::<f64>()).collect();
+            t.volume = Some(v.with_context(|| {
+                format!("--for {f:?}: expected a file or six numbers x0,y0,z0,x1,y1,z1")
+            })?);
+        } else {
+            t.trajectory = Some(PathBuf::from(f));
+        }
+    }
+    Ok(t)
+}
+
+/// Plan the calibration poses and write them (module doc).
+pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
+    if a.points < 3 {
+        bail!(
+            "--points {}: at least 3 calibration poses are needed",
+            a.points
+        );
+    }
+    let lab = load_lab(&a.lab)?;
+    let targets = targets(&target_args(a)?, &lab)?;
+    if targets.is_empty() {
+        bail!("no target poses to plan for");
+    }
+    let config = &lab.config;
+    // The G to plan with: the lab's true G (a virtual lab knows it), a
+    // calibration's, or the nominal one.
+    let g: Vec<CMatrix3> = match (&lab.scenario, &a.calibration) {
+        (Some(s), _) => {
+            let vlab = fixtures::simulate::VirtualLab::new(s)?;
+            config
+                .sensors
+                .iter()
+                .map(|c| {
+                    vlab.sensor(localize::SensorAddress(c.address))
+                        .map(|l| l.g_true)
+                })
+                .collect::<Result<_, _>>()?
+        }
+        (None, Some(path)) => {
+            let cal = calib::CalibrationFile::read(path)?;
+            config
+                .sensors
+                .iter()
+                .map(|c| {
+                    cal.sensor(localize::SensorAddress(c.address))
+                        .map(|s| s.g())
+                        .with_context(|| format!("{}: no sensor {}", path.display(), c.address))
+                })
+                .collect::<Result<_>>()?
+        }
+        (None, None) => config.sensors.iter().map(|s| s.nominal_g()).collect(),
+    };
+    let model = CalibrationModel::new(config, g)?;
+    let (margin, min_d) = match &lab.scenario {
+        Some(s) => (
+            a.margin.unwrap_or(s.file.calibration.margin_m),
+            a.min_distance
+                .unwrap_or(s.file.calibration.min_sensor_distance_m),
+        ),
+        None => (a.margin.unwrap_or(0.4), a.min_distance.unwrap_or(1.0)),
+    };
+    let room = Vector3::from(config.room.size_m);
+    let mut pool = candidate_poses(
+        room,
+        &model.sensors_m,
+        margin,
+        min_d,
+        a.candidates.max(a.points),
+        a.seed,
+    )?;
+    let candidates = pool.len();
+    // The given poses join the pool as a second start of the exchange, so
+    // the plan is never predicted worse than them.
+    let given: Vec<TxPose> = match &lab.scenario {
+        Some(s) => fixtures::poses::calibration_poses(s)?,
+        None => Vec::new(),
+    };
+    let given_idx: Vec<usize> = (pool.len()..pool.len() + given.len()).collect();
+    pool.extend(given.iter().copied());
+    let prediction = Prediction::new(&model, &pool, &targets)?;
+    let starts = if given.len() == a.points {
+        vec![given_idx.clone()]
+    } else {
+        Vec::new()
+    };
+    let selection = choose_points(
+        &prediction.factors,
+        &prediction.base,
+        &prediction.weight,
+        a.points,
+        &starts,
+        &ExchangeOptions {
+            max_passes: a.passes,
+        },
+    )
+    .context("choosing the calibration poses")?;
+    let mut chosen: Vec<TxPose> = selection.chosen.iter().map(|&i| pool[i]).collect();
+    let exchanged_m = (prediction.known + selection.value).sqrt();
+    let mut refine_swaps = 0;
+    for round in 0..a.refine {
+        // Nearer with each round: the pool's spacing, then half of it.
+        let scale = 0.5f64.powi(round as i32);
+        let mut near = chosen.clone();
+        near.extend(neighbour_poses(
+            &chosen,
+            &Allowed {
+                room_m: room,
+                sensors_m: &model.sensors_m,
+                margin_m: margin,
+                min_distance_m: min_d,
+            },
+            6,
+            (0.3 * scale, (20.0f64).to_radians() * scale),
+            a.seed.wrapping_add(round as u64),
+        ));
+        let p = Prediction::new(&model, &near, &targets)?;
+        let (set, _, swaps) = exchange_from(
+            &p.factors,
+            &p.base,
+            &p.weight,
+            (0..chosen.len()).collect(),
+            &ExchangeOptions {
+                max_passes: a.passes,
+            },
+        )
+        .context("refining the calibration poses")?;
+        refine_swaps += swaps;
+        chosen = set.iter().map(|&i| near[i]).collect();
+    }
+    let poses: Vec<Vec<f64>> = chosen.iter().map(pose_row).collect();
+    // The bound of the poses as written (rounded).
+    let written: Vec<TxPose> = poses.iter().map(|r| from_row(r)).collect();
+    let check = Prediction::new(&model, &written, &targets)?;
+    let all: Vec<usize> = (0..written.len()).collect();
+    let planned_m = check.bound(&all);
+    let given_m = (!given.is_empty()).then(|| prediction.bound(&given_idx));
+
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut files = Vec::new();
+    let csv = a.out.join("calibration-poses.csv");
+    std::fs::write(&csv, poses_csv(&poses))
+        .with_context(|| format!("cannot write {}", csv.display()))?;
+    files.push(csv);
+    let table = a.out.join("calibration-poses.toml");
+    std::fs::write(&table, poses_toml(&poses, margin, min_d))
+        .with_context(|| format!("cannot write {}", table.display()))?;
+    files.push(table);
+    if let Some(s) = &lab.scenario {
+        let planned = planned_scenario(s, &poses)?;
+        let path = a.out.join("scenario.toml");
+        let text = format!(
+            "# {}, its calibration poses chosen by `rig plan calibration` for the lowest\n\
+             # bound including the calibration's uncertainty over its trajectory.\n\n{}",
+            s.name(),
+            toml::to_string(&planned.file).context("cannot write the planned scenario")?
+        );
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        files.push(path);
+    }
+    Ok(CalibrationPlan {
+        poses,
+        given_m,
+        greedy_m: (prediction.known + selection.greedy_value).sqrt(),
+        exchanged_m,
+        refine_swaps,
+        planned_m,
+        known_g_m: prediction.known.sqrt(),
+        selection,
+        candidates,
+        targets: targets.len(),
+        files,
+    })
+}
+
+/// The scenario with `poses` as its listed calibration poses; all else
+/// (room, sensors and their impairments, trajectory, faults) kept.
+pub fn planned_scenario(
+    s: &fixtures::scenario::Scenario,
+    poses: &[Vec<f64>],
+) -> Result<fixtures::scenario::Scenario> {
+    let mut file = s.file.clone();
+    file.calibration.points = u32::try_from(poses.len()).context("too many poses")?;
+    file.calibration.poses = Some(poses.to_vec());
+    let text = toml::to_string(&file).context("cannot write the planned scenario")?;
+    Ok(fixtures::scenario::Scenario::from_toml_str(
+        &text,
+        std::path::Path::new("planned scenario"),
+    )?)
+}
+
+/// The positioner's plan: one pose per line, by the index `MOVE CAL,<i>` takes.
+pub fn poses_csv(poses: &[Vec<f64>]) -> String {
+    let mut s = String::from("index,x_m,y_m,z_m,elevation_deg,azimuth_deg,roll_deg\n");
+    for (i, p) in poses.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "{i},{},{},{},{},{},{}",
+            p[0], p[1], p[2], p[3], p[4], p[5]
+        );
+    }
+    s
+}
+
+/// The scenario's `[calibration]` table with the poses listed.
+fn poses_toml(poses: &[Vec<f64>], margin_m: f64, min_distance_m: f64) -> String {
+    let mut s = format!(
+        "# Calibration poses chosen by `rig plan calibration`: [x_m, y_m, z_m, elevation_deg, azimuth_deg, roll_deg].\n\
+         [calibration]\npoints = {}\nmargin_m = {margin_m}\nmin_sensor_distance_m = {min_distance_m}\nposes = [\n",
+        poses.len()
+    );
+    for p in poses {
+        let _ = writeln!(
+            s,
+            "  [{}, {}, {}, {}, {}, {}],",
+            p[0], p[1], p[2], p[3], p[4], p[5]
+        );
+    }
+    s += "]\n";
+    s
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,339 @@
+use super::*;
+use crate::pipeline::{self, CalibrationMethod};
+use calib::joint::problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
+use fixtures::scenario::Scenario;
+use localize::localizer::StartMode;
+use nalgebra::UnitQuaternion;
+use std::path::Path;
+
+fn office_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml")
+}
+
+fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
+    let config = RigConfig::from_host_view(&office.host_view());
+    let lab = fixtures::simulate::VirtualLab::new(office).unwrap();
+    let g = config
+        .sensors
+        .iter()
+        .map(|c| {
+            lab.sensor(localize::SensorAddress(c.address))
+                .unwrap()
+                .g_true
+        })
+        .collect();
+    let model = CalibrationModel::new(&config, g).unwrap();
+    (config, model)
+}
+
+fn trajectory(office: &Scenario) -> Vec<Pose> {
+    fixtures::poses::trajectory_poses(office)
+        .unwrap()
+        .into_iter()
+        .map(|p| p.pose)
+        .collect()
+}
+
+/// The prediction is the joint calibration's own bound: the covariance of
+/// G that `calib::joint::sparse_lm::covariance` gives at the truth, turned
+/// into the trajectory's bound by `calib::joint::bound_with_calibration`.
+#[test]
+fn the_prediction_is_the_joint_calibrations_bound_with_calibration() {
+    let office = Scenario::office().unwrap();
+    let (_, model) = office_model(&office);
+    let poses = fixtures::poses::calibration_poses(&office).unwrap();
+    let targets = trajectory(&office);
+    let prediction = Prediction::new(&model, &poses, &targets).unwrap();
+    let all: Vec<usize> = (0..poses.len()).collect();
+    let predicted = prediction.bound(&all);
+
+    let points = poses
+        .iter()
+        .enumerate()
+        .map(|(k, p)| PointData {
+            k: k as u32,
+            readings: (0..model.g.len())
+                .filter_map(|i| {
+                    model.reading(i, &p.pose).map(|r| FieldReading {
+                        sensor: i,
+                        v_rx: r.v_rx,
+                        floor_v: r.floor_v,
+                    })
+                })
+                .collect(),
+            prisms_m: Some(
+                model
+                    .prisms_m
+                    .map(|b| p.pose.position_m + p.body_rotation() * b),
+            ),
+        })
+        .collect();
+    let problem = JointProblem {
+        sensors_m: model.sensors_m.clone(),
+        gauge: model.g.clone(),
+        points,
+        moment_am2: model.moment_am2,
+        sigma_a_per_m: model.sigma_a_per_m,
+        prism_offsets_m: model.prisms_m,
+        prism_sigma_m: model.prism_sigma_m,
+        field_loss: Loss::Squared,
+        prism_loss: Loss::Squared,
+    };
+    let state = JointState {
+        g: model.g.clone(),
+        poses: poses
+            .iter()
+            .map(|p| PoseState {
+                position_m: p.pose.position_m,
+                rotation: UnitQuaternion::from_rotation_matrix(&p.body_rotation()),
+            })
+            .collect(),
+    };
+    let cov = calib::joint::sparse_lm::covariance(&problem, &state).unwrap();
+    let covariance = calib::joint::GCovariance {
+        addresses: office.sensors.iter().map(|s| s.address).collect(),
+        matrix: cov.g,
+    };
+    let mut sum = 0.0;
+    for t in &targets {
+        let sensors: Vec<calib::joint::BoundSensor> = (0..model.g.len())
+            .filter_map(|i| {
+                let floor = model.reading(i, t)?.floor_v;
+                Some(calib::joint::BoundSensor {
+                    address: covariance.addresses[i],
+                    position_m: model.sensors_m[i],
+                    g: model.g[i],
+                    whitening: Some(whitening(&model.g[i], model.sigma_a_per_m, &floor)),
+                })
+            })
+            .collect();
+        let b = calib::joint::bound_with_calibration(
+            &sensors,
+            &covariance,
+            t,
+            model.moment_am2,
+            model.sigma_a_per_m,
+        )
+        .unwrap();
+        sum += b.total.position_m.powi(2);
+    }
+    let direct = (sum / targets.len() as f64).sqrt();
+    assert!(
+        (predicted / direct - 1.0).abs() < 1e-6,
+        "predicted {predicted} vs the joint calibration's {direct}"
+    );
+    // The calibration's share is what a plan can lower: it must be a fair
+    // part of the bound, or no plan could lower it by 10 %.
+    assert!(prediction.known.sqrt() < 0.9 * predicted);
+}
+
+/// The paths and saturations the plan predicts are the virtual lab's
+/// (noise-free office calibration, every sensor at every pose).
+#[test]
+fn predicted_paths_are_the_labs() {
+    let office = Scenario::office().unwrap();
+    let (_, model) = office_model(&office);
+    let run = fixtures::simulate::VirtualLab::new(&office)
+        .unwrap()
+        .run(localize::capture::CaptureKind::Calibration, 1, true)
+        .unwrap();
+    let poses = fixtures::poses::calibration_poses(&office).unwrap();
+    let (mut same, mut all, mut saturated) = (0, 0, 0);
+    for (record, pose) in run.capture.records.iter().zip(&poses) {
+        for (i, addr) in office.sensors.iter().map(|s| s.address).enumerate() {
+            let r = record.reading(addr).unwrap();
+            let predicted = model.reading(i, &pose.pose);
+            all += 1;
+            saturated += usize::from(r.any_saturated());
+            match predicted {
+                None => same += usize::from(r.any_saturated()),
+                Some(p) => {
+                    same += usize::from(!r.any_saturated() && p.paths == r.path);
+                }
+            }
+        }
+    }
+    assert!(same * 100 >= all * 97, "{same} of {all} agree");
+    assert!(saturated < all);
+}
+
+/// Calibrate in the virtual lab with `poses` listed and localize the
+/// trajectory: the RMS bound including the joint calibration's own
+/// covariance, and the joint calibration's RMS position error, m.
+fn in_the_lab(s: &Scenario, seed: u64) -> (f64, f64) {
+    let sim = fixtures::simulate::simulate(s, seed, false).unwrap();
+    let config = RigConfig::from_host_view(&s.host_view());
+    let mut cal = sim.calibration.capture.clone();
+    crate::commands::resolve_labels(&config, &mut cal).unwrap();
+    let joint = pipeline::calibrate_with(&config, &cal, CalibrationMethod::Joint)
+        .unwrap()
+        .file;
+    let traj = &sim.trajectory;
+    let b = pipeline::bound(&config, &traj.capture, Some(&traj.truth), Some(&joint)).unwrap();
+    let poses =
+        pipeline::localize(&config, &traj.capture, Some(&joint), StartMode::Recursive).unwrap();
+    let e = pipeline::evaluate(&traj.capture, &poses, Some(&traj.truth)).unwrap();
+    (b.calibrated_rmse_position_m.unwrap(), e.rmse_position_m)
+}
+
+fn args(out: &Path, candidates: usize, passes: usize, refine: usize) -> PlanCalibrationArgs {
+    PlanCalibrationArgs {
+        lab: LabArgs {
+            scenario: Some(office_path()),
+            config: None,
+        },
+        points: 40,
+        target: None,
+        grid: 4,
+        out: out.to_owned(),
+        candidates,
+        margin: None,
+        min_distance: None,
+        calibration: None,
+        seed: 1,
+        passes,
+        refine,
+    }
+}
+
+/// Lab ratios (planned / office's poses) over `seeds`: of the mean squared
+/// bound with the calibration and of the mean squared error, as RMS ratios.
+fn lab_ratios(planned: &Scenario, seeds: &[u64]) -> (f64, f64) {
+    let office = Scenario::office().unwrap();
+    let (mut b, mut e) = ([0.0; 2], [0.0; 2]);
+    for &seed in seeds {
+        for (i, s) in [&office, planned].into_iter().enumerate() {
+            let (bound, err) = in_the_lab(s, seed);
+            println!(
+                "seed {seed}, {}: bound with the calibration {:.5} cm, joint calibration's error {:.5} cm",
+                ["office.toml's poses", "planned poses"][i],
+                bound * 100.0,
+                err * 100.0
+            );
+            b[i] += bound * bound;
+            e[i] += err * err;
+        }
+    }
+    ((b[1] / b[0]).sqrt(), (e[1] / e[0]).sqrt())
+}
+
+/// A coarse plan (a small pool, one exchange pass) still lowers the bound
+/// the joint calibration reaches in the lab.
+#[test]
+fn a_coarse_office_plan_calibrates_better_in_the_lab() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = plan_calibration(&args(dir.path(), 80, 1, 0)).unwrap();
+    let predicted = plan.ratio().unwrap();
+    assert!(predicted < 0.97, "{}", plan.summary());
+    let planned = Scenario::load(&dir.path().join("scenario.toml")).unwrap();
+    assert_eq!(planned.file.calibration.poses.as_ref().unwrap().len(), 40);
+    // Everything but the calibration poses is the office's.
+    let office = Scenario::office().unwrap();
+    assert_eq!(planned.file.sensor, office.file.sensor);
+    assert_eq!(planned.file.trajectory, office.file.trajectory);
+    let (bound, _) = lab_ratios(&planned, &[7]);
+    assert!(bound < 0.97, "lab: {bound:.3}× (predicted {predicted:.3}×)");
+    let csv = std::fs::read_to_string(dir.path().join("calibration-poses.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 41);
+}
+
+/// The office, 40 poses at the default pool: predicted and measured in the
+/// lab over five noise draws.
+/// `cargo test --release -p rig --lib plan::calibration::tests::office -- --ignored --nocapture`
+#[test]
+#[ignore = "the full plan and ten lab calibrations, about three minutes"]
+fn office_calibration_plan_in_the_lab() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = plan_calibration(&args(dir.path(), 400, 20, 2)).unwrap();
+    print!("{}", plan.summary());
+    let predicted = plan.ratio().unwrap();
+    let planned = Scenario::load(&dir.path().join("scenario.toml")).unwrap();
+    let (bound, error) = lab_ratios(&planned, &[1, 2, 3, 4, 5]);
+    println!(
+        "predicted {predicted:.3}×; lab: bound with the calibration {bound:.3}×, joint calibration's RMS error {error:.3}×"
+    );
+    assert!(predicted <= 0.9, "predicted {predicted}");
+    assert!(bound <= 0.9, "lab bound {bound}");
+    assert!(error < 1.0, "lab error {error}");
+}
+
+#[test]
+fn for_takes_a_file_or_a_box() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = args(dir.path(), 10, 1, 0);
+    a.target = Some("1,2,1,3,3,1.5".into());
+    let t = target_args(&a).unwrap();
+    assert_eq!(t.volume, Some(vec![1.0, 2.0, 1.0, 3.0, 3.0, 1.5]));
+    a.target = Some("1,2,x".into());
+    let e = target_args(&a).unwrap_err().to_string();
+    assert!(e.contains("--for"), "{e}");
+    a.target = Some("out/trajectory.jsonl".into());
+    assert_eq!(
+        target_args(&a).unwrap().trajectory,
+        Some(PathBuf::from("out/trajectory.jsonl"))
+    );
+}
+
+#[test]
+fn candidates_keep_the_margins_and_the_sensor_distance() {
+    let office = Scenario::office().unwrap();
+    let sensors: Vec<_> = office.sensors.iter().map(|s| s.position_m).collect();
+    let room = Vector3::new(7.0, 5.0, 3.0);
+    let c = candidate_poses(room, &sensors, 0.4, 1.0, 300, 3).unwrap();
+    assert_eq!(c.len(), 300);
+    for p in &c {
+        let q = p.pose.position_m;
+        assert!((0..3).all(|i| q[i] >= 0.4 && q[i] <= room[i] - 0.4), "{q}");
+        assert!(sensors.iter().all(|s| (s - q).norm() >= 1.0));
+    }
+    assert_eq!(
+        c,
+        candidate_poses(room, &sensors, 0.4, 1.0, 300, 3).unwrap()
+    );
+    assert!(candidate_poses(room, &sensors, 3.0, 1.0, 5, 3).is_err());
+}
+
+#[test]
+fn a_rig_toml_plans_from_the_command_line() {
+    use clap::Parser;
+    let dir = tempfile::tempdir().unwrap();
+    let office = Scenario::office().unwrap();
+    let config = RigConfig::from_host_view(&office.host_view());
+    let rig = dir.path().join("lab.toml");
+    std::fs::write(&rig, config.to_toml()).unwrap();
+    let out = dir.path().join("plan");
+    let cli = crate::cli::Cli::try_parse_from([
+        "rig",
+        "plan",
+        "calibration",
+        "--config",
+        rig.to_str().unwrap(),
+        "--points",
+        "12",
+        "--for",
+        "2,1.5,1,5,3.5,1.6",
+        "--grid",
+        "2",
+        "--candidates",
+        "40",
+        "--passes",
+        "1",
+        "--refine",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    let crate::cli::Command::Plan(super::super::PlanCommand::Calibration(a)) = cli.command else {
+        panic!("not plan calibration");
+    };
+    let plan = plan_calibration(&a).unwrap();
+    assert_eq!(plan.poses.len(), 12);
+    assert!(plan.given_m.is_none());
+    assert!(plan.planned_m.is_finite() && plan.planned_m > plan.known_g_m);
+    assert!(!out.join("scenario.toml").exists());
+    let table: toml::Table =
+        toml::from_str(&std::fs::read_to_string(out.join("calibration-poses.toml")).unwrap())
+            .unwrap();
+    assert_eq!(table["calibration"]["poses"].as_array().unwrap().len(), 12);
+}
