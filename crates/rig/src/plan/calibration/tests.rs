@@ -237,8 +237,62 @@ fn a_coarse_office_plan_calibrates_better_in_the_lab() {
     assert_eq!(csv.lines().count(), 41);
 }
 
+/// `log det(I + L S⁻¹ Lᵀ)`: how much a point adds to `log det S`.
+fn log_det_gain(s_inv: &DMatrix<f64>, l: &DMatrix<f64>) -> f64 {
+    let mut c = l * s_inv * l.transpose();
+    for i in 0..c.nrows() {
+        c[(i, i)] += 1.0;
+    }
+    let chol = c.cholesky().unwrap();
+    2.0 * chol.l().diagonal().iter().map(|x| x.ln()).sum::<f64>()
+}
+
+/// D-optimality on G alone, for comparison: greedy on `log det S`, then
+/// the exchange on it, over the same pool; it does not look at the targets.
+fn d_optimal(p: &Prediction, count: usize) -> Vec<usize> {
+    let n = p.base.nrows();
+    let info = |set: &[usize]| localize::design::calibration::information(&p.factors, &p.base, set);
+    let mean_diag =
+        p.factors.iter().map(|l| l.norm_squared()).sum::<f64>() / (p.factors.len() * n) as f64;
+    let ridge = DMatrix::<f64>::identity(n, n) * 1e-9 * mean_diag;
+    let mut chosen: Vec<usize> = Vec::new();
+    while chosen.len() < count {
+        let s_inv = (info(&chosen) + &ridge).cholesky().unwrap().inverse();
+        let best = (0..p.factors.len())
+            .filter(|c| !chosen.contains(c))
+            .max_by(|&a, &b| {
+                log_det_gain(&s_inv, &p.factors[a]).total_cmp(&log_det_gain(&s_inv, &p.factors[b]))
+            })
+            .unwrap();
+        chosen.push(best);
+    }
+    for _ in 0..5 {
+        let mut improved = false;
+        for slot in 0..count {
+            let out = chosen[slot];
+            let without: Vec<usize> = chosen.iter().copied().filter(|&c| c != out).collect();
+            let s_inv = info(&without).cholesky().unwrap().inverse();
+            let keep = log_det_gain(&s_inv, &p.factors[out]);
+            let best = (0..p.factors.len())
+                .filter(|c| !chosen.contains(c))
+                .map(|c| (c, log_det_gain(&s_inv, &p.factors[c])))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            if best.1 > keep + 1e-9 {
+                chosen[slot] = best.0;
+                improved = true;
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    chosen
+}
+
 /// The office, 40 poses at the default pool: predicted and measured in the
-/// lab over five noise draws.
+/// lab over five noise draws; D-optimality on G alone over the same pool,
+/// predicted, for comparison.
 /// `cargo test --release -p rig --lib plan::calibration::tests::office -- --ignored --nocapture`
 #[test]
 #[ignore = "the full plan and ten lab calibrations, about three minutes"]
@@ -252,8 +306,29 @@ fn office_calibration_plan_in_the_lab() {
     println!(
         "predicted {predicted:.3}×; lab: bound with the calibration {bound:.3}×, joint calibration's RMS error {error:.3}×"
     );
+    let office = Scenario::office().unwrap();
+    let (_, model) = office_model(&office);
+    let mut pool = candidate_poses(
+        Vector3::new(7.0, 5.0, 3.0),
+        &model.sensors_m,
+        0.4,
+        1.0,
+        400,
+        1,
+    )
+    .unwrap();
+    let given = fixtures::poses::calibration_poses(&office).unwrap();
+    pool.extend(given.iter().copied());
+    let p = Prediction::new(&model, &pool, &trajectory(&office)).unwrap();
+    let given_idx: Vec<usize> = (400..440).collect();
+    let d = p.bound(&d_optimal(&p, 40)) / p.bound(&given_idx);
+    println!("D-optimal on G alone over the same pool: predicted {d:.3}× the given");
     assert!(predicted <= 0.9, "predicted {predicted}");
     assert!(bound <= 0.9, "lab bound {bound}");
+    assert!(
+        predicted < d,
+        "the targets' weight should beat D-optimality"
+    );
     assert!(error < 1.0, "lab error {error}");
 }
 
