@@ -18,6 +18,14 @@
 //! (model.md's `R_TX` with ρ = 0), so its third column is the TX normal
 //! `n = (sinθ cosφ, sinθ sinφ, cosθ)` and its translation the TX centre;
 //! its first two columns are one choice among all rotations about `n`.
+//!
+//! Protocol version 3 puts an extended header and metadata around the same
+//! content (header version 2): a 12-byte extended header (its own size,
+//! the metadata header's size, the metadata's size, a message id), the
+//! content, then the metadata header (a count, and per entry the key's
+//! size, the value's encoding as an IANA character-set number and the
+//! value's size) and the keys and values; the CRC covers all of it. A
+//! tracker's status goes there as `TransformStatus` (`OK` or `INVALID`).
 
 pub mod server;
 
@@ -29,6 +37,10 @@ pub const HEADER_BYTES: usize = 58;
 pub const TRANSFORM_BYTES: usize = 48;
 /// The protocol's default port.
 pub const DEFAULT_PORT: u16 = 18944;
+/// The extended header of header version 2 (protocol version 3), bytes.
+pub const EXTENDED_HEADER_BYTES: usize = 12;
+/// The IANA number of US-ASCII, the encoding of every value sent here.
+pub const US_ASCII: u16 = 3;
 
 const CRC64: Crc<u64> = Crc::<u64>::new(&CRC_64_ECMA_182);
 
@@ -50,6 +62,8 @@ pub enum IgtlError {
     TransformSize(usize),
     #[error("the {field} field is not NUL-padded ASCII")]
     Text { field: &'static str },
+    #[error("a version-2 body's extended header or metadata does not fit its {0} bytes")]
+    Extended(usize),
 }
 
 /// A message header.
@@ -102,6 +116,79 @@ pub fn encode(version: u16, kind: &str, device: &str, timestamp: u64, body: &[u8
     out.extend_from_slice(&crc64(body).to_be_bytes());
     out.extend_from_slice(body);
     out
+}
+
+/// A header-version-2 message (protocol version 3): the content with the
+/// extended header before it and `metadata` (US-ASCII values) after it.
+pub fn encode_v2(
+    kind: &str,
+    device: &str,
+    timestamp: u64,
+    message_id: u32,
+    content: &[u8],
+    metadata: &[(&str, &str)],
+) -> Vec<u8> {
+    let mut meta_header = Vec::with_capacity(2 + 8 * metadata.len());
+    let mut meta_body = Vec::new();
+    meta_header.extend_from_slice(&(metadata.len() as u16).to_be_bytes());
+    for (key, value) in metadata {
+        meta_header.extend_from_slice(&(key.len() as u16).to_be_bytes());
+        meta_header.extend_from_slice(&US_ASCII.to_be_bytes());
+        meta_header.extend_from_slice(&(value.len() as u32).to_be_bytes());
+        meta_body.extend_from_slice(key.as_bytes());
+        meta_body.extend_from_slice(value.as_bytes());
+    }
+    let mut body = Vec::with_capacity(
+        EXTENDED_HEADER_BYTES + content.len() + meta_header.len() + meta_body.len(),
+    );
+    body.extend_from_slice(&(EXTENDED_HEADER_BYTES as u16).to_be_bytes());
+    body.extend_from_slice(&(meta_header.len() as u16).to_be_bytes());
+    body.extend_from_slice(&(meta_body.len() as u32).to_be_bytes());
+    body.extend_from_slice(&message_id.to_be_bytes());
+    body.extend_from_slice(content);
+    body.extend_from_slice(&meta_header);
+    body.extend_from_slice(&meta_body);
+    encode(2, kind, device, timestamp, &body)
+}
+
+/// A version-2 body split: its content and its metadata (key, value).
+pub fn split_v2(body: &[u8]) -> Result<(&[u8], Vec<(String, String)>), IgtlError> {
+    let bad = || IgtlError::Extended(body.len());
+    if body.len() < EXTENDED_HEADER_BYTES {
+        return Err(bad());
+    }
+    let ext = usize::from(u16::from_be_bytes([body[0], body[1]]));
+    let meta_header = usize::from(u16::from_be_bytes([body[2], body[3]]));
+    let meta_body = u32::from_be_bytes([body[4], body[5], body[6], body[7]]) as usize;
+    let meta = meta_header.checked_add(meta_body).ok_or_else(bad)?;
+    if ext < EXTENDED_HEADER_BYTES || ext.checked_add(meta).is_none_or(|n| n > body.len()) {
+        return Err(bad());
+    }
+    let content = &body[ext..body.len() - meta];
+    let mut entries = Vec::new();
+    if meta_header >= 2 {
+        let m = &body[body.len() - meta..];
+        let count = usize::from(u16::from_be_bytes([m[0], m[1]]));
+        if 2 + 8 * count > meta_header {
+            return Err(bad());
+        }
+        let mut at = meta_header;
+        for i in 0..count {
+            let e = &m[2 + 8 * i..2 + 8 * i + 8];
+            let key_len = usize::from(u16::from_be_bytes([e[0], e[1]]));
+            let value_len = u32::from_be_bytes([e[4], e[5], e[6], e[7]]) as usize;
+            let end = at
+                .checked_add(key_len)
+                .and_then(|n| n.checked_add(value_len))
+                .filter(|&n| n <= m.len())
+                .ok_or_else(bad)?;
+            let key = String::from_utf8_lossy(&m[at..at + key_len]).into_owned();
+            let value = String::from_utf8_lossy(&m[at + key_len..end]).into_owned();
+            entries.push((key, value));
+            at = end;
+        }
+    }
+    Ok((content, entries))
 }
 
 /// The header of a message.
@@ -218,6 +305,25 @@ impl Transform {
     pub fn message(&self, device: &str, t_s: f64) -> Vec<u8> {
         encode(1, "TRANSFORM", device, timestamp_from_s(t_s), &self.body())
     }
+
+    /// The same TRANSFORM in header version 2, with `metadata` (e.g.
+    /// `TransformStatus`).
+    pub fn message_v2(
+        &self,
+        device: &str,
+        t_s: f64,
+        message_id: u32,
+        metadata: &[(&str, &str)],
+    ) -> Vec<u8> {
+        encode_v2(
+            "TRANSFORM",
+            device,
+            timestamp_from_s(t_s),
+            message_id,
+            &self.body(),
+            metadata,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -274,6 +380,30 @@ mod tests {
                 assert!((back.rotation[i][j] - t.rotation[i][j]).abs() < 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn a_version_2_transform_carries_its_status_in_the_metadata() {
+        let t = Transform::from_pose([1.0, -2.0, 0.5], 0.4, 2.0);
+        let meta = [("TransformStatus", "OK"), ("Status", "partial")];
+        let msg = t.message_v2("TX", 3.5, 17, &meta);
+        let (h, body) = decode(&msg).unwrap();
+        assert_eq!((h.version, h.kind.as_str()), (2, "TRANSFORM"));
+        // 12 + 48 + (2 + 2·8) + the keys and values.
+        assert_eq!(body.len(), 12 + 48 + 18 + 15 + 2 + 6 + 7);
+        assert_eq!(&body[8..12], &17u32.to_be_bytes());
+        let (content, got) = split_v2(body).unwrap();
+        assert_eq!(content, &t.body()[..]);
+        let want: Vec<(String, String)> = meta
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+            .collect();
+        assert_eq!(got, want);
+        // Sizes that do not fit are refused, never read past the end.
+        let mut bad = body.to_vec();
+        bad[4..8].copy_from_slice(&u32::MAX.to_be_bytes());
+        assert!(split_v2(&bad).is_err());
+        assert!(split_v2(&body[..5]).is_err());
     }
 
     #[test]

@@ -3,8 +3,15 @@
 //! by the client's own thread. A client that reads slowly loses messages
 //! (counted) instead of holding up the track: publishing never waits on a
 //! socket.
+//!
+//! A client speaks protocol version 3 once it has sent a message of header
+//! version 2 or more (a version-3 client such as 3D Slicer announces itself
+//! that way); from then on it gets the version-2 form of each published
+//! message (with its metadata), before that the version-1 form. Whatever
+//! else a client sends is read and dropped.
 
-use std::io::Write;
+use crate::{HEADER_BYTES, decode_header};
+use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
@@ -14,9 +21,19 @@ use std::time::Duration;
 /// Messages a client may have waiting before newer ones are dropped.
 pub const QUEUE: usize = 8;
 
+/// The largest message body read from a client; a larger one ends the
+/// connection (this server expects no data from its clients).
+const MAX_CLIENT_BODY: u64 = 1 << 20;
+
+#[derive(Debug)]
+struct Client {
+    queue: SyncSender<Arc<Vec<u8>>>,
+    v3: Arc<AtomicBool>,
+}
+
 #[derive(Debug)]
 struct Shared {
-    clients: Mutex<Vec<SyncSender<Arc<Vec<u8>>>>>,
+    clients: Mutex<Vec<Client>>,
     dropped: AtomicU64,
     stop: AtomicBool,
 }
@@ -26,6 +43,35 @@ struct Shared {
 pub struct Server {
     address: SocketAddr,
     shared: Arc<Shared>,
+}
+
+/// Reads what a client sends, to learn its version; ends at its first
+/// error or when the connection closes.
+fn read_client(mut stream: TcpStream, v3: Arc<AtomicBool>) {
+    let mut header = [0u8; HEADER_BYTES];
+    let mut sink = vec![0u8; 4096];
+    loop {
+        if stream.read_exact(&mut header).is_err() {
+            return;
+        }
+        let Ok(h) = decode_header(&header) else {
+            return;
+        };
+        if h.body_size > MAX_CLIENT_BODY {
+            return;
+        }
+        if h.version >= 2 {
+            v3.store(true, Ordering::Relaxed);
+        }
+        let mut left = h.body_size as usize;
+        while left > 0 {
+            let n = left.min(sink.len());
+            if stream.read_exact(&mut sink[..n]).is_err() {
+                return;
+            }
+            left -= n;
+        }
+    }
 }
 
 fn serve_client(mut stream: TcpStream, queue: Receiver<Arc<Vec<u8>>>) {
@@ -55,8 +101,13 @@ impl Server {
                     Ok((stream, _)) => {
                         let _ = stream.set_nonblocking(false);
                         let (tx, rx) = sync_channel(QUEUE);
+                        let v3 = Arc::new(AtomicBool::new(false));
+                        if let Ok(reader) = stream.try_clone() {
+                            let v3 = Arc::clone(&v3);
+                            std::thread::spawn(move || read_client(reader, v3));
+                        }
                         if let Ok(mut c) = s.clients.lock() {
-                            c.push(tx);
+                            c.push(Client { queue: tx, v3 });
                         }
                         std::thread::spawn(move || serve_client(stream, rx));
                     }
@@ -81,19 +132,45 @@ impl Server {
         self.shared.dropped.load(Ordering::Relaxed)
     }
 
+    /// Clients that spoke version 3 so far.
+    pub fn v3_clients(&self) -> usize {
+        self.shared
+            .clients
+            .lock()
+            .map_or(0, |c| c.iter().filter(|c| c.v3.load(Ordering::Relaxed)).count())
+    }
+
     /// Queue `message` for every client; never waits.
     pub fn publish(&self, message: Vec<u8>) {
-        let message = Arc::new(message);
+        let m = Arc::new(message);
+        self.send(|_| Some(Arc::clone(&m)));
+    }
+
+    /// Queue the version-1 form for clients that did not speak version 3
+    /// (`None`: nothing for them) and the version-2 form for those that
+    /// did; never waits.
+    pub fn publish_versions(&self, v1: Option<Vec<u8>>, v2: Vec<u8>) {
+        let (v1, v2) = (v1.map(Arc::new), Arc::new(v2));
+        self.send(|v3| if v3 { Some(Arc::clone(&v2)) } else { v1.clone() });
+    }
+
+    fn send(&self, message: impl Fn(bool) -> Option<Arc<Vec<u8>>>) {
         let Ok(mut clients) = self.shared.clients.lock() else {
             return;
         };
-        clients.retain(|c| match c.try_send(Arc::clone(&message)) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_)) => {
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                true
+        clients.retain(|c| {
+            let Some(m) = message(c.v3.load(Ordering::Relaxed)) else {
+                // Nothing for it this time; a client gone is noticed later.
+                return true;
+            };
+            match c.queue.try_send(m) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) => {
+                    self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                    true
+                }
+                Err(TrySendError::Disconnected(_)) => false,
             }
-            Err(TrySendError::Disconnected(_)) => false,
         });
     }
 }
@@ -158,5 +235,50 @@ mod tests {
         // The reading client still receives whole, valid messages.
         reader.read_exact(&mut buf).unwrap();
         assert!(decode(&buf).is_ok());
+    }
+
+    #[test]
+    fn a_client_that_speaks_version_3_gets_the_metadata_the_other_does_not() {
+        let server = Server::bind("127.0.0.1:0").unwrap();
+        let mut old = TcpStream::connect(server.address()).unwrap();
+        let mut new = TcpStream::connect(server.address()).unwrap();
+        wait_for_clients(&server, 2);
+        // Any message of header version 2 announces version 3.
+        new.write_all(&crate::encode_v2("STATUS", "", 0, 1, &[0; 30], &[]))
+            .unwrap();
+        let start = Instant::now();
+        while server.v3_clients() < 1 {
+            assert!(start.elapsed() < Duration::from_secs(5), "not seen as v3");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let t = Transform::from_pose([0.1, 0.2, 0.3], 0.5, 0.6);
+        let meta = [("TransformStatus", "OK")];
+        server.publish_versions(Some(t.message("TX", 1.0)), t.message_v2("TX", 1.0, 1, &meta));
+        // Without a version-1 form, an old client gets nothing, the new one
+        // the version-2 message.
+        server.publish_versions(None, t.message_v2("TX", 2.0, 2, &[("TransformStatus", "INVALID")]));
+        let mut buf = vec![0u8; HEADER_BYTES + TRANSFORM_BYTES];
+        old.read_exact(&mut buf).unwrap();
+        assert_eq!(decode(&buf).unwrap().0.version, 1);
+        old.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+        assert!(old.read(&mut [0u8; 1]).is_err(), "an old client got a v2 message");
+        for (ts, status) in [(1.0, "OK"), (2.0, "INVALID")] {
+            let mut head = [0u8; HEADER_BYTES];
+            new.read_exact(&mut head).unwrap();
+            let h = crate::decode_header(&head).unwrap();
+            let mut body = vec![0u8; h.body_size as usize];
+            new.read_exact(&mut body).unwrap();
+            let mut whole = head.to_vec();
+            whole.extend_from_slice(&body);
+            let (h, body) = decode(&whole).unwrap();
+            assert_eq!(h.version, 2);
+            assert!((crate::timestamp_to_s(h.timestamp) - ts).abs() < 1e-9);
+            let (content, meta) = crate::split_v2(body).unwrap();
+            assert_eq!(Transform::from_body(content).unwrap().normal(), {
+                let n = t.normal();
+                n.map(|v| f64::from(v as f32))
+            });
+            assert_eq!(meta, vec![("TransformStatus".into(), status.into())]);
+        }
     }
 }

@@ -74,3 +74,64 @@ fn pyigtl_receives_the_position_normal_and_time() {
     }
     assert!((numbers[16] - t_s).abs() < 1e-3, "timestamp: {stdout}");
 }
+
+/// A pyigtl client that announces protocol version 3 (it sends a message
+/// of header version 2) and prints the first TRANSFORM with metadata.
+const CLIENT_V3: &str = r#"
+import json, sys, time, pyigtl
+client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=int(sys.argv[1]))
+hello = pyigtl.StringMessage("hello", device_name="Client")
+hello.header_version = 2
+start = time.time()
+while time.time() - start < 20:
+    client.send_message(hello, wait=True)
+    msg = client.wait_for_message("TX", timeout=1)
+    if msg is not None and msg.header_version >= 2 and msg.metadata:
+        print(json.dumps({"matrix": msg.matrix.tolist(), "timestamp": msg.timestamp,
+                          "metadata": msg.metadata}))
+        break
+client.stop()
+"#;
+
+#[test]
+fn a_pyigtl_client_that_speaks_version_3_gets_the_transform_status() {
+    if !have_pyigtl() {
+        eprintln!("skipped: python3 with pyigtl is not available");
+        return;
+    }
+    let server = Server::bind("127.0.0.1:0").expect("binds");
+    let mut child = Command::new("python3")
+        .args(["-c", CLIENT_V3, &server.address().port().to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let t = Transform::from_pose([0.5, 1.5, 2.5], 0.3, 1.9);
+    let meta = [("TransformStatus", "OK"), ("Status", "partial")];
+    let start = Instant::now();
+    let mut id = 0;
+    while child.try_wait().expect("waits").is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "pyigtl got nothing"
+        );
+        id += 1;
+        server.publish_versions(
+            Some(t.message("TX", 10.0)),
+            t.message_v2("TX", 10.0, id, &meta),
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().expect("output");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains(r#""metadata": {"TransformStatus": "OK", "Status": "partial"}"#),
+        "{stdout}"
+    );
+    assert!(stdout.contains("1500.0"), "position: {stdout}");
+}

@@ -44,6 +44,10 @@ pub enum Command {
     CaptureCalibration(CaptureArgs),
     /// Capture the trajectory through the instruments.
     CaptureTrajectory(CaptureArgs),
+    /// Track the TX live: trigger and read the nodes continuously, a pose
+    /// with its covariance and status per epoch as JSON lines, the raw
+    /// readings kept as a capture, poses served over OpenIGTLink.
+    Track(TrackArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -143,6 +147,33 @@ pub struct CaptureArgs {
     pub calibration: Option<PathBuf>,
     #[command(flatten)]
     pub link: LinkArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// rig.toml with `[devices]` naming the gateway and the TX board.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The sensors' calibration (`rig calibrate`).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// JSON lines, one per epoch (default: standard output).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Serve each pose as an OpenIGTLink TRANSFORM on this TCP port (the
+    /// protocol's is 18944; 0: any free port, printed).
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "18944")]
+    pub igtl: Option<u16>,
+    /// Keep the raw readings as a trajectory capture (`rig localize
+    /// --filter` re-runs the track from it).
+    #[arg(long, value_name = "FILE")]
+    pub capture: Option<PathBuf>,
+    /// Stop after this many epochs (default: at Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub epochs: Option<u32>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
 }
 
 #[derive(Debug, Args)]

@@ -39,6 +39,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Configure(a) => configure(&a),
         Command::CaptureCalibration(a) => capture(&a, CaptureKind::Calibration),
         Command::CaptureTrajectory(a) => capture(&a, CaptureKind::Trajectory),
+        Command::Track(a) => crate::track::command(&a),
     }
 }
 

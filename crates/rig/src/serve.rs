@@ -88,6 +88,8 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     options.speed = a.speed;
     options.noise_free = a.noise_free;
     options.faults = scenario.faults();
+    options.motion = ServeOptions::motion_of(&scenario)?;
+    let moving = options.motion.as_ref().map(|w| w.duration_s());
     let lab = start(&scenario, &a.out, options)?;
     let p = lab.server.ports();
     println!(
@@ -99,6 +101,12 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     println!("tx         {}", p.tx.display());
     println!("tachymeter {}", p.tachymeter.display());
     println!("positioner {}", p.positioner.display());
+    if let Some(d) = moving {
+        println!(
+            "the TX walks its [motion] ({d:.1} s at speed 1) from the first trigger; truth in {}",
+            a.out.join(fixtures::serve::MOVING_TRUTH_FILE).display()
+        );
+    }
     let stop = if a.stop_at_eof {
         "Ctrl-C, SIGTERM or the end of standard input"
     } else {

@@ -17,7 +17,7 @@ use drivers::sensornet::{
 };
 use drivers::transport::Transport;
 use std::collections::BTreeMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The node settings of rig.toml, as the wire carries them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -199,6 +199,18 @@ impl std::fmt::Display for NodeEvent {
     }
 }
 
+/// What the host knows of when a node started sampling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TriggerTime {
+    /// The broadcast it heard was handed to the gateway then (sent once:
+    /// with repeats, which copy a node heard is unknown).
+    Broadcast(Instant),
+    /// Its own trigger's acknowledgement arrived then: the node sampled
+    /// when the last attempt reached it, one turnaround and one reply
+    /// before.
+    Acknowledged(Instant),
+}
+
 /// The sensor network's result of one point.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Acquisition {
@@ -207,6 +219,11 @@ pub struct Acquisition {
     pub missing: BTreeMap<u8, String>,
     /// Recoveries worth telling the operator (reboots, re-triggers).
     pub events: Vec<NodeEvent>,
+    /// When the trigger each result comes from left or was acknowledged,
+    /// for a tracker that takes each node at its own time.
+    pub triggered_at: BTreeMap<u8, TriggerTime>,
+    /// When each result arrived.
+    pub replied_at: BTreeMap<u8, Instant>,
 }
 
 /// Reads a node's status and re-applies the settings if it rebooted.
@@ -264,7 +281,12 @@ pub fn acquire<T: Transport>(
     }
     let first = u32::from(p.resample);
     if !p.resample {
+        let sent = Instant::now();
         net.trigger_all(p.trigger)?;
+        out.triggered_at = pending
+            .iter()
+            .map(|&a| (a, TriggerTime::Broadcast(sent)))
+            .collect();
         std::thread::sleep(p.acquisition);
     }
     for round in first..first + p.rounds.max(1) {
@@ -283,10 +305,14 @@ pub fn acquire<T: Transport>(
                     still.push(a);
                     continue;
                 }
+                out.triggered_at
+                    .insert(a, TriggerTime::Acknowledged(Instant::now()));
                 std::thread::sleep(p.acquisition);
             }
-            match read_node(net, a, p, health.entry(a).or_default(), &mut out.events)? {
+            let health = health.entry(a).or_default();
+            match read_node(net, a, p, health, &mut out.events, &mut out.triggered_at)? {
                 Ok(r) => {
+                    out.replied_at.insert(a, Instant::now());
                     out.missing.remove(&a);
                     out.results.insert(a, r);
                 }
@@ -312,6 +338,7 @@ fn read_node<T: Transport>(
     p: &AcquireParams,
     health: &mut NodeHealth,
     events: &mut Vec<NodeEvent>,
+    triggered_at: &mut BTreeMap<u8, TriggerTime>,
 ) -> Result<Result<PointResult, String>, CaptureError> {
     let mut polls = 0u32;
     let mut retriggers = 0u32;
@@ -379,6 +406,7 @@ fn read_node<T: Transport>(
                     }
                     return Ok(Err(e.to_string()));
                 }
+                triggered_at.insert(address, TriggerTime::Acknowledged(Instant::now()));
                 events.push(NodeEvent::Retriggered {
                     address,
                     point: p.trigger,
