@@ -134,10 +134,9 @@ impl Server {
 
     /// Clients that spoke version 3 so far.
     pub fn v3_clients(&self) -> usize {
-        self.shared
-            .clients
-            .lock()
-            .map_or(0, |c| c.iter().filter(|c| c.v3.load(Ordering::Relaxed)).count())
+        self.shared.clients.lock().map_or(0, |c| {
+            c.iter().filter(|c| c.v3.load(Ordering::Relaxed)).count()
+        })
     }
 
     /// Queue `message` for every client; never waits.
@@ -151,7 +150,13 @@ impl Server {
     /// did; never waits.
     pub fn publish_versions(&self, v1: Option<Vec<u8>>, v2: Vec<u8>) {
         let (v1, v2) = (v1.map(Arc::new), Arc::new(v2));
-        self.send(|v3| if v3 { Some(Arc::clone(&v2)) } else { v1.clone() });
+        self.send(|v3| {
+            if v3 {
+                Some(Arc::clone(&v2))
+            } else {
+                v1.clone()
+            }
+        });
     }
 
     fn send(&self, message: impl Fn(bool) -> Option<Arc<Vec<u8>>>) {
@@ -253,15 +258,25 @@ mod tests {
         }
         let t = Transform::from_pose([0.1, 0.2, 0.3], 0.5, 0.6);
         let meta = [("TransformStatus", "OK")];
-        server.publish_versions(Some(t.message("TX", 1.0)), t.message_v2("TX", 1.0, 1, &meta));
+        server.publish_versions(
+            Some(t.message("TX", 1.0)),
+            t.message_v2("TX", 1.0, 1, &meta),
+        );
         // Without a version-1 form, an old client gets nothing, the new one
         // the version-2 message.
-        server.publish_versions(None, t.message_v2("TX", 2.0, 2, &[("TransformStatus", "INVALID")]));
+        server.publish_versions(
+            None,
+            t.message_v2("TX", 2.0, 2, &[("TransformStatus", "INVALID")]),
+        );
         let mut buf = vec![0u8; HEADER_BYTES + TRANSFORM_BYTES];
         old.read_exact(&mut buf).unwrap();
         assert_eq!(decode(&buf).unwrap().0.version, 1);
-        old.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
-        assert!(old.read(&mut [0u8; 1]).is_err(), "an old client got a v2 message");
+        old.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        assert!(
+            old.read(&mut [0u8; 1]).is_err(),
+            "an old client got a v2 message"
+        );
         for (ts, status) in [(1.0, "OK"), (2.0, "INVALID")] {
             let mut head = [0u8; HEADER_BYTES];
             new.read_exact(&mut head).unwrap();

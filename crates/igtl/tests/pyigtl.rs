@@ -1,6 +1,8 @@
 //! A standard client receives the poses: the Python `pyigtl` package
-//! connects to the server and reads one TRANSFORM. Skipped (passing, with a
-//! note) where Python or pyigtl is absent (`pip install pyigtl`).
+//! connects to the server and reads one TRANSFORM, and a second client
+//! that speaks protocol version 3 reads its status from the metadata.
+//! Skipped (passing, with a note) where Python or pyigtl is absent
+//! (`pip install pyigtl`).
 
 use igtl::Transform;
 use igtl::server::Server;

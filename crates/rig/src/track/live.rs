@@ -12,13 +12,13 @@
 //! re-configured by it or by the status read of one node per second, and
 //! the track goes on. docs/tracking.md has the timing and the rate.
 
+use crate::capture::CaptureError;
 use crate::capture::instruments::Instruments;
 use crate::capture::link::LinkMode;
 use crate::capture::nodes::{
     self, AcquireParams, Acquisition, NodeEvent, NodeHealth, TriggerTime, WireSettings,
 };
 use crate::capture::session::{header, reading};
-use crate::capture::CaptureError;
 use crate::config::RigConfig;
 use calib::CalibrationFile;
 use drivers::sensornet::{BROADCAST_ADDRESS, Reply, Request, SensorNetError};
@@ -256,18 +256,11 @@ fn room_frame(s: &TrackState) -> ([[f64; 3]; 3], [[f64; 3]; 3]) {
     let j = nalgebra::Matrix3x2::from_columns(&[u, v]);
     let cn = j * c.fixed_view::<2, 2>(3, 3) * j.transpose();
     let cp = c.fixed_view::<3, 3>(0, 0).into_owned();
-    let rows = |m: &nalgebra::Matrix3<f64>| {
-        [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]])
-    };
+    let rows = |m: &nalgebra::Matrix3<f64>| [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]]);
     (rows(&cp), rows(&cn))
 }
 
-fn epoch_line(
-    k: u32,
-    clock: &Clock,
-    e: &TrackEpoch,
-    missing: Vec<u8>,
-) -> EpochLine {
+fn epoch_line(k: u32, clock: &Clock, e: &TrackEpoch, missing: Vec<u8>) -> EpochLine {
     let st = e.state.as_ref();
     let cov = st.map(room_frame);
     EpochLine {
@@ -307,12 +300,12 @@ fn igtl_messages(
         |p| igtl::Transform::from_pose(p.position_m.into(), p.elevation_rad(), p.azimuth_rad()),
     );
     let valid = e.state.is_some();
-    let sigma_mm = e
-        .state
-        .map_or(String::new(), |s| format!("{:.4}", s.position_sigma_m() * 1e3));
-    let sigma_deg = e
-        .state
-        .map_or(String::new(), |s| format!("{:.4}", s.angle_sigma_rad().to_degrees()));
+    let sigma_mm = e.state.map_or(String::new(), |s| {
+        format!("{:.4}", s.position_sigma_m() * 1e3)
+    });
+    let sigma_deg = e.state.map_or(String::new(), |s| {
+        format!("{:.4}", s.angle_sigma_rad().to_degrees())
+    });
     let used = e.sensors_used.to_string();
     let meta = [
         ("TransformStatus", if valid { "OK" } else { "INVALID" }),
@@ -412,10 +405,7 @@ impl StatusLine {
         {
             self.recent.pop_front();
         }
-        if self
-            .last_draw
-            .is_some_and(|t| now - t < STATUS_LINE_EVERY)
-        {
+        if self.last_draw.is_some_and(|t| now - t < STATUS_LINE_EVERY) {
             return;
         }
         self.last_draw = Some(now);
@@ -635,11 +625,14 @@ pub async fn track_with(
             .copied()
             .filter(|a| !times.contains_key(&a.to_string()))
             .collect();
+        // The pose is reported at the median window: the nodes that heard
+        // the broadcast sampled together, and a node triggered alone later
+        // is the one taken away from the epoch's time, not all of them.
         let t_epoch = if sensor_t.is_empty() {
             // Nothing came: the epoch is when its reads ended.
             clock.s(Instant::now())
         } else {
-            sensor_t.iter().map(|(_, t)| t).sum::<f64>() / sensor_t.len() as f64
+            median(&sensor_t.iter().map(|(_, t)| *t).collect::<Vec<_>>())
         };
         let observed = if record.sensors.is_empty() {
             Ok(localize::localizer::PointObservations {

@@ -9,9 +9,9 @@ pub mod live;
 mod tests;
 
 use crate::cli::{LocalizeArgs, TrackArgs};
-use anyhow::Context;
 use crate::config::RigConfig;
 use crate::pipeline::{self, PipelineError};
+use anyhow::Context;
 use calib::CalibrationFile;
 use localize::capture::Capture;
 use localize::poses_csv::PoseRow;
