@@ -704,13 +704,31 @@ pub async fn track_with(
             let a = addresses[next_status % addresses.len()];
             next_status += 1;
             let mut h = health.remove(&a).unwrap_or_default();
-            let r = inst
-                .gateway
-                .run(move |net| {
-                    let r = nodes::check_reboot(net, a, &wire, &mut h);
-                    Ok::<_, CaptureError>((r, h.clone()))
-                })
-                .await;
+            let status = inst.gateway.run(move |net| {
+                let r = nodes::check_reboot(net, a, &wire, &mut h);
+                Ok::<_, CaptureError>((r, h.clone()))
+            });
+            // The TX on its own port meanwhile: a coil that tripped is
+            // switched on again (its epochs showed no field: lost, not a
+            // wrong pose).
+            let tx = inst.tx.run(|t| {
+                let tripped = t.over_current()? || !t.output()?;
+                if tripped {
+                    t.clear_status()?;
+                    t.set_output(true)?;
+                }
+                Ok::<_, drivers::scpi::TxBoardError>(tripped)
+            });
+            let (r, tx) = tokio::join!(status, tx);
+            match tx {
+                Ok(true) => tell(
+                    &mut summary,
+                    req.status_line,
+                    format!("epoch {k}: the TX had switched off; switched on again"),
+                ),
+                Ok(false) => {}
+                Err(e) => break Err(e),
+            }
             match r {
                 Ok((Ok(true), h)) => {
                     health.insert(a, h);
