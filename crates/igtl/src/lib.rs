@@ -151,8 +151,11 @@ pub fn encode_v2(
     encode(2, kind, device, timestamp, &body)
 }
 
-/// A version-2 body split: its content and its metadata (key, value).
-pub fn split_v2(body: &[u8]) -> Result<(&[u8], Vec<(String, String)>), IgtlError> {
+/// A message's metadata: (key, value) in order.
+pub type Metadata = Vec<(String, String)>;
+
+/// A version-2 body split: its content and its metadata.
+pub fn split_v2(body: &[u8]) -> Result<(&[u8], Metadata), IgtlError> {
     let bad = || IgtlError::Extended(body.len());
     if body.len() < EXTENDED_HEADER_BYTES {
         return Err(bad());

@@ -205,10 +205,10 @@ pub enum TriggerTime {
     /// The broadcast it heard was handed to the gateway then (sent once:
     /// with repeats, which copy a node heard is unknown).
     Broadcast(Instant),
-    /// Its own trigger's acknowledgement arrived then: the node sampled
-    /// when the last attempt reached it, one turnaround and one reply
-    /// before.
-    Acknowledged(Instant),
+    /// Its own trigger was handed to the gateway at `sent` (the first
+    /// attempt) and acknowledged at `acked`: the node sampled when the last
+    /// attempt reached it, one turnaround and one reply before `acked`.
+    Acknowledged { sent: Instant, acked: Instant },
 }
 
 /// The sensor network's result of one point.
@@ -296,6 +296,7 @@ pub fn acquire<T: Transport>(
                 // A node that missed every broadcast is triggered alone (a
                 // node that has the point samples it again, at the same pose:
                 // a new measurement, never a copy).
+                let sent = Instant::now();
                 if let Err(e) = net.trigger_node(a, p.trigger) {
                     let e = CaptureError::from(e);
                     if is_link_error(&e) {
@@ -305,8 +306,9 @@ pub fn acquire<T: Transport>(
                     still.push(a);
                     continue;
                 }
+                let acked = Instant::now();
                 out.triggered_at
-                    .insert(a, TriggerTime::Acknowledged(Instant::now()));
+                    .insert(a, TriggerTime::Acknowledged { sent, acked });
                 std::thread::sleep(p.acquisition);
             }
             let health = health.entry(a).or_default();
@@ -399,6 +401,7 @@ fn read_node<T: Transport>(
                     Err(e) if is_link_error(&e) => return Err(e),
                     Err(e) => return Ok(Err(e.to_string())),
                 }
+                let sent = Instant::now();
                 if let Err(e) = net.trigger_node(address, p.trigger) {
                     let e = CaptureError::from(e);
                     if is_link_error(&e) {
@@ -406,7 +409,8 @@ fn read_node<T: Transport>(
                     }
                     return Ok(Err(e.to_string()));
                 }
-                triggered_at.insert(address, TriggerTime::Acknowledged(Instant::now()));
+                let acked = Instant::now();
+                triggered_at.insert(address, TriggerTime::Acknowledged { sent, acked });
                 events.push(NodeEvent::Retriggered {
                     address,
                     point: p.trigger,

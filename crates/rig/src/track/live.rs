@@ -45,6 +45,14 @@ pub const NODE_COMPUTE_S: f64 = 0.001;
 /// Waited beyond the acquisition before the first read, so that the read
 /// does not reach a node a hair before its result is ready.
 pub const READ_MARGIN_S: f64 = 0.0005;
+/// A node's sampling time is known to lie between what the host saw leave
+/// and what came back; a reading whose interval is wider than this (the
+/// gateway or the host held up, a trigger sent again) is left out of the
+/// track and the capture rather than taken at a wrong time (1.5 ms: 0.75 mm
+/// at 0.5 m/s).
+pub const TIMING_TOLERANCE_S: f64 = 0.0015;
+/// A result reply on air: 52 bytes (docs/tracking.md).
+const RESULT_BYTES: f64 = 52.0;
 /// How often one node's status is read (round robin) to notice a reboot
 /// that left no other trace.
 pub const STATUS_EVERY: Duration = Duration::from_secs(1);
@@ -172,6 +180,9 @@ pub struct TrackSummary {
     pub settings_lost: u32,
     pub retriggers: u32,
     pub radio_retries: u64,
+    /// Readings left out because their sampling time was not known to
+    /// [`TIMING_TOLERANCE_S`].
+    pub untimed: u32,
     /// Messages a slow OpenIGTLink client missed.
     pub igtl_dropped: u64,
     /// The radio's epoch for the nodes tracked (`radio_epoch_s`).
@@ -234,20 +245,40 @@ impl Clock {
     }
 }
 
-/// A node's window centre, s on the track clock.
-fn window_centre_s(
+/// When each node started sampling, s on the track clock, as the interval
+/// the host's own instants allow: not before its trigger could reach it,
+/// not after its acknowledgement (or, for the broadcast, the first result
+/// of the epoch) says. A node that heard the broadcast sampled when all of
+/// them did.
+fn sampling_intervals(
     clock: &Clock,
     timing: &RadioTiming,
     k: u32,
-    address: u8,
-    t: &TriggerTime,
-) -> f64 {
-    match *t {
-        TriggerTime::Broadcast(sent) => clock.s(sent) + trigger_air_s(k) + timing.window_centre_s,
-        TriggerTime::Acknowledged(ack) => {
-            clock.s(ack) - ack_air_s(k, address) - NODE_TURNAROUND_S + timing.window_centre_s
-        }
-    }
+    acq: &Acquisition,
+) -> BTreeMap<u8, (f64, f64)> {
+    let air = trigger_air_s(k);
+    let result_air = RESULT_BYTES * AIR_S_PER_BYTE;
+    // Its result was asked for after the acquisition ended.
+    let broadcast_hi = acq
+        .triggered_at
+        .iter()
+        .filter(|(_, t)| matches!(t, TriggerTime::Broadcast(_)))
+        .filter_map(|(a, _)| acq.replied_at.get(a))
+        .map(|r| clock.s(*r) - result_air - NODE_TURNAROUND_S - timing.acquisition_s)
+        .fold(f64::INFINITY, f64::min);
+    acq.triggered_at
+        .iter()
+        .map(|(&a, t)| {
+            let interval = match *t {
+                TriggerTime::Broadcast(sent) => (clock.s(sent) + air, broadcast_hi),
+                TriggerTime::Acknowledged { sent, acked } => (
+                    clock.s(sent) + air,
+                    clock.s(acked) - ack_air_s(k, a) - NODE_TURNAROUND_S,
+                ),
+            };
+            (a, interval)
+        })
+        .collect()
 }
 
 fn room_frame(s: &TrackState) -> ([[f64; 3]; 3], [[f64; 3]; 3]) {
@@ -604,10 +635,15 @@ pub async fn track_with(
         };
         let mut times = serde_json::Map::new();
         let mut sensor_t = Vec::with_capacity(addresses.len());
+        let intervals = sampling_intervals(&clock, &timing, k, &acq);
         for &a in &addresses {
-            let (Some(r), Some(t)) = (acq.results.get(&a), acq.triggered_at.get(&a)) else {
+            let (Some(r), Some(&(lo, hi))) = (acq.results.get(&a), intervals.get(&a)) else {
                 continue;
             };
+            if hi - lo > TIMING_TOLERANCE_S {
+                summary.untimed += 1;
+                continue;
+            }
             let reading = match reading(config, a, r) {
                 Ok(x) => x,
                 Err(e) => {
@@ -615,7 +651,9 @@ pub async fn track_with(
                     continue;
                 }
             };
-            let t = window_centre_s(&clock, &timing, k, a, t);
+            // The trigger reaches a node promptly unless something held it
+            // up, which the interval's width bounds.
+            let t = lo + timing.window_centre_s;
             times.insert(a.to_string(), t.into());
             sensor_t.push((reading.any_saturated(), t));
             record.sensors.push(reading);

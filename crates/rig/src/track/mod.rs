@@ -66,7 +66,7 @@ pub fn command(a: &TrackArgs) -> anyhow::Result<()> {
     let s = live::track(&config, &crate::capture::LinkMode::Serial, &req, true)
         .context("the track stopped")?;
     eprintln!(
-        "{} epochs in {:.1} s: {:.2} Hz (the radio allows {:.2} Hz), median latency {:.3} ms; {} ok, {} partial, {} lost; {} re-acquisitions, {} node reboots, {} settings re-applied, {} re-triggers, {} radio retries, {} OpenIGTLink messages dropped",
+        "{} epochs in {:.1} s: {:.2} Hz (the radio allows {:.2} Hz), median latency {:.3} ms; {} ok, {} partial, {} lost; {} re-acquisitions, {} node reboots, {} settings re-applied, {} re-triggers, {} radio retries, {} readings left out for their timing, {} OpenIGTLink messages dropped",
         s.epochs,
         s.elapsed_s,
         s.rate_hz(),
@@ -80,6 +80,7 @@ pub fn command(a: &TrackArgs) -> anyhow::Result<()> {
         s.settings_lost,
         s.retriggers,
         s.radio_retries,
+        s.untimed,
         s.igtl_dropped
     );
     for r in &s.reacquisitions {

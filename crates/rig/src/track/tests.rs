@@ -151,7 +151,7 @@ fn report(name: &str, t: &Tracked) {
     let rms = (ok.iter().map(|e| e.1 * e.1).sum::<f64>() / ok.len().max(1) as f64).sqrt();
     let mean_chi2 = ok.iter().map(|e| e.2).sum::<f64>() / ok.len().max(1) as f64;
     eprintln!(
-        "{name}: {} epochs, {:.2} Hz against the radio's {:.2} Hz ({:.2}×), median latency {:.3} ms; {} ok, {} partial, {} lost; ok position RMSE {:.3} mm, mean χ² {:.2} (3 expected); {} reboots, {} re-triggers, {} radio retries",
+        "{name}: {} epochs, {:.2} Hz against the radio's {:.2} Hz ({:.2}×), median latency {:.3} ms; {} ok, {} partial, {} lost; ok position RMSE {:.3} mm, mean χ² {:.2} (3 expected); {} reboots, {} re-triggers, {} radio retries, {} readings untimed",
         s.epochs,
         s.rate_hz(),
         1.0 / s.radio_epoch_s,
@@ -164,7 +164,8 @@ fn report(name: &str, t: &Tracked) {
         mean_chi2,
         s.node_reboots,
         s.retriggers,
-        s.radio_retries
+        s.radio_retries,
+        s.untimed
     );
 }
 
@@ -205,7 +206,8 @@ fn a_walk_through_the_office_is_tracked_live_and_re_runs_offline() {
     assert_eq!(t.lines.len(), 32);
     // Found by the first epoch's search, then ok throughout.
     assert_eq!(t.lines[0]["acquired"], true);
-    assert!(s.ok >= 30, "{} ok of 32", s.ok);
+    // A reading whose time a loaded machine blurred is left out (partial).
+    assert!(s.ok >= 28, "{} ok of 32", s.ok);
     assert_honest(&t);
     // The pose follows the last reply at once (host work only).
     assert!(
