@@ -182,6 +182,23 @@ fn assert_honest(t: &Tracked) {
         ok.iter().filter(|e| e.2 > 16.27).count(),
         ok.len()
     );
+    for l in &t.lines {
+        if let Some((e, chi2)) = t.errors_of(l) {
+            if l["status"] == "ok" && chi2 > 16.27 {
+                eprintln!(
+                    "  epoch {}: error {e:.3} mm, χ² {chi2:.1}, acquired {}, sensors {}, chi2_p {}, σ {} m",
+                    l["k"], l["acquired"], l["sensors_used"], l["chi2_p"], l["position_sigma_m"]
+                );
+                let k = l["k"].as_u64().unwrap() as usize;
+                for p in t.lines[k.saturating_sub(4)..k].iter() {
+                    eprintln!(
+                        "    before: epoch {} {} sensors {} acquired {} missing {}",
+                        p["k"], p["status"], p["sensors_used"], p["acquired"], p["missing"]
+                    );
+                }
+            }
+        }
+    }
     for (i, e) in ok.iter().enumerate() {
         assert!(
             e.2 < CHI2_3_P1E6,
