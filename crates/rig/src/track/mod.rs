@@ -5,9 +5,6 @@
 
 pub mod live;
 
-#[cfg(test)]
-mod tests;
-
 use crate::cli::{LocalizeArgs, TrackArgs};
 use crate::config::RigConfig;
 use crate::pipeline::{self, PipelineError};

@@ -5,10 +5,14 @@
 //! truth: every "ok" epoch's position error must fit its covariance (χ²
 //! with 3 degrees of freedom). Fixed seeds; each run is a few seconds of
 //! real time.
+//!
+//! A test binary of its own, and its runs one at a time: each is timed
+//! against the wall clock (a reading whose sampling time the host cannot
+//! bound is left out), so it must not share the cores with other tests.
 
-use super::live::{self, TrackRequest, TrackSummary};
-use crate::capture::link::{Connector, LinkMode};
-use crate::config::RigConfig;
+use rig::track::live::{self, TrackRequest, TrackSummary};
+use rig::capture::link::{Connector, LinkMode};
+use rig::config::RigConfig;
 use drivers::transport::BoxTransport;
 use fixtures::faults::{Device, Faults, PlanFilter, RebootNode};
 use fixtures::motion::{MotionConfig, Walk, default_epoch_s};
@@ -87,7 +91,11 @@ impl Tracked {
 
 /// The office with its TX walking `motion`, served in process at speed 1
 /// with `faults`, tracked for `epochs` epochs.
+/// One real-time run at a time.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn tracked(motion: MotionConfig, faults: Faults, epochs: u32) -> Tracked {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().expect("temp dir");
     let mut scenario = Scenario::office().expect("the shipped office loads");
     scenario.file.motion = Some(motion);
@@ -99,12 +107,12 @@ fn tracked(motion: MotionConfig, faults: Faults, epochs: u32) -> Tracked {
     options.motion = Some(walk.clone());
     let (server, ports) =
         VirtualLabServer::start_in_process(&scenario, dir.path(), options).expect("the lab starts");
-    let mut config = crate::serve::rig_config(&scenario, server.ports());
+    let mut config = rig::serve::rig_config(&scenario, server.ports());
     let c = config.capture.get_or_insert_with(Default::default);
     // The emulators answer within a few ms: a short reply timeout only
     // shortens what a lost frame costs.
     c.reply_timeout_ms = 40;
-    let calibration = crate::oracle::true_calibration(&scenario);
+    let calibration = rig::oracle::true_calibration(&scenario);
     let mode = LinkMode::InProcess(Connector::new(move |role| {
         let device = Device::ALL.into_iter().find(|d| d.as_str() == role)?;
         ports.connect(device).map(|t| Box::new(t) as BoxTransport)
@@ -245,7 +253,7 @@ fn a_walk_through_the_office_is_tracked_live_and_re_runs_offline() {
     let (capture, warnings) = localize::capture::Capture::read(&t.capture).expect("capture");
     assert!(warnings.is_empty(), "{warnings:?}");
     assert_eq!(capture.records.len(), 32);
-    let localizer = crate::pipeline::localizer(&t.config, Some(&t.calibration)).unwrap();
+    let localizer = rig::pipeline::localizer(&t.config, Some(&t.calibration)).unwrap();
     let rows = track_capture(
         &localizer,
         &capture,
@@ -344,7 +352,7 @@ fn a_tx_carried_out_of_range_is_lost_then_found_elsewhere_without_a_reference() 
 }
 
 /// The criteria on a longer walk: rate ≥ 0.8× the radio's, median latency
-/// ≤ 2 ms. `cargo test -p rig --lib track::tests::track_rate -- --ignored --nocapture`
+/// ≤ 2 ms. `cargo test -p rig --test track_live track_rate -- --ignored --nocapture`
 #[test]
 #[ignore = "a 60 s walk in real time; run on an idle machine"]
 fn track_rate_and_latency() {
