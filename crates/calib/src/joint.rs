@@ -49,8 +49,8 @@ pub mod synthetic;
 
 pub use bound::{BoundError, BoundSensor, CalibratedBound, GCovariance, bound_with_calibration};
 pub use problem::{
-    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, SolveError, SolveOptions,
-    SolveReport,
+    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, ScalePin, SolveError,
+    SolveOptions, SolveReport,
 };
 pub use residuals::{BlockResiduals, ConsistencyTest};
 
@@ -472,6 +472,7 @@ pub fn calibrate_joint(
         prism_loss: Loss::Cauchy {
             scale: options.prism_loss_scale,
         },
+        scale_pin: None,
     };
     let mut state = JointState {
         g: start_fits.iter().map(|f| f.fit.g).collect(),

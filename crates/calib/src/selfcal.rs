@@ -46,12 +46,23 @@
 //!    solve started from the truth ends at the same cost and G);
 //! 5. the χ² test of the polished fit ([`crate::joint::residuals::consistency`]),
 //!    two-sided (a moment too small, or σ too large, makes every residual
-//!    too small): the loop stops when it passes.
+//!    too small): the loop stops when it passes;
+//! 6. where a round leaves the χ² far from the noise and not halved from
+//!    its best, a trimmed fit: G solved on the half of the points that fit
+//!    best, every point localized again with it, a few times (points in a
+//!    wrong basin pull G towards a G that keeps them there; the better half
+//!    does not), twice per run at most.
 //!
 //! On the synthetic office one round is enough for 40 points on 10 seeds of
 //! 10, and for 100 points on 9 of 10. Where the start leads the loop nowhere
-//! near the noise, it is run once more from the nominal G, the slower way
-//! (step 3 left out).
+//! near the noise, it is run again from other starts (`ATTEMPTS`): the
+//! nominal G, the slower way (step 3 left out), and both once more with the
+//! common scale of every G held in the robust solve and a first polish
+//! ([`crate::joint::ScalePin`]). Without prisms the field alone has a way
+//! out that is no solution, every G shrinking together while the poses move
+//! off to where the field vanishes; from a start tens of per cent off, in a
+//! room several metres across, it lowers the cost, and a run that takes it
+//! ends against the walls with every G nearly zero.
 //!
 //! The χ² test decides success: a calibration that never passes it is
 //! [`SelfCalError::Inconsistent`], with a hint of what to do (a sensor that
@@ -300,42 +311,67 @@ pub fn calibrate_self(
     sigma_a_per_m: f64,
     options: &SelfCalOptions,
 ) -> Result<SelfCalibration, SelfCalError> {
-    let first = calibrate_self_once(
-        capture,
-        sensors,
-        moment_am2,
-        sigma_a_per_m,
-        options,
-        Start::Preferred,
-    );
-    // The realness start picks one member of a family per sensor (and the
-    // anchors' start is only as good as a few tachymeter poses); where that
-    // start leads the loop into a minimum far from the noise (a χ² many
-    // times its degrees of freedom: it did not settle, as opposed to a model
-    // error of a few per cent), start once more from the nominal G alone.
-    match &first {
-        Err(SelfCalError::Inconsistent { chi2, dof, .. })
-            if (options.realness_start || options.anchors) && *chi2 > 10.0 * dof =>
-        {
-            match calibrate_self_once(
-                capture,
-                sensors,
-                moment_am2,
-                sigma_a_per_m,
-                options,
-                Start::Nominal,
-            ) {
-                Ok(cal) => Ok(cal),
-                // Both failed: the one that settled closer to the noise says
-                // better what is wrong (a wrong moment leaves a settled fit
-                // with every residual a little too large).
-                Err(retry @ SelfCalError::Inconsistent { chi2: c, .. }) if c < *chi2 => Err(retry),
-                Err(_) => first,
-            }
+    let mut failed: Option<SelfCalError> = None;
+    for (i, &(how, pin)) in ATTEMPTS.iter().enumerate() {
+        let result = calibrate_self_once(
+            capture,
+            sensors,
+            moment_am2,
+            sigma_a_per_m,
+            options,
+            how,
+            pin,
+        );
+        let error = match result {
+            Ok(cal) => return Ok(cal),
+            Err(e) => e,
+        };
+        // Of the attempts that failed, the one that settled closest to the
+        // noise says best what is wrong (a wrong moment leaves a settled fit
+        // with every residual a little too large).
+        let closer = match (&error, &failed) {
+            (_, None) => true,
+            (
+                SelfCalError::Inconsistent { chi2: c, .. },
+                Some(SelfCalError::Inconsistent { chi2: best, .. }),
+            ) => c < best,
+            (SelfCalError::Inconsistent { .. }, Some(_)) => true,
+            _ => false,
+        };
+        // A settled fit (χ² within a few times its degrees of freedom: a
+        // model error of a few per cent, a wrong moment or σ) is no false
+        // minimum that another start would leave; the first attempt's
+        // input errors (no points, bad σ) do not depend on the start.
+        let retry = match &error {
+            SelfCalError::Inconsistent { chi2, dof, .. } => *chi2 > 10.0 * dof,
+            SelfCalError::Solve { .. } => true,
+            _ => false,
+        };
+        if closer {
+            failed = Some(error);
         }
-        _ => first,
+        if !retry || i + 1 == ATTEMPTS.len() {
+            break;
+        }
     }
+    Err(failed.expect("one attempt at least"))
 }
+
+/// The starts tried in turn until one passes the χ² test, each with or
+/// without the common scale held in its robust solves
+/// ([`crate::joint::ScalePin`]). The preferred start (anchors or realness)
+/// picks one member of a family per sensor, and the anchors' start is only
+/// as good as a few tachymeter poses; from a start tens of per cent off the
+/// loop can end in a minimum far from the noise (a χ² many times its
+/// degrees of freedom), and which start avoids that varies from room to
+/// room: on 100 random rooms (`tests/rooms.rs`) the first two ended there
+/// in 11, all four in 7 (before the trimmed fit of the rounds).
+const ATTEMPTS: [(Start, bool); 4] = [
+    (Start::Preferred, false),
+    (Start::Nominal, false),
+    (Start::Preferred, true),
+    (Start::Nominal, true),
+];
 
 /// Where G starts, and how the loop goes from there.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -360,9 +396,10 @@ fn calibrate_self_once(
     sigma_a_per_m: f64,
     options: &SelfCalOptions,
     how: Start,
+    pin: bool,
 ) -> Result<SelfCalibration, SelfCalError> {
     let mut begun = start::begin(capture, sensors, moment_am2, sigma_a_per_m, options, how)?;
-    let rounds = rounds::run(&mut begun, options, how)?;
+    let rounds = rounds::run(&mut begun, options, how, pin)?;
     verdict::conclude(begun, rounds, sensors, options)
 }
 

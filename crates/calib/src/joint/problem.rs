@@ -112,6 +112,58 @@ pub struct JointProblem {
     pub field_loss: Loss,
     /// Loss on each `‖q_k‖²` (the nine coordinates of a point together).
     pub prism_loss: Loss,
+    /// Hold the common scale of every G where it is (see [`ScalePin`]);
+    /// `None` leaves it to the data.
+    pub scale_pin: Option<ScalePin>,
+}
+
+/// A penalty `w·(aᵀg − c)²` on the common scale of all G: `a` is the unit
+/// direction of every G's parameters together at the pin, `c = aᵀg` there.
+///
+/// Without prisms the field-only problem has a way out that is no solution:
+/// every G shrinking together while the poses move off to where the field
+/// vanishes. In a room several metres across it lowers the cost from any
+/// start some tens of per cent off, and a solve ends against the walls,
+/// every G nearly zero. A robust solve with the common scale held must fit
+/// the shape of the field instead; the plain polish then frees it (the
+/// moment fixes it, see the self-calibration's module doc).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScalePin {
+    /// Per sensor, its part of the unit direction `a`.
+    pub direction: Vec<Vec18>,
+    pub at: f64,
+    pub weight: f64,
+}
+
+impl ScalePin {
+    /// The pin at `g`, weighted like `readings` field residuals at 1 m from
+    /// the TX per unit of relative scale: a hard hold that leaves the rest
+    /// of the normal matrix well conditioned.
+    pub fn at(g: &[CMatrix3], moment_am2: f64, sigma_a_per_m: f64, readings: usize) -> Self {
+        let params: Vec<Vec18> = g.iter().map(g_to_params).collect();
+        let norm = params
+            .iter()
+            .map(|p| p.norm_squared())
+            .sum::<f64>()
+            .sqrt()
+            .max(f64::MIN_POSITIVE);
+        let h_scale = moment_am2 / (4.0 * std::f64::consts::PI);
+        Self {
+            direction: params.iter().map(|p| p / norm).collect(),
+            at: norm,
+            weight: (h_scale / sigma_a_per_m).powi(2) * readings.max(1) as f64 / (norm * norm),
+        }
+    }
+
+    /// `aᵀg − c`.
+    pub fn residual(&self, g: &[CMatrix3]) -> f64 {
+        self.direction
+            .iter()
+            .zip(g)
+            .map(|(a, g)| a.dot(&g_to_params(g)))
+            .sum::<f64>()
+            - self.at
+    }
 }
 
 /// A TX pose with its full rotation `R_TX` (the normal is `R_TX·e_z`).

@@ -42,6 +42,8 @@ struct Linearization {
     bg: Vec<Vec18>,
     /// Per point, the coupling `W_kη` of each sensor it has a reading of.
     w: Vec<Vec<(usize, Mat6x18)>>,
+    /// The scale pin's `aᵀg − c`, where the problem has one.
+    pin_residual: f64,
 }
 
 /// The gauge row of sensor η: `∂ Im tr(G_refᴴ G) / ∂params`.
@@ -108,6 +110,7 @@ fn linearize(
         v: vec![Mat18::zeros(); ns],
         bg: vec![Vec18::zeros(); ns],
         w: Vec::with_capacity(problem.points.len()),
+        pin_residual: 0.0,
     };
     for ((point, ps), wk) in problem.points.iter().zip(&state.poses).zip(ws) {
         let mut u = Matrix6::zeros();
@@ -151,6 +154,10 @@ fn linearize(
         let res = (problem.gauge[eta].adjoint() * g).trace().im * gauge_w[eta];
         lin.v[eta] += row * row.transpose();
         lin.bg[eta] += row * res;
+    }
+    if let Some(pin) = &problem.scale_pin {
+        lin.pin_residual = pin.residual(&state.g);
+        lin.objective += pin.weight * lin.pin_residual.powi(2);
     }
     lin
 }
@@ -207,6 +214,12 @@ fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Re
             }
         }
         u_inv.push(ui);
+    }
+    if let Some(pin) = &problem.scale_pin {
+        // Rank one across every sensor's G: `w·a·aᵀ` and `w·a·(aᵀg − c)`.
+        let a = DVector::from_iterator(n, pin.direction.iter().flat_map(|d| d.iter().copied()));
+        s.ger(pin.weight, &a, &a, 1.0);
+        rhs.axpy(pin.weight * lin.pin_residual, &a, 1.0);
     }
     Ok(Reduced { s, rhs, u_inv })
 }
@@ -288,6 +301,14 @@ pub fn solve(
     options: &SolveOptions,
 ) -> Result<SolveReport, SolveError> {
     check_shape(problem, state)?;
+    // Every step's positions are clamped into the bounds; a start outside
+    // them would make every candidate a jump back in that no damping
+    // shortens, and the search would end where it began.
+    if let Some((lo, hi)) = &options.position_bounds_m {
+        for p in &mut state.poses {
+            p.position_m = p.position_m.sup(lo).inf(hi);
+        }
+    }
     let weighted = problem
         .points
         .iter()

@@ -132,6 +132,7 @@ fn problem_of(
         prism_sigma_m: setup.prism_sigma_m,
         field_loss,
         prism_loss: Loss::Squared,
+        scale_pin: None,
     }
 }
 

@@ -11,7 +11,7 @@ use super::{RoundReport, SelfCalError, SelfCalOptions, Start};
 use crate::joint::residuals::{self, ConsistencyTest};
 use crate::joint::sparse_lm;
 use crate::joint::{
-    JointProblem, JointState, Loss, PointData, PoseState, SolveError, SolveOptions,
+    JointProblem, JointState, Loss, PointData, PoseState, ScalePin, SolveError, SolveOptions,
 };
 use localize::rotation::tx_body_rotation;
 use localize::solver::{
@@ -37,6 +37,7 @@ pub(super) fn run(
     begun: &mut Begun,
     options: &SelfCalOptions,
     how: Start,
+    pin: bool,
 ) -> Result<Rounds, SelfCalError> {
     let Begun {
         problem,
@@ -58,6 +59,9 @@ pub(super) fn run(
         passed: false,
     };
     let mut previous: Option<Vec<PoseState>> = first_poses.clone();
+    let mut trimmed = 0;
+    let readings = problem.points.iter().map(|p| p.readings.len()).sum();
+    let mut best = f64::INFINITY;
     for round in 1..=options.max_rounds.max(1) {
         let (moved, restarted) = relocalize(
             problem,
@@ -71,7 +75,17 @@ pub(super) fn run(
             out.first = Some(state.poses.clone());
         }
         problem.field_loss = graduated_loss(problem, state, options.field_loss_scale);
-        let robust = solve_and_recover(problem, state, solver, box_m, &options.localize, round)?;
+        if pin {
+            problem.scale_pin = Some(ScalePin::at(
+                &state.g,
+                problem.moment_am2,
+                problem.sigma_a_per_m,
+                readings,
+            ));
+        }
+        let robust = solve_and_recover(problem, state, solver, box_m, &options.localize, round);
+        problem.scale_pin = None;
+        let robust = robust?;
         // The robust solve left the points still in a wrong basin where they
         // were, hardly pulling on G; with the better G the multi-start search
         // finds their basin now, before the polish, rather than a round later.
@@ -90,6 +104,19 @@ pub(super) fn run(
             0
         };
         problem.field_loss = Loss::Squared;
+        if pin {
+            // The polish too, once with the scale held: a polish from a
+            // robust solve in a wrong basin is where the collapse begins.
+            problem.scale_pin = Some(ScalePin::at(
+                &state.g,
+                problem.moment_am2,
+                problem.sigma_a_per_m,
+                readings,
+            ));
+            let held = solve_and_recover(problem, state, solver, box_m, &options.localize, round);
+            problem.scale_pin = None;
+            out.iterations += held?.iterations;
+        }
         let plain = solve_and_recover(problem, state, solver, box_m, &options.localize, round)?;
         out.iterations += robust.iterations + plain.iterations;
         let last = out.test;
@@ -107,17 +134,91 @@ pub(super) fn run(
             out.passed = true;
             break;
         }
+        let stalled =
+            round > 1 && (out.test.statistic - last.statistic).abs() <= 1e-6 * out.test.statistic;
+        // Stalled far from the noise (the χ² not halving from its best): some points sit in wrong basins that
+        // the G they pulled favours, and their re-localization brings them
+        // back each round. Fit G to the better half alone and search every
+        // basin again with it, a few times, before the next round.
+        let progress = out.test.statistic < 0.5 * best;
+        best = best.min(out.test.statistic);
+        if round > 1 && !progress && trimmed < 2 && out.test.statistic > 10.0 * out.test.dof {
+            trimmed += 1;
+            out.iterations += trimmed_fit(problem, state, solver, box_m, &options.localize, round)?;
+            previous = Some(state.poses.clone());
+            continue;
+        }
         // A round that changed nothing will not be followed by one that
         // does: stop and report.
-        if round > 1
-            && report.restarted == 0
-            && (out.test.statistic - last.statistic).abs() <= 1e-6 * out.test.statistic
-        {
+        if stalled && report.restarted == 0 {
             break;
         }
         previous = Some(state.poses.clone());
     }
     Ok(out)
+}
+
+/// Steps of [`trimmed_fit`].
+const TRIM_STEPS: usize = 4;
+
+/// The trimmed fit of a stalled loop: a plain solve on the half of the
+/// points that fit best (least trimmed squares: points in wrong basins fit
+/// worse than those in theirs, and a half of the points still determines
+/// every G), then every point localized again with that G, the better of
+/// the multi-start search and the local fit kept; [`TRIM_STEPS`] times.
+/// Returns the solves' iterations.
+fn trimmed_fit(
+    problem: &JointProblem,
+    state: &mut JointState,
+    solver: &SolveOptions,
+    box_m: &(Vector3<f64>, Vector3<f64>),
+    localize: &SolverOptions,
+    round: u32,
+) -> Result<u32, SelfCalError> {
+    let mut iterations = 0;
+    for _ in 0..TRIM_STEPS {
+        let costs: Vec<f64> = residuals::block_residuals(problem, state)
+            .field
+            .iter()
+            .map(|c| c.iter().sum::<f64>() / c.len().max(1) as f64)
+            .collect();
+        let mut order: Vec<usize> = (0..costs.len()).collect();
+        order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
+        let mut keep: Vec<usize> = order[..order.len().div_ceil(2)].to_vec();
+        keep.sort_unstable();
+        let sub = JointProblem {
+            points: keep.iter().map(|&i| problem.points[i].clone()).collect(),
+            field_loss: Loss::Squared,
+            ..problem.clone()
+        };
+        // Every sensor needs points of its own in the half.
+        if (0..problem.sensors_m.len()).any(|eta| {
+            sub.points
+                .iter()
+                .filter(|p| p.readings.iter().any(|r| r.sensor == eta))
+                .count()
+                < 6
+        }) {
+            break;
+        }
+        let mut sub_state = JointState {
+            g: state.g.clone(),
+            poses: keep.iter().map(|&i| state.poses[i]).collect(),
+        };
+        let (it, _) = solve_tolerant(&sub, &mut sub_state, solver, round)?;
+        iterations += it;
+        state.g = sub_state.g;
+        let previous = state.poses.clone();
+        relocalize(
+            problem,
+            &state.g,
+            &mut state.poses,
+            Some(&previous),
+            box_m,
+            localize,
+        );
+    }
+    Ok(iterations)
 }
 
 /// The robust loss of a round, graduated: the Cauchy scale starts at the

@@ -212,6 +212,7 @@ pub(super) fn read_points(
         prism_sigma_m: options.tachymeter.map_or(1.0, |t| t.sigma_m),
         field_loss: Loss::Squared,
         prism_loss: Loss::Squared,
+        scale_pin: None,
     };
     Ok(Points {
         problem,
