@@ -3,6 +3,7 @@
 use super::synthetic::{Rng, SyntheticCalibration, SyntheticSetup};
 use super::*;
 use crate::paper::fix_gauge;
+use localize::Complex64;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
 use localize::solver::{FitProblem, SolverOptions, fit_pose};
@@ -631,4 +632,52 @@ fn the_solver_solves_a_self_calibration_without_prisms() {
             .iter()
             .all(|c| c[(5, 5)] == 0.0 && c[(0, 0)] > 0.0)
     );
+}
+
+/// The field-only office from the true poses with every true G 10 % too
+/// small: held by a [`ScalePin`], the solve keeps the common scale where it
+/// was pinned and fits the rest; without it, the same solve restores the
+/// scale that the moment fixes.
+#[test]
+fn a_scale_pin_holds_the_common_scale_and_releasing_it_restores_it() {
+    let (setup, cal) = office(21);
+    let problem = problem_of(&setup, &cal.capture, false, Loss::Squared);
+    let start = JointState {
+        g: setup
+            .sensors
+            .iter()
+            .map(|s| fix_gauge(&s.g_true, &s.g_start) * Complex64::new(0.9, 0.0))
+            .collect(),
+        poses: cal
+            .poses
+            .iter()
+            .map(|p| PoseState {
+                position_m: p.position_m,
+                rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
+            })
+            .collect(),
+    };
+    let norm = |g: &[CMatrix3]| g.iter().map(|g| g.norm_squared()).sum::<f64>().sqrt();
+    let truth: Vec<CMatrix3> = setup
+        .sensors
+        .iter()
+        .map(|s| fix_gauge(&s.g_true, &s.g_start))
+        .collect();
+    let readings = problem.points.iter().map(|p| p.readings.len()).sum();
+    let pin = ScalePin::at(&start.g, setup.moment_am2, setup.sigma_a_per_m, readings);
+    let pinned_problem = JointProblem {
+        scale_pin: Some(pin.clone()),
+        ..problem.clone()
+    };
+    let mut pinned = start.clone();
+    sparse_lm::solve(&pinned_problem, &mut pinned, &SolveOptions::default()).unwrap();
+    assert!(
+        pin.residual(&pinned.g).abs() < 1e-4 * pin.at,
+        "moved by {}",
+        pin.residual(&pinned.g) / pin.at
+    );
+    let mut free = start;
+    sparse_lm::solve(&problem, &mut free, &SolveOptions::default()).unwrap();
+    let scale = norm(&free.g) / norm(&truth);
+    assert!((scale - 1.0).abs() < 1e-2, "free scale {scale}");
 }
