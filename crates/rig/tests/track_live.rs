@@ -10,9 +10,6 @@
 //! against the wall clock (a reading whose sampling time the host cannot
 //! bound is left out), so it must not share the cores with other tests.
 
-use rig::track::live::{self, TrackRequest, TrackSummary};
-use rig::capture::link::{Connector, LinkMode};
-use rig::config::RigConfig;
 use drivers::transport::BoxTransport;
 use fixtures::faults::{Device, Faults, PlanFilter, RebootNode};
 use fixtures::motion::{MotionConfig, Walk, default_epoch_s};
@@ -20,6 +17,9 @@ use fixtures::scenario::Scenario;
 use fixtures::serve::{MOVING_TRUTH_FILE, ServeOptions, VirtualLabServer};
 use localize::track::{TrackOutput, settings_for, track_capture};
 use nalgebra::{Matrix3, Vector3};
+use rig::capture::link::{Connector, LinkMode};
+use rig::config::RigConfig;
+use rig::track::live::{self, TrackRequest, TrackSummary};
 use std::path::PathBuf;
 
 /// χ² with 3 degrees of freedom exceeded with probability 1e-6: an "ok"

@@ -78,6 +78,7 @@ fn the_prediction_is_the_joint_calibrations_bound_with_calibration() {
         prism_sigma_m: model.prism_sigma_m,
         field_loss: Loss::Squared,
         prism_loss: Loss::Squared,
+        scale_pin: None,
     };
     let state = JointState {
         g: model.g.clone(),
