@@ -501,8 +501,38 @@ impl<T: Transport> TxBoard<T> {
         self.io.into_inner()
     }
 
+    /// `*IDN?`. It is the first query on a port just opened, where a late
+    /// reply meant for a host before this one (killed between a query and
+    /// its answer) may still arrive after the input was cleared: lines that
+    /// are no identity are skipped, a few at most, until this one's answer.
     pub fn identify(&mut self) -> Result<Identity, TxBoardError> {
-        self.query_parsed(&Command::Identify, Identity::parse_reply)
+        const STALE_LINES: usize = 4;
+        let cmd = Command::Identify;
+        let mut line = self.query(&cmd)?;
+        let mut skipped = 0;
+        loop {
+            match Identity::parse_reply(&line) {
+                Ok(id) => return Ok(id),
+                Err(_) if skipped < STALE_LINES => {
+                    skipped += 1;
+                    line = match self.io.read_nonblank_line(self.config.timeout) {
+                        Ok(l) => l,
+                        Err(e) => {
+                            self.desync = true;
+                            return Err(e.into());
+                        }
+                    };
+                }
+                Err(reason) => {
+                    self.desync = true;
+                    return Err(TxBoardError::BadReply {
+                        device: self.io.name().to_owned(),
+                        command: cmd.to_line(),
+                        reason,
+                    });
+                }
+            }
+        }
     }
 
     /// `*RST`, checked through the error queue.
@@ -823,6 +853,21 @@ mod tests {
                 }
             }
         })
+    }
+
+    #[test]
+    fn a_late_reply_for_an_earlier_host_does_not_answer_identify() {
+        let (host, mut dev) = MemoryTransport::pair("tx", "board");
+        // A current reading asked for by a host that was killed before it
+        // came, then the board itself.
+        dev.write_all(b"4.222954925216283E-1\r\n").unwrap();
+        let h = board(dev);
+        let mut tx = TxBoard::new(host, TxBoardConfig::default());
+        assert_eq!(tx.identify().unwrap().model, "TX-1");
+        // Nothing stale is left for the next query.
+        assert_eq!(tx.voltage_v().unwrap(), 24.0);
+        drop(tx);
+        h.join().unwrap();
     }
 
     #[test]
