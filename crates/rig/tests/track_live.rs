@@ -8,7 +8,9 @@
 //!
 //! A test binary of its own, and its runs one at a time: each is timed
 //! against the wall clock (a reading whose sampling time the host cannot
-//! bound is left out), so it must not share the cores with other tests.
+//! bound is left out), so it must not share the cores with other tests,
+//! and all of them are `--ignored`: on a machine loaded by builds they
+//! failed. `hil-tests/tests/track.rs` runs `rig track` on the ptys in CI.
 
 use drivers::transport::BoxTransport;
 use fixtures::faults::{Device, Faults, PlanFilter, RebootNode};
@@ -223,6 +225,7 @@ fn assert_honest(t: &Tracked) {
 }
 
 #[test]
+#[ignore = "real time, a loaded machine makes it fail: run on an idle one (TESTING.md)"]
 fn a_walk_through_the_office_is_tracked_live_and_re_runs_offline() {
     let t = tracked(walk_motion(), Faults::none(), 32);
     report("office walk at 0.5 m/s", &t);
