@@ -54,8 +54,9 @@ impl ProcessNoise {
 
     /// A TX that keeps its motion (standing, or carried steadily): the
     /// velocity wanders by 3 µm/s and the normal's rate by 3 µrad/s
-    /// within a second. The tracker falls back to [`Self::HAND_CARRIED`]
-    /// at the first epoch whose innovations this does not explain.
+    /// within a second. The tracker climbs a ladder from here to
+    /// [`Self::HAND_CARRIED`] in an epoch whose innovations a higher level
+    /// explains better.
     pub const QUIET: Self = Self {
         position_m2_per_s3: 1e-11,
         normal_rad2_per_s3: 1e-11,
@@ -99,6 +100,11 @@ pub struct UpdateOutcome {
     pub p_value: f64,
     pub sensors: usize,
     pub iterations: u32,
+    /// `ln det(P·P⁺⁻¹)`, prior over posterior covariance: with `chi2` the
+    /// innovations' likelihood, `−2 ln L = chi2 + this` up to a constant
+    /// that does not depend on the prior (the log-determinant of the
+    /// innovations' covariance relative to the noise's).
+    pub log_det_ratio: f64,
 }
 
 /// The 2×2 map from tangent coordinates at `from` to those at `to`.
@@ -211,7 +217,24 @@ impl TrackState {
     pub fn predict(&self, t_s: f64, noise: &ProcessNoise) -> (Self, StateMatrix) {
         let dt = t_s - self.t_s;
         let n0 = self.pose.normal.into_inner();
-        let n1 = Unit::new_normalize(n0 + self.normal_rate * dt);
+        // The normal turns along a great circle at a constant rate (as a
+        // slerp does), its rate carried along: `normalize(n + ṅ·dt)` would
+        // turn it by atan(ω·dt) and shrink the rate by 1/sqrt(1 + ω²dt²)
+        // every step, a bias a quiet filter would average into its state.
+        let w = self.normal_rate.norm();
+        let (n1, rate1) = if w * dt.abs() > 1e-9 {
+            let (sin, cos) = (w * dt).sin_cos();
+            let m = self.normal_rate / w;
+            (
+                Unit::new_normalize(n0 * cos + m * sin),
+                (m * cos - n0 * sin) * w,
+            )
+        } else {
+            (
+                Unit::new_normalize(n0 + self.normal_rate * dt),
+                self.normal_rate,
+            )
+        };
         let mut f = StateMatrix::identity();
         for i in 0..5 {
             f[(i, i + 5)] = dt;
@@ -239,7 +262,7 @@ impl TrackState {
                 normal: n1,
             },
             velocity_m_s: self.velocity_m_s,
-            normal_rate: project(&self.normal_rate, &n1),
+            normal_rate: project(&rate1, &n1),
             covariance: f * self.covariance * f.transpose() + q,
         };
         (state, f)
@@ -255,7 +278,9 @@ impl TrackState {
         sigma_a_per_m: f64,
     ) -> Option<(Self, UpdateOutcome)> {
         const MAX_ITERATIONS: u32 = 4;
-        let prior_info = self.covariance.cholesky()?.inverse();
+        let prior_chol = self.covariance.cholesky()?;
+        let prior_log_det: f64 = prior_chol.l().diagonal().iter().map(|x| 2.0 * x.ln()).sum();
+        let prior_info = prior_chol.inverse();
         let inv_sigma = sigma_a_per_m.recip();
         let n0 = self.pose.normal.into_inner();
         let (u0, v0) = tangent_basis(&n0);
@@ -340,6 +365,14 @@ impl TrackState {
                 let t = rotate_blocks(&basis_change(&n0, &post.pose.normal));
                 post.covariance = t * chol.inverse() * t.transpose() * 0.5;
                 post.covariance = (post.covariance + post.covariance.transpose()) * 0.5;
+                // The posterior information is twice `info`.
+                let info_log_det: f64 = chol
+                    .l()
+                    .diagonal()
+                    .iter()
+                    .map(|x| 2.0 * x.ln())
+                    .sum::<f64>()
+                    + DIM as f64 * std::f64::consts::LN_2;
                 return Some((
                     post,
                     UpdateOutcome {
@@ -352,6 +385,7 @@ impl TrackState {
                         },
                         sensors: measurements.len(),
                         iterations,
+                        log_det_ratio: prior_log_det + info_log_det,
                     },
                 ));
             }

@@ -96,6 +96,122 @@ fn walk(t: f64) -> (Pose, f64) {
     (Pose::new(p, turn * n0), office_moment_am2())
 }
 
+/// The office scenario's trajectory walked as the virtual lab walks it
+/// (`fixtures::motion`): its waypoints at `speed` m/s, each corner rounded
+/// by an arc turned at `turn_deg_s`, the normal slerped between the
+/// waypoints' normals by path length (held at a corner's arc midpoint).
+#[derive(Clone)]
+struct OfficeWalk {
+    /// (path length at its start, start point, end point or arc centre and axis).
+    pieces: Vec<(f64, Vector3<f64>, Piece)>,
+    stations: Vec<(f64, Vector3<f64>)>,
+    speed: f64,
+}
+
+#[derive(Clone, Copy)]
+enum Piece {
+    Line(Vector3<f64>),
+    Arc(Vector3<f64>, nalgebra::Unit<Vector3<f64>>),
+}
+
+impl OfficeWalk {
+    fn new(speed: f64, turn_deg_s: f64) -> Self {
+        let wp: Vec<Pose> = [
+            [1.5, 1.2, 1.0, 90.0, 0.0],
+            [5.5, 1.2, 1.2, 60.0, 45.0],
+            [5.5, 3.8, 1.4, 30.0, 120.0],
+            [1.5, 3.8, 1.2, 60.0, -150.0],
+            [1.5, 1.8, 1.0, 90.0, -60.0],
+        ]
+        .iter()
+        .map(|w| {
+            Pose::from_angles(
+                Vector3::new(w[0], w[1], w[2]),
+                w[3].to_radians(),
+                w[4].to_radians(),
+            )
+        })
+        .collect();
+        let radius = speed / turn_deg_s.to_radians();
+        let mut walk = Self {
+            pieces: vec![],
+            stations: vec![(0.0, wp[0].normal.into_inner())],
+            speed,
+        };
+        let (mut cursor, mut s) = (wp[0].position_m, 0.0);
+        for i in 1..wp.len() {
+            let p = wp[i].position_m;
+            let d_in = (p - wp[i - 1].position_m).normalize();
+            let n = wp[i].normal.into_inner();
+            if i + 1 == wp.len() {
+                walk.pieces.push((s, cursor, Piece::Line(p)));
+                s += (p - cursor).norm();
+                walk.stations.push((s, n));
+                break;
+            }
+            let d_out = (wp[i + 1].position_m - p).normalize();
+            let turn = d_in.dot(&d_out).clamp(-1.0, 1.0).acos();
+            let axis = nalgebra::Unit::new_normalize(d_in.cross(&d_out));
+            let cut = radius * (turn / 2.0).tan();
+            let end = p - d_in * cut;
+            walk.pieces.push((s, cursor, Piece::Line(end)));
+            s += (end - cursor).norm();
+            let centre = end + axis.cross(&d_in).normalize() * radius;
+            walk.pieces.push((s, end, Piece::Arc(centre, axis)));
+            walk.stations.push((s + radius * turn / 2.0, n));
+            s += radius * turn;
+            cursor = p + d_out * cut;
+        }
+        walk
+    }
+
+    fn duration_s(&self) -> f64 {
+        self.stations.last().unwrap().0 / self.speed
+    }
+
+    fn pose(&self, t: f64) -> Pose {
+        let s = (self.speed * t).clamp(0.0, self.stations.last().unwrap().0);
+        let &(s0, a, piece) = self.pieces.iter().rev().find(|p| p.0 <= s).unwrap();
+        let l = s - s0;
+        let p = match piece {
+            Piece::Line(b) => a + (b - a).normalize() * l,
+            Piece::Arc(c, axis) => {
+                let r = (a - c).norm();
+                c + nalgebra::Rotation3::from_axis_angle(&axis, l / r) * (a - c)
+            }
+        };
+        let i = self
+            .stations
+            .windows(2)
+            .position(|w| s <= w[1].0)
+            .unwrap_or(self.stations.len() - 2);
+        let ((sa, na), (sb, nb)) = (self.stations[i], self.stations[i + 1]);
+        let f = (s - sa) / (sb - sa);
+        let theta = na.dot(&nb).clamp(-1.0, 1.0).acos();
+        let n = if theta < 1e-12 {
+            na
+        } else {
+            (na * ((1.0 - f) * theta).sin() + nb * (f * theta).sin()) / theta.sin()
+        };
+        Pose::new(p, n)
+    }
+}
+
+#[test]
+fn the_office_walk_has_the_labs_shape() {
+    let w = OfficeWalk::new(0.5, 45.0);
+    // Continuous, at the walking speed everywhere.
+    let dt = 1e-3;
+    let mut t = 0.0;
+    while t + dt < w.duration_s() {
+        let d = (w.pose(t + dt).position_m - w.pose(t).position_m).norm();
+        assert!((d / dt - 0.5).abs() < 1e-3, "{t}: {}", d / dt);
+        t += dt;
+    }
+    let end = w.pose(w.duration_s()).position_m;
+    assert!((end - Vector3::new(1.5, 1.8, 1.0)).norm() < 1e-9, "{end}");
+}
+
 /// Per-epoch fits from the previous estimate, the tracker's filtered and
 /// smoothed estimates, all against the truth at each epoch's time.
 struct Run {
@@ -109,6 +225,17 @@ struct Run {
 }
 
 fn run(
+    truth: &dyn Fn(f64) -> (Pose, f64),
+    epochs: usize,
+    jitter_s: f64,
+    seed: u64,
+    settings: TrackerSettings,
+) -> Run {
+    run_at(EPOCH_S, truth, epochs, jitter_s, seed, settings)
+}
+
+fn run_at(
+    epoch_s: f64,
     truth: &dyn Fn(f64) -> (Pose, f64),
     epochs: usize,
     jitter_s: f64,
@@ -129,7 +256,7 @@ fn run(
     let mut last_fit: Option<Pose> = None;
     let mut times = Vec::new();
     for k in 0..epochs {
-        let m = epoch(k as f64 * EPOCH_S, jitter_s, truth, &mut rng);
+        let m = epoch(k as f64 * epoch_s, jitter_s, truth, &mut rng);
         let t = mean_time(&m);
         times.push(t);
         let e = tracker.epoch(t, &m);
@@ -169,10 +296,22 @@ fn run(
 /// per-epoch fit's (three seeds, the first five epochs left out: they hold
 /// what the search found).
 fn walked(jitter_s: f64) -> (f64, f64, f64) {
+    walked_along("walk", EPOCH_S, &walk, 67, jitter_s, 0..3, settings())
+}
+
+fn walked_along(
+    name: &str,
+    epoch_s: f64,
+    truth: &dyn Fn(f64) -> (Pose, f64),
+    epochs: usize,
+    jitter_s: f64,
+    seeds: std::ops::Range<u64>,
+    settings: TrackerSettings,
+) -> (f64, f64, f64) {
     let (mut fit, mut filt, mut smooth, mut fit_a, mut filt_a) =
         (vec![], vec![], vec![], vec![], vec![]);
-    for seed in 0..3 {
-        let r = run(&walk, 67, jitter_s, seed, settings());
+    for seed in seeds {
+        let r = run_at(epoch_s, truth, epochs, jitter_s, seed, settings);
         assert!(
             r.epochs.iter().all(|e| e.status == TrackStatus::Ok),
             "seed {seed}: {:?}",
@@ -187,7 +326,7 @@ fn walked(jitter_s: f64) -> (f64, f64, f64) {
     }
     let (f, k, s) = (rms(&fit), rms(&filt), rms(&smooth));
     eprintln!(
-        "walk at 0.5 m/s, nodes up to {:.0} ms apart: per-epoch fit {:.3} mm, filter {:.3} mm ({:.2}×), smoother {:.3} mm ({:.2}×); angle fit {:.4}°, filter {:.4}°",
+        "{name} at 0.5 m/s, nodes up to {:.0} ms apart: per-epoch fit {:.3} mm, filter {:.3} mm ({:.2}×), smoother {:.3} mm ({:.2}×); angle fit {:.4}°, filter {:.4}°",
         jitter_s * 1e3,
         f * 1e3,
         k * 1e3,
@@ -207,13 +346,37 @@ fn a_walked_tx_is_tracked_better_than_each_epoch_alone() {
     // fit of one pose per epoch cannot follow and the filter can.
     // With every node at one time, a third of this walk is a 1 m-radius
     // turn (0.25 m/s²) that a constant-velocity model follows only with
-    // its process noise raised, and there the filter is the fit: measured
-    // 0.83× and 0.70× overall. With nodes apart in time the fit breaks down
-    // and the filter does not: 0.13× and 0.10×.
+    // its process noise raised, and there the filter is about the fit:
+    // measured 0.70× and 0.59× overall. With nodes apart in time the fit
+    // breaks down and the filter does not: 0.08× and 0.07×.
     let (f, k, s) = walked(0.0);
-    assert!(k <= 0.9 * f, "filter {k} vs fit {f}");
-    assert!(s <= 0.8 * f, "smoother {s} vs fit {f}");
+    assert!(k <= 0.8 * f, "filter {k} vs fit {f}");
+    assert!(s <= 0.7 * f, "smoother {s} vs fit {f}");
     let (f, k, s) = walked(0.02);
+    assert!(k <= 0.2 * f, "filter {k} vs fit {f}");
+    assert!(s <= 0.2 * f, "smoother {s} vs fit {f}");
+}
+
+#[test]
+fn the_office_walk_is_tracked_better_than_each_epoch_alone() {
+    // The lab's walk of the office trajectory: 0.5 m/s, corners turned at
+    // 45°/s (0.64 m radius, 0.39 m/s²), the normal turning at up to 14°/s;
+    // epochs at the radio's 0.1608 s, every node at the broadcast's time.
+    // A quarter of the walk is in the corners, where the filter is about
+    // the fit; on the straights it averages the epochs since the corner.
+    // Eight seeds, the first five epochs of each left out.
+    let w = OfficeWalk::new(0.5, 45.0);
+    let epochs = (w.duration_s() / 0.1608) as usize;
+    let truth = move |t: f64| (w.pose(t), office_moment_am2());
+    let (f, k, s) = walked_along(
+        "office walk",
+        0.1608,
+        &truth,
+        epochs,
+        0.0,
+        10..18,
+        settings(),
+    );
     assert!(k <= 0.7 * f, "filter {k} vs fit {f}");
     assert!(s <= 0.5 * f, "smoother {s} vs fit {f}");
 }

@@ -24,11 +24,14 @@ pub struct TrackerSettings {
     pub process_noise: ProcessNoise,
     /// The process noise while the TX moves as predicted.
     pub quiet_process_noise: ProcessNoise,
-    /// An update whose innovations are less likely than this is retried
-    /// with the next level of process noise.
-    pub switch_p: f64,
-    /// Levels above the quiet one, the last [`Self::process_noise`].
+    /// Levels above the quiet one, the last [`Self::process_noise`]; every
+    /// epoch takes the level under which its innovations are most likely.
     pub noise_levels: u32,
+    /// How much more likely (in `−2 ln L`) a level above the quiet one must
+    /// make the innovations to be taken: a single epoch's innovations are
+    /// a noisy estimate of the process noise, and without this margin a
+    /// still TX would take a higher level in a third of its epochs.
+    pub switch_cost: f64,
     pub moment_am2: f64,
     pub sigma_a_per_m: f64,
     /// The box a search covers (the room), m.
@@ -66,8 +69,8 @@ impl TrackerSettings {
         Self {
             process_noise: ProcessNoise::HAND_CARRIED,
             quiet_process_noise: ProcessNoise::QUIET,
-            switch_p: 1e-3,
-            noise_levels: 8,
+            noise_levels: 16,
+            switch_cost: 10.0,
             moment_am2,
             sigma_a_per_m,
             search_box_m,
@@ -236,10 +239,13 @@ impl Tracker {
             measurements
         };
         if let Some(state) = self.state {
-            // The process noise adapts, as an adaptive low-pass does: the
-            // quiet level while the motion is as predicted, and the first of
-            // a geometric ladder up to the hand-carried level whose
-            // innovations pass when the TX changed its motion.
+            // The process noise adapts, as an adaptive low-pass does: of a
+            // geometric ladder from the quiet level to the hand-carried one,
+            // the epoch takes the level under which its innovations are most
+            // likely (`χ² + ln det` of their covariance, the marginal
+            // likelihood). A level is not a test to pass: a low one that
+            // still passes χ² lags behind a turn by a few σ, which a
+            // higher level explains at a smaller cost.
             let try_with = |noise: &ProcessNoise| {
                 let (predicted, transition) = state.predict(t_s, noise);
                 let updated = if measurements.is_empty() {
@@ -249,20 +255,21 @@ impl Tracker {
                 };
                 (predicted, transition, updated)
             };
-            let p_of = |a: &(TrackState, _, Option<(TrackState, UpdateOutcome)>)| {
-                a.2.map_or(-1.0, |(_, o)| o.p_value)
+            let cost_of = |a: &(TrackState, _, Option<(TrackState, UpdateOutcome)>), margin| {
+                a.2.map_or(f64::INFINITY, |(_, o)| o.chi2 + o.log_det_ratio + margin)
             };
-            let mut attempt = try_with(&s.quiet_process_noise);
-            if measurements.is_empty() {
-                attempt = try_with(&s.process_noise);
+            let mut attempt = if measurements.is_empty() {
+                try_with(&s.process_noise)
             } else {
+                try_with(&s.quiet_process_noise)
+            };
+            if !measurements.is_empty() {
+                let mut best = cost_of(&attempt, 0.0);
                 for level in 1..=s.noise_levels {
-                    if p_of(&attempt) >= s.switch_p {
-                        break;
-                    }
                     let next = try_with(&s.noise_level(level));
-                    if p_of(&next) > p_of(&attempt) {
-                        attempt = next;
+                    let cost = cost_of(&next, s.switch_cost);
+                    if cost < best {
+                        (attempt, best) = (next, cost);
                     }
                 }
             }
