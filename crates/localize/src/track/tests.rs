@@ -220,6 +220,8 @@ struct Run {
     smoothed_position_m: Vec<f64>,
     fit_angle_rad: Vec<f64>,
     filtered_angle_rad: Vec<f64>,
+    /// The filtered position error against its own covariance (χ², 3 DoF).
+    filtered_chi2: Vec<f64>,
     epochs: Vec<TrackEpoch>,
     tracker: Tracker,
 }
@@ -250,6 +252,7 @@ fn run_at(
         smoothed_position_m: vec![],
         fit_angle_rad: vec![],
         filtered_angle_rad: vec![],
+        filtered_chi2: vec![],
         epochs: vec![],
         tracker: tracker.clone(),
     };
@@ -266,6 +269,10 @@ fn run_at(
                 .push(position_error_m(&st.pose, &true_pose));
             out.filtered_angle_rad
                 .push(angle_error_rad(&st.pose, &true_pose));
+            let e = st.pose.position_m - true_pose.position_m;
+            let c = st.covariance.fixed_view::<3, 3>(0, 0).into_owned();
+            out.filtered_chi2
+                .push(c.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e))));
             let obs: Vec<_> = m.iter().map(|o| o.observation).collect();
             let problem = FitProblem {
                 observations: &obs,
@@ -308,8 +315,8 @@ fn walked_along(
     seeds: std::ops::Range<u64>,
     settings: TrackerSettings,
 ) -> (f64, f64, f64) {
-    let (mut fit, mut filt, mut smooth, mut fit_a, mut filt_a) =
-        (vec![], vec![], vec![], vec![], vec![]);
+    let (mut fit, mut filt, mut smooth, mut fit_a, mut filt_a, mut chi2) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     for seed in seeds {
         let r = run_at(epoch_s, truth, epochs, jitter_s, seed, settings);
         assert!(
@@ -323,7 +330,17 @@ fn walked_along(
         smooth.extend_from_slice(&r.smoothed_position_m[5..]);
         fit_a.extend_from_slice(&r.fit_angle_rad[5..]);
         filt_a.extend_from_slice(&r.filtered_angle_rad[5..]);
+        chi2.extend_from_slice(&r.filtered_chi2[5..]);
     }
+    // The covariance of an ok epoch is honest on average through the
+    // turns too: χ² of the position error about 3 (the live track's test
+    // allows 2.5× that).
+    let mean_chi2 = chi2.iter().sum::<f64>() / chi2.len() as f64;
+    let worst = chi2.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "{name}: filtered position error against its covariance, mean χ²₃ {mean_chi2:.2} (worst {worst:.1})"
+    );
+    assert!(mean_chi2 < 3.0 * 2.5, "{mean_chi2}");
     let (f, k, s) = (rms(&fit), rms(&filt), rms(&smooth));
     eprintln!(
         "{name} at 0.5 m/s, nodes up to {:.0} ms apart: per-epoch fit {:.3} mm, filter {:.3} mm ({:.2}×), smoother {:.3} mm ({:.2}×); angle fit {:.4}°, filter {:.4}°",
