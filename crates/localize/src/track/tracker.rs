@@ -264,12 +264,21 @@ impl Tracker {
                 try_with(&s.quiet_process_noise)
             };
             if !measurements.is_empty() {
+                // `−2 ln L` of one innovation is `ν²/s + ln s`, unimodal in
+                // the level: the climb stops once it has risen at two levels
+                // in a row, so a steady TX costs three updates, not all.
                 let mut best = cost_of(&attempt, 0.0);
+                let (mut previous, mut rises) = (best, 0);
                 for level in 1..=s.noise_levels {
                     let next = try_with(&s.noise_level(level));
-                    let cost = cost_of(&next, s.switch_cost);
-                    if cost < best {
-                        (attempt, best) = (next, cost);
+                    let raw = cost_of(&next, 0.0);
+                    if raw + s.switch_cost < best {
+                        (attempt, best) = (next, raw + s.switch_cost);
+                    }
+                    rises = if raw > previous { rises + 1 } else { 0 };
+                    previous = raw;
+                    if rises >= 2 {
+                        break;
                     }
                 }
             }
