@@ -69,6 +69,39 @@ pub(crate) fn describe<T: Transport>(
     })
 }
 
+/// How often a node's set-up (identify, settings, status) is tried when it
+/// does not answer within the radio budget.
+const SETUP_ROUNDS: u32 = 3;
+
+/// A node's set-up: identity, settings pushed and read back, status. A node
+/// that stays silent through one request's budget on a poor link is asked
+/// again: nothing is measured yet, and stopping here costs a whole session.
+pub(crate) fn set_up_node<T: Transport>(
+    net: &mut SensorNetwork<T>,
+    address: u8,
+    s: &WireSettings,
+) -> Result<NodeHealth, CaptureError> {
+    let mut round = 0;
+    loop {
+        round += 1;
+        let r = net
+            .identify(address)
+            .map_err(CaptureError::from)
+            .and_then(|_| apply_settings(net, address, s))
+            .and_then(|()| Ok(net.status(address)?));
+        match r {
+            Err(CaptureError::SensorNet(SensorNetError::NoReply { .. }))
+                if round < SETUP_ROUNDS => {}
+            r => {
+                return r.map(|st| NodeHealth {
+                    uptime_ms: Some(st.uptime_ms),
+                    reboots: 0,
+                });
+            }
+        }
+    }
+}
+
 /// Pushes the settings to a node and reads each one back; any difference
 /// is an error naming the address.
 pub(crate) fn apply_settings<T: Transport>(

@@ -22,7 +22,7 @@ use super::progress::{CaptureEvent, Progress};
 use crate::config::{CaptureConfig, RigConfig};
 use drivers::positioner::Plan;
 use drivers::scpi::TxBoardError;
-use drivers::sensornet::{NodeLinkStats, PointResult, SensorNetError};
+use drivers::sensornet::{NodeLinkStats, PointResult};
 use localize::capture::{
     Capture, CaptureHeader, CaptureKind, CaptureRecord, CaptureWriter, HeaderSensor, Reference,
     SensorReading, SignalPath,
@@ -36,10 +36,6 @@ use std::time::{Duration, Instant};
 /// How often a point's prisms are measured before the capture stops: a
 /// failed round is dropped whole and the prisms are measured again.
 const PRISM_ROUNDS: u32 = 3;
-
-/// How often a node's set-up (identify, settings, status) is tried when it
-/// does not answer within the radio budget.
-const SETUP_ROUNDS: u32 = 3;
 
 /// The record key holding the other labelling of the prisms where the
 /// prism mount's symmetry leaves it open.
@@ -486,32 +482,9 @@ impl Session<'_> {
                 let mut health = BTreeMap::new();
                 let mut left_out = Vec::new();
                 for &a in &addresses {
-                    // A node that stays silent through one request's budget
-                    // on a poor link is asked again: nothing is measured
-                    // yet, and stopping here costs a whole session.
-                    let mut round = 0;
-                    let r = loop {
-                        round += 1;
-                        let r = net
-                            .identify(a)
-                            .map_err(CaptureError::from)
-                            .and_then(|_| nodes::apply_settings(net, a, &ns))
-                            .and_then(|()| Ok(net.status(a)?));
-                        match r {
-                            Err(CaptureError::SensorNet(SensorNetError::NoReply { .. }))
-                                if round < SETUP_ROUNDS => {}
-                            r => break r,
-                        }
-                    };
-                    match r {
-                        Ok(st) => {
-                            health.insert(
-                                a,
-                                NodeHealth {
-                                    uptime_ms: Some(st.uptime_ms),
-                                    reboots: 0,
-                                },
-                            );
+                    match nodes::set_up_node(net, a, &ns) {
+                        Ok(h) => {
+                            health.insert(a, h);
                         }
                         Err(e) if allow && !is_fatal(&e) => left_out.push(e.to_string()),
                         Err(e) => return Err(e),

@@ -21,7 +21,7 @@ use crate::capture::nodes::{
 use crate::capture::session::{header, reading};
 use crate::config::RigConfig;
 use calib::CalibrationFile;
-use drivers::sensornet::{BROADCAST_ADDRESS, Reply, Request, SensorNetError};
+use drivers::sensornet::{BROADCAST_ADDRESS, Reply, Request};
 use localize::capture::{CaptureKind, CaptureRecord, CaptureWriter};
 use localize::localizer::Localizer;
 use localize::track::{
@@ -484,29 +484,9 @@ async fn set_up(
             let mut health = BTreeMap::new();
             let mut left_out = Vec::new();
             for &a in &addresses {
-                let mut round = 0;
-                let r = loop {
-                    round += 1;
-                    let r = net
-                        .identify(a)
-                        .map_err(CaptureError::from)
-                        .and_then(|_| nodes::apply_settings(net, a, &settings))
-                        .and_then(|()| Ok(net.status(a)?));
-                    match r {
-                        Err(CaptureError::SensorNet(SensorNetError::NoReply { .. }))
-                            if round < 3 => {}
-                        r => break r,
-                    }
-                };
-                match r {
-                    Ok(st) => {
-                        health.insert(
-                            a,
-                            NodeHealth {
-                                uptime_ms: Some(st.uptime_ms),
-                                reboots: 0,
-                            },
-                        );
+                match nodes::set_up_node(net, a, &settings) {
+                    Ok(h) => {
+                        health.insert(a, h);
                     }
                     Err(e @ (CaptureError::Transport(_) | CaptureError::Replay(_))) => {
                         return Err(e);
