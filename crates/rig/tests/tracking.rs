@@ -24,7 +24,20 @@ struct Office {
 }
 
 fn office() -> Office {
-    let scenario = Scenario::office().expect("office");
+    office_with(Scenario::office().expect("office"))
+}
+
+/// The office with its ADC at `bits` instead of 12 (the rig configured to
+/// match), to separate what the quantisation does from the rest.
+fn office_with_adc_bits(bits: u32) -> Office {
+    let text =
+        fixtures::scenario::OFFICE_TOML.replace("adc_bits = 12", &format!("adc_bits = {bits}"));
+    office_with(
+        Scenario::from_toml_str(&text, std::path::Path::new("office.toml")).expect("office"),
+    )
+}
+
+fn office_with(scenario: Scenario) -> Office {
     let config = RigConfig::from_host_view(&scenario.host_view());
     let sim = simulate(&scenario, 1, false).expect("simulates");
     let calibration =
@@ -88,8 +101,32 @@ fn tracked(
 /// RMS position errors of the per-point fit, the filter and the smoother
 /// over the walk (two seeds, the first second left out: the search's start).
 fn walked(o: &Office, cal: &calib::CalibrationFile, name: &str) -> (f64, f64, f64) {
+    let w = walked_epochs(o, cal);
+    let (f, k, s) = (rms(&w.fit), rms(&w.filt), rms(&w.smooth));
+    eprintln!(
+        "office walk at 0.5 m/s, 45°/s turns, {} epochs, {name}: per point {:.4} cm, filter {:.4} cm ({:.2}×), smoother {:.4} cm ({:.2}×)",
+        w.fit.len(),
+        f * 100.0,
+        k * 100.0,
+        k / f,
+        s * 100.0,
+        s / f
+    );
+    (f, k, s)
+}
+
+/// Each epoch's position error of the per-point fit, the filter and the
+/// smoother, and whether the TX was in a corner (accelerating) then.
+struct WalkErrors {
+    fit: Vec<f64>,
+    filt: Vec<f64>,
+    smooth: Vec<f64>,
+    turning: Vec<bool>,
+}
+
+fn walked_epochs(o: &Office, cal: &calib::CalibrationFile) -> WalkErrors {
     let walk = Walk::new(&o.scenario, &motion()).expect("walk");
-    let (mut fit, mut filt, mut smooth) = (vec![], vec![], vec![]);
+    let (mut fit, mut filt, mut smooth, mut turning) = (vec![], vec![], vec![], vec![]);
     for seed in [11u64, 12] {
         let run = moving_run(&o.lab, &walk, seed).expect("moving capture");
         let per_point =
@@ -102,18 +139,26 @@ fn walked(o: &Office, cal: &calib::CalibrationFile, name: &str) -> (f64, f64, f6
         fit.extend_from_slice(&errors(&run, &per_point)[skip..]);
         filt.extend_from_slice(&errors(&run, &filtered)[skip..]);
         smooth.extend_from_slice(&errors(&run, &smoothed)[skip..]);
+        // A corner: the path's acceleration (second difference of the
+        // truth) above 0.05 m/s²; in the arcs it is v²/r = 0.39 m/s².
+        let p: Vec<_> = run
+            .truth
+            .points
+            .iter()
+            .map(|t| t.pose().position_m)
+            .collect();
+        let dt2 = default_epoch_s().powi(2);
+        turning
+            .extend((skip..p.len()).map(|i| {
+                i + 1 < p.len() && (p[i + 1] - 2.0 * p[i] + p[i - 1]).norm() / dt2 > 0.05
+            }));
     }
-    let (f, k, s) = (rms(&fit), rms(&filt), rms(&smooth));
-    eprintln!(
-        "office walk at 0.5 m/s, 45°/s turns, {} epochs, {name}: per point {:.4} cm, filter {:.4} cm ({:.2}×), smoother {:.4} cm ({:.2}×)",
-        fit.len(),
-        f * 100.0,
-        k * 100.0,
-        k / f,
-        s * 100.0,
-        s / f
-    );
-    (f, k, s)
+    WalkErrors {
+        fit,
+        filt,
+        smooth,
+        turning,
+    }
 }
 
 #[test]
@@ -221,5 +266,52 @@ fn a_still_tx_is_averaged_as_its_covariance_says() {
         // Twelve seeds estimate an RMS to about ±20 %; and the calibration's
         // own error does not average out, so the error may stay above σ.
         assert!(e <= 1.5 * s.max(0.0) + 1.5e-4, "epoch {k}: {e} vs {s}");
+    }
+}
+
+/// The filter's gain on the lab's walk, split into the straight legs and the
+/// corners, with the office's 12-bit ADC and with a 24-bit one. Measured
+/// (true G, seeds 11 and 12): 12 bits 0.69×/0.60× in all, straight legs
+/// 0.48×/0.21×, corners 0.98×/0.98×; 24 bits 0.52×/0.40× in all. In a
+/// corner (0.39 m/s² for 2 s) a constant-velocity model must raise its
+/// process noise until it follows the fit; the quantisation makes every
+/// point's error alike (0.40 mm on the legs and in the corners, where
+/// without it the corners, nearer the sensors, are the better points), so
+/// the corners weigh more in the whole walk's RMSE.
+#[test]
+fn the_corners_not_the_quantisation_hold_the_filter_back() {
+    for bits in [12u32, 24] {
+        let o = office_with_adc_bits(bits);
+        let w = walked_epochs(&o, &o.oracle);
+        let split = |turning: bool| {
+            let pick = |v: &[f64]| {
+                rms(&v
+                    .iter()
+                    .zip(&w.turning)
+                    .filter(|(_, t)| **t == turning)
+                    .map(|(e, _)| *e)
+                    .collect::<Vec<_>>())
+            };
+            (pick(&w.fit), pick(&w.filt), pick(&w.smooth))
+        };
+        let all = (rms(&w.fit), rms(&w.filt), rms(&w.smooth));
+        let (legs, corners) = (split(false), split(true));
+        for (part, (f, k, s)) in [("all", all), ("legs", legs), ("corners", corners)] {
+            eprintln!(
+                "{bits}-bit ADC, true G, {part}: per point {:.4} cm, filter {:.2}×, smoother {:.2}×",
+                f * 100.0,
+                k / f,
+                s / f
+            );
+        }
+        // Where the TX moves as the model says, the filter and smoother
+        // gain what they should, with the quantisation or without.
+        assert!(
+            legs.1 <= 0.7 * legs.0 && legs.2 <= 0.5 * legs.0,
+            "{bits} bits, legs"
+        );
+        if bits == 24 {
+            assert!(all.1 <= 0.7 * all.0 && all.2 <= 0.5 * all.0, "24 bits, all");
+        }
     }
 }
