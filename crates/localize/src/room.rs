@@ -139,6 +139,9 @@ pub struct RoomModel {
 pub struct Quadrature {
     pub tx_nodes: usize,
     pub coil_nodes: usize,
+    /// The same for the conductors' images, which lie farther away.
+    pub image_tx_nodes: usize,
+    pub image_coil_nodes: usize,
 }
 
 impl Default for Quadrature {
@@ -146,6 +149,8 @@ impl Default for Quadrature {
         Self {
             tx_nodes: 4,
             coil_nodes: 5,
+            image_tx_nodes: 4,
+            image_coil_nodes: 5,
         }
     }
 }
@@ -203,6 +208,9 @@ pub fn semicircle_rule(n: usize, radius: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Sources and the coil nodes each of them is summed over.
+type SourceGroup = (Vec<Source>, Vec<(f64, f64)>);
+
 /// One source of the sum: a dipole at a complex position with a real moment
 /// vector, and how the position and moment move with the pose.
 #[derive(Debug, Clone, Copy)]
@@ -243,24 +251,29 @@ impl RoomModel {
         self.tx == TxModel::Dipole && self.coil == CoilModel::Point && self.conductors.is_empty()
     }
 
-    fn sources(&self, pose: &Pose, moment_am2: f64) -> Vec<Source> {
+    /// The TX's sources with `tx_nodes` nodes over its disc: the TX itself,
+    /// or (`images`) its image in every conductor.
+    fn sources(&self, pose: &Pose, moment_am2: f64, tx_nodes: usize, images: bool) -> Vec<Source> {
         let n = pose.normal.into_inner();
         let tx_nodes = match self.tx {
             TxModel::Dipole => vec![(0.0, 1.0)],
-            TxModel::Loop { radius_m } => semicircle_rule(self.quadrature.tx_nodes, radius_m),
+            TxModel::Loop { radius_m } => semicircle_rule(tx_nodes, radius_m),
         };
-        let mut out = Vec::with_capacity(tx_nodes.len() * (1 + self.conductors.len()));
+        let mut out = Vec::with_capacity(tx_nodes.len() * self.conductors.len().max(1));
         for &(t, w) in &tx_nodes {
             let position = pose.position_m.map(|x| Complex64::new(x, 0.0))
                 + n.map(|x| Complex64::new(0.0, t * x));
-            out.push(Source {
-                position,
-                moment: n * moment_am2,
-                moment_am2,
-                weight: w,
-                t,
-                mirror_z: 1.0,
-            });
+            if !images {
+                out.push(Source {
+                    position,
+                    moment: n * moment_am2,
+                    moment_am2,
+                    weight: w,
+                    t,
+                    mirror_z: 1.0,
+                });
+                continue;
+            }
             for c in &self.conductors {
                 out.push(Source {
                     position: c.image_of(&position),
@@ -275,10 +288,104 @@ impl RoomModel {
         out
     }
 
-    fn coil_nodes(&self) -> Vec<(f64, f64)> {
+    fn coil_nodes(&self, nodes: usize) -> Vec<(f64, f64)> {
         match self.coil {
             CoilModel::Point => vec![(0.0, 1.0)],
-            CoilModel::Loop { radius_m } => semicircle_rule(self.quadrature.coil_nodes, radius_m),
+            CoilModel::Loop { radius_m } => semicircle_rule(nodes, radius_m),
+        }
+    }
+
+    /// The sources with the coil nodes each is summed over: the TX by
+    /// `rule`'s first pair of counts, the images by its second.
+    fn groups(&self, pose: &Pose, moment_am2: f64, rule: Quadrature) -> [SourceGroup; 2] {
+        [
+            (
+                self.sources(pose, moment_am2, rule.tx_nodes, false),
+                self.coil_nodes(rule.coil_nodes),
+            ),
+            (
+                self.sources(pose, moment_am2, rule.image_tx_nodes, true),
+                self.coil_nodes(rule.image_coil_nodes),
+            ),
+        ]
+    }
+
+    /// The smallest disc rules (at most [`Self::quadrature`]'s) whose error
+    /// at this sensor stays below a hundredth of `noise_a_per_m`, the σ of
+    /// its field estimate: what a fit needs, where the lab needs every
+    /// digit.
+    ///
+    /// An `n`-node rule over a disc of radius `b` seen from `r` leaves the
+    /// disc expansion's terms from `(b/r)^{2n}` on; relative to the field
+    /// their sum measured against a 10-node rule from 0.7 m to 5 m stays
+    /// below `1.5·(b/r)^{2n}`, and ten times that is taken. The field is
+    /// at most `2m/(4πr³)` from the TX and as much from each image, with `r`
+    /// the distance from the source (the TX, or the nearest image for the
+    /// images' rule) to the nearest coil centre less the TX's radius; closer
+    /// than four radii the full rule is kept.
+    pub fn rule_for_noise(
+        &self,
+        geometry: &SensorGeometry,
+        pose: &Pose,
+        moment_am2: f64,
+        noise_a_per_m: f64,
+    ) -> Quadrature {
+        let full = self.quadrature;
+        let tx_radius = match self.tx {
+            TxModel::Dipole => 0.0,
+            TxModel::Loop { radius_m } => radius_m,
+        };
+        let coil_radius = match self.coil {
+            CoilModel::Point => 0.0,
+            CoilModel::Loop { radius_m } => radius_m,
+        };
+        let offset = geometry
+            .coil_offsets_m
+            .iter()
+            .map(|o| o.norm())
+            .fold(0.0, f64::max);
+        // An image's complex distance is at least its real part's, so the
+        // real image position bounds its field and its rule's error.
+        let tx = pose.position_m.map(|x| Complex64::new(x, 0.0));
+        let direct = (geometry.position_m - pose.position_m).norm();
+        let image = self
+            .conductors
+            .iter()
+            .map(|c| (geometry.position_m - c.image_of(&tx).map(|z| z.re)).norm())
+            .fold(f64::INFINITY, f64::min);
+        // Half the hundredth of σ to the TX, half to all images together.
+        let rule = |distance: f64, sources: f64, most: (usize, usize)| {
+            let r = distance - offset - tx_radius;
+            // Also where either figure is NaN.
+            let far = r > 4.0 * tx_radius.max(coil_radius) && noise_a_per_m > 0.0;
+            if !far {
+                return most;
+            }
+            let field = sources * 2.0 * moment_am2.abs() / (4.0 * PI * r.powi(3));
+            let allowed = 0.005 * noise_a_per_m / field;
+            let nodes = |radius: f64, most: usize| {
+                let x = (radius / r).powi(2);
+                (1..most)
+                    .find(|&n| 15.0 * x.powi(n as i32) <= allowed)
+                    .unwrap_or(most)
+            };
+            (nodes(tx_radius, most.0), nodes(coil_radius, most.1))
+        };
+        let (tx_nodes, coil_nodes) = rule(direct, 1.0, (full.tx_nodes, full.coil_nodes));
+        let (image_tx_nodes, image_coil_nodes) = if self.conductors.is_empty() {
+            (full.image_tx_nodes, full.image_coil_nodes)
+        } else {
+            rule(
+                image,
+                self.conductors.len() as f64,
+                (full.image_tx_nodes, full.image_coil_nodes),
+            )
+        };
+        Quadrature {
+            tx_nodes,
+            coil_nodes,
+            image_tx_nodes,
+            image_coil_nodes,
         }
     }
 
@@ -291,23 +398,45 @@ impl RoomModel {
         pose: &Pose,
         moment_am2: f64,
     ) -> CVector3 {
+        self.sensor_field_by(self.quadrature, geometry, pose, moment_am2)
+    }
+
+    /// [`Self::sensor_field`] with the disc rules `rule`.
+    pub fn sensor_field_by(
+        &self,
+        rule: Quadrature,
+        geometry: &SensorGeometry,
+        pose: &Pose,
+        moment_am2: f64,
+    ) -> CVector3 {
         if self.is_point_dipole_for(geometry) {
             return crate::dipole::field(&geometry.position_m, pose, moment_am2)
                 .map(|x| Complex64::new(x, 0.0));
         }
-        let sources = self.sources(pose, moment_am2);
-        let nodes = self.coil_nodes();
+        let groups = self.groups(pose, moment_am2, rule);
         let r_nb = geometry.rotation.matrix();
+        let c = 1.0 / (4.0 * PI);
         let mut u = CVector3::zeros();
         for (i, ui) in u.iter_mut().enumerate() {
             let axis: Vector3<f64> = r_nb.column(i).into_owned();
+            let a = [axis.x, axis.y, axis.z];
             let centre = geometry.position_m + r_nb * geometry.coil_offsets_m[i];
-            for &(s, ws) in &nodes {
-                let point = centre.map(|x| Complex64::new(x, 0.0))
-                    + axis.map(|x| Complex64::new(0.0, s * x));
-                for src in &sources {
-                    let h = complex_dipole(&(point - src.position), &src.moment);
-                    *ui += (h[0] * axis[0] + h[1] * axis[1] + h[2] * axis[2]) * (ws * src.weight);
+            for (s, ws, sources) in groups
+                .iter()
+                .flat_map(|(src, nodes)| nodes.iter().map(move |&(s, ws)| (s, ws, src)))
+            {
+                let point: [Complex64; 3] =
+                    std::array::from_fn(|k| Complex64::new(centre[k], s * a[k]));
+                for src in sources {
+                    // H·a of eq. (1) at the complex distance, in scalars.
+                    let m = [src.moment.x, src.moment.y, src.moment.z];
+                    let r: [Complex64; 3] = std::array::from_fn(|k| point[k] - src.position[k]);
+                    let r_inv = principal_sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).inv();
+                    let r3 = r_inv * r_inv * r_inv;
+                    let ra = r[0] * a[0] + r[1] * a[1] + r[2] * a[2];
+                    let rm = r[0] * m[0] + r[1] * m[1] + r[2] * m[2];
+                    let am = a[0] * m[0] + a[1] * m[1] + a[2] * m[2];
+                    *ui += (ra * rm * r3 * r_inv * r_inv * 3.0 - r3 * am) * (c * ws * src.weight);
                 }
             }
         }
@@ -325,6 +454,26 @@ impl RoomModel {
         u_dir: &Vector3<f64>,
         v_dir: &Vector3<f64>,
     ) -> FieldColumns {
+        self.sensor_field_with_pose_columns_by(
+            self.quadrature,
+            geometry,
+            pose,
+            moment_am2,
+            u_dir,
+            v_dir,
+        )
+    }
+
+    /// [`Self::sensor_field_with_pose_columns`] with the disc rules `rule`.
+    pub fn sensor_field_with_pose_columns_by(
+        &self,
+        rule: Quadrature,
+        geometry: &SensorGeometry,
+        pose: &Pose,
+        moment_am2: f64,
+        u_dir: &Vector3<f64>,
+        v_dir: &Vector3<f64>,
+    ) -> FieldColumns {
         let to_c = |x: Vector3<f64>| x.map(|r| Complex64::new(r, 0.0));
         if self.is_point_dipole_for(geometry) {
             let (h, cols) = crate::dipole::field_with_pose_columns(
@@ -336,48 +485,54 @@ impl RoomModel {
             );
             return (to_c(h), cols.map(to_c));
         }
-        let sources = self.sources(pose, moment_am2);
-        let nodes = self.coil_nodes();
+        let groups = self.groups(pose, moment_am2, rule);
         let r_nb = geometry.rotation.matrix();
         let c = 1.0 / (4.0 * PI);
         let mut u = CVector3::zeros();
         // Per coil: ∂u_i/∂r_D and ∂u_i/∂n (the normal as a free vector).
         let mut d_pos = [CVector3::zeros(); 3];
         let mut d_nrm = [CVector3::zeros(); 3];
+        // In scalars (complex by real where the factor is real): the same
+        // sums in nalgebra's complex vectors took three times as long.
         for i in 0..3 {
             let axis: Vector3<f64> = r_nb.column(i).into_owned();
-            let a = to_c(axis);
+            let a = [axis.x, axis.y, axis.z];
             let centre = geometry.position_m + r_nb * geometry.coil_offsets_m[i];
-            for &(s, ws) in &nodes {
-                let point = to_c(centre) + axis.map(|x| Complex64::new(0.0, s * x));
-                for src in &sources {
-                    let r = point - src.position;
-                    let m = to_c(src.moment);
-                    let r2 = r.dot(&r);
-                    let r_inv = r2.sqrt().inv();
-                    let r3 = r_inv * r_inv * r_inv;
-                    let r5 = r3 * r_inv * r_inv;
-                    let ra = r.dot(&a);
-                    let rm = r.dot(&m);
-                    let am = Complex64::new(axis.dot(&src.moment), 0.0);
-                    // K·a with K = c(3 r̂r̂ᵀ/r³ − I/r³) symmetric: H·a = (K a)·m.
-                    let ka = (r * (ra * r5 * 3.0) - a * r3) * Complex64::new(c, 0.0);
+            for (s, ws, sources) in groups
+                .iter()
+                .flat_map(|(src, nodes)| nodes.iter().map(move |&(s, ws)| (s, ws, src)))
+            {
+                let point: [Complex64; 3] =
+                    std::array::from_fn(|k| Complex64::new(centre[k], s * a[k]));
+                for src in sources {
+                    let m = [src.moment.x, src.moment.y, src.moment.z];
+                    let r: [Complex64; 3] = std::array::from_fn(|k| point[k] - src.position[k]);
+                    let r_inv = principal_sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).inv();
+                    let r_inv2 = r_inv * r_inv;
+                    let r3 = r_inv2 * r_inv;
+                    let r5 = r3 * r_inv2;
+                    let ra = r[0] * a[0] + r[1] * a[1] + r[2] * a[2];
+                    let rm = r[0] * m[0] + r[1] * m[1] + r[2] * m[2];
+                    let am = a[0] * m[0] + a[1] * m[1] + a[2] * m[2];
                     let w = ws * src.weight;
-                    u[i] += ka.dot(&m) * w;
+                    // K·a with K = c(3 r̂r̂ᵀ/r³ − I/r³) symmetric: H·a = (K a)·m.
+                    let ra5 = ra * r5 * 3.0;
+                    let ka: [Complex64; 3] = std::array::from_fn(|k| (r[k] * ra5 - r3 * a[k]) * c);
+                    u[i] += (ra5 * rm - r3 * am) * (c * w);
                     // g = (∂H/∂r)ᵀ a, from ∂H/∂r_j = c[3 rm r⁻⁵ e_j
                     // + 3 r⁻⁵ (r m_j + m r_j) − 15 rm r⁻⁷ r r_j].
-                    let g = (a * (rm * r5 * 3.0) + (m * ra + r * am) * (r5 * 3.0)
-                        - r * (rm * ra * r5 * 15.0 / r2))
-                        * Complex64::new(c, 0.0);
-                    let mirror = |x: CVector3| {
-                        CVector3::new(x.x, x.y, x.z * Complex64::new(src.mirror_z, 0.0))
-                    };
-                    // The source sits at M·r_D + …, so ∂r/∂r_D = −M.
-                    d_pos[i] -= mirror(g) * Complex64::new(w, 0.0);
-                    // The moment is m·M·n and the node sits at … + j t M n.
-                    let dn =
-                        ka * Complex64::new(src.moment_am2, 0.0) - g * Complex64::new(0.0, src.t);
-                    d_nrm[i] += mirror(dn) * Complex64::new(w, 0.0);
+                    let rm5 = rm * r5 * 3.0;
+                    let r5_3 = r5 * 3.0;
+                    let q = rm * ra * r5 * r_inv2 * 15.0;
+                    let jt = Complex64::new(0.0, src.t);
+                    for k in 0..3 {
+                        let g = (rm5 * a[k] + r5_3 * (ra * m[k] + r[k] * am) - r[k] * q) * c;
+                        // The source sits at M·r_D + …, so ∂r/∂r_D = −M; the
+                        // moment is m·M·n and the node sits at … + j t M n.
+                        let wm = if k == 2 { w * src.mirror_z } else { w };
+                        d_pos[i][k] -= g * wm;
+                        d_nrm[i][k] += (ka[k] * src.moment_am2 - g * jt) * wm;
+                    }
                 }
             }
         }
@@ -395,12 +550,29 @@ impl RoomModel {
     }
 }
 
+/// The principal square root (`Re ≥ 0`, the cut along the negative real
+/// axis), algebraically: two real roots where the polar form takes an
+/// `atan2`, a `hypot` and a `sincos`, which were a fifth of a room fit.
+#[inline]
+pub fn principal_sqrt(z: Complex64) -> Complex64 {
+    let (a, b) = (z.re, z.im);
+    if b == 0.0 && a >= 0.0 {
+        return Complex64::new(a.sqrt(), b);
+    }
+    let t = (0.5 * ((a * a + b * b).sqrt() + a.abs())).sqrt();
+    if a >= 0.0 {
+        Complex64::new(t, b / (2.0 * t))
+    } else {
+        Complex64::new(b.abs() / (2.0 * t), t.copysign(b))
+    }
+}
+
 /// Eq. (1) at a complex distance `r` (`r² = r·r`, the principal root) for a
 /// real moment vector.
 pub fn complex_dipole(r: &CVector3, moment: &Vector3<f64>) -> CVector3 {
     let m = moment.map(|x| Complex64::new(x, 0.0));
     let r2 = r.dot(r);
-    let r_inv = r2.sqrt().inv();
+    let r_inv = principal_sqrt(r2).inv();
     let r3 = r_inv * r_inv * r_inv;
     (r * (r.dot(&m) * 3.0 * r3 / r2) - m * r3) * Complex64::new(1.0 / (4.0 * PI), 0.0)
 }

@@ -8,7 +8,7 @@
 
 use crate::bound::PoseBound;
 use crate::pose::tangent_basis;
-use crate::room::{RoomModel, SensorGeometry};
+use crate::room::{Quadrature, RoomModel, SensorGeometry};
 use crate::solver::{Fit, FitProblem, Observation, SolverOptions, retract};
 use crate::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
 use nalgebra::{Matrix5, SMatrix, Vector3, Vector5, Vector6};
@@ -133,8 +133,45 @@ pub fn cost(problem: &RoomFitProblem<'_>, pose: &Pose) -> f64 {
         .sum()
 }
 
+/// [`cost`] with each sensor's disc rules `rules`.
+pub fn cost_by(problem: &RoomFitProblem<'_>, rules: &[Quadrature], pose: &Pose) -> f64 {
+    let inv_sigma = problem.base.sigma_a_per_m.recip();
+    problem
+        .base
+        .observations
+        .iter()
+        .zip(problem.geometry)
+        .zip(rules)
+        .map(|((o, g), rule)| {
+            let h = problem
+                .model
+                .sensor_field_by(*rule, g, pose, problem.base.moment_am2);
+            complex_observation_cost(o, &h, inv_sigma)
+        })
+        .sum()
+}
+
+/// Each sensor's disc rules for a fit from `start`: the smallest whose error
+/// stays below a hundredth of σ ([`RoomModel::rule_for_noise`]), chosen
+/// once so that every step of a fit sees the same model.
+pub fn fit_rules(problem: &RoomFitProblem<'_>, start: &Pose) -> Vec<Quadrature> {
+    problem
+        .geometry
+        .iter()
+        .map(|g| {
+            problem.model.rule_for_noise(
+                g,
+                start,
+                problem.base.moment_am2,
+                problem.base.sigma_a_per_m,
+            )
+        })
+        .collect()
+}
+
 fn normal_equations(
     problem: &RoomFitProblem<'_>,
+    rules: &[Quadrature],
     pose: &Pose,
 ) -> (f64, Matrix5<f64>, Vector5<f64>) {
     let (u, v) = tangent_basis(&pose.normal);
@@ -142,11 +179,21 @@ fn normal_equations(
     let mut jtj = Matrix5::zeros();
     let mut jtr = Vector5::zeros();
     let mut cost = 0.0;
-    for (o, g) in problem.base.observations.iter().zip(problem.geometry) {
-        let (h, cols) =
-            problem
-                .model
-                .sensor_field_with_pose_columns(g, pose, problem.base.moment_am2, &u, &v);
+    for ((o, g), rule) in problem
+        .base
+        .observations
+        .iter()
+        .zip(problem.geometry)
+        .zip(rules)
+    {
+        let (h, cols) = problem.model.sensor_field_with_pose_columns_by(
+            *rule,
+            g,
+            pose,
+            problem.base.moment_am2,
+            &u,
+            &v,
+        );
         let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
         cost += r.norm_squared();
         jtj += j.tr_mul(&j);
@@ -155,15 +202,22 @@ fn normal_equations(
     (cost, jtj, jtr)
 }
 
-/// Levenberg-Marquardt on the room's field at every step: the reference
-/// [`fit_pose`] is held against (the same minimum, at several times the cost).
-pub fn fit_pose_direct(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
+/// Levenberg-Marquardt on the room's field at every step, with the disc
+/// rules `rules` (one per sensor; [`fit_rules`] for those [`fit_pose`]
+/// takes): the reference [`fit_pose`] is held against (the same minimum, at
+/// several times the cost).
+pub fn fit_pose_direct(
+    problem: &RoomFitProblem<'_>,
+    rules: &[Quadrature],
+    start: &Pose,
+    options: &SolverOptions,
+) -> Fit {
     let settings = crate::solver::lm_settings(options);
     let done = crate::solver::stopping_rule(options);
     let out = crate::lm::minimize(
         *start,
         &settings,
-        |p| normal_equations(problem, p),
+        |p| normal_equations(problem, rules, p),
         retract,
         done,
     );
@@ -197,8 +251,9 @@ fn to_c(x: &Vector3<f64>) -> CVector3 {
 }
 
 impl Correction {
-    /// The room's field at `anchor` (the expensive part) and the exact cost there.
-    fn at(problem: &RoomFitProblem<'_>, anchor: &Pose) -> (Self, f64) {
+    /// The room's field at `anchor` (the expensive part) with each sensor's
+    /// disc rules `rules`, and the cost there.
+    fn at(problem: &RoomFitProblem<'_>, anchor: &Pose, rules: &[Quadrature]) -> (Self, f64) {
         let basis = tangent_basis(&anchor.normal);
         let inv_sigma = problem.base.sigma_a_per_m.recip();
         let m = problem.base.moment_am2;
@@ -208,10 +263,11 @@ impl Correction {
             .observations
             .iter()
             .zip(problem.geometry)
-            .map(|(o, g)| {
+            .zip(rules)
+            .map(|((o, g), rule)| {
                 let (h, cols) = problem
                     .model
-                    .sensor_field_with_pose_columns(g, anchor, m, &basis.0, &basis.1);
+                    .sensor_field_with_pose_columns_by(*rule, g, anchor, m, &basis.0, &basis.1);
                 cost += complex_observation_cost(o, &h, inv_sigma);
                 let (hd, cd) = crate::dipole::field_with_pose_columns(
                     &g.position_m,
@@ -292,15 +348,19 @@ impl Correction {
 
 /// The fit of eq. (38) with the room's field, from `start`.
 ///
-/// The room's field costs about a hundred point-dipole evaluations per
-/// sensor, so it is not evaluated at every step: Levenberg-Marquardt runs on
+/// The room's field costs up to a hundred point-dipole evaluations per
+/// sensor. Each sensor takes the smallest disc rules whose error stays below
+/// a hundredth of its noise ([`RoomModel::rule_for_noise`]: a few nodes for
+/// a sensor metres away, the full rule close by), and the field is not
+/// evaluated at every step: Levenberg-Marquardt runs on
 /// the point dipole plus the room's difference from it, taken with its
 /// Jacobian at an anchor pose (a surrogate exact to first order there);
 /// where it lands becomes the next anchor. At a fixed point the surrogate's
 /// value and Jacobian are the room's, so the result is the room's own
 /// maximum-likelihood pose; the difference is smooth and small (a few per
 /// cent of the field), so two or three anchors suffice from a warm start.
-/// The cost reported is the room's exact cost at the returned pose.
+/// The cost reported is the room's cost at the returned pose, by those
+/// rules.
 pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
     const MAX_ANCHORS: u32 = 12;
     let settings = crate::solver::lm_settings(options);
@@ -311,12 +371,15 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
         options.step_tolerance_m.max(1e-8),
         options.step_tolerance_rad.max(1e-8),
     );
+    // Chosen once, so that every anchor sees the same model and they settle.
+    let rules = fit_rules(problem, start);
     let mut anchor = *start;
     let mut iterations = 0;
     let mut converged = false;
     let mut cost = f64::INFINITY;
+    let mut previous = None;
     for _ in 0..MAX_ANCHORS {
-        let (correction, exact_cost) = Correction::at(problem, &anchor);
+        let (correction, exact_cost) = Correction::at(problem, &anchor, &rules);
         cost = exact_cost;
         let out = crate::lm::minimize(
             anchor,
@@ -334,6 +397,23 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
             converged = out.converged;
             break;
         }
+        // The anchors converge quadratically (the surrogate is exact to
+        // first order), `e' ≈ C·e²` with `C` read from the last two moves:
+        // where the next would move less than the tolerance, the landing is
+        // taken, and only the room's field there (no columns) is evaluated
+        // for its cost.
+        let settled = |d: f64, before: f64, tol: f64| {
+            d < tol || (before > 0.0 && d.powi(3) < tol * before * before)
+        };
+        if let Some((pm, pa)) = previous {
+            if settled(dm, pm, tol_m) && settled(da, pa, tol_rad) {
+                anchor = out.state;
+                cost = cost_by(problem, &rules, &anchor);
+                converged = out.converged;
+                break;
+            }
+        }
+        previous = Some((dm, da));
         anchor = out.state;
     }
     Fit {
@@ -429,11 +509,26 @@ mod tests {
     }
 
     fn observe(model: &RoomModel, geometry: &[SensorGeometry], pose: &Pose) -> Vec<Observation> {
+        observe_by(
+            model,
+            &vec![model.quadrature; geometry.len()],
+            geometry,
+            pose,
+        )
+    }
+
+    fn observe_by(
+        model: &RoomModel,
+        rules: &[Quadrature],
+        geometry: &[SensorGeometry],
+        pose: &Pose,
+    ) -> Vec<Observation> {
         geometry
             .iter()
+            .zip(rules)
             .enumerate()
-            .map(|(i, g)| {
-                let h = model.sensor_field(g, pose, office_moment_am2());
+            .map(|(i, (g, rule))| {
+                let h = model.sensor_field_by(*rule, g, pose, office_moment_am2());
                 Observation::new(
                     g.position_m,
                     h * Complex64::from_polar(1.0, 0.7 * i as f64 - 2.0),
@@ -447,7 +542,15 @@ mod tests {
         let model = room();
         let geometry = geometry();
         let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
-        let obs = observe(&model, &geometry, &truth);
+        let start = retract(&truth, &Vector5::new(0.05, -0.03, 0.02, 0.04, -0.03));
+        // The data by the rules the fit will take (a hundredth of σ from the
+        // full rule's): the fit's own model, which it must then give back
+        // exactly.
+        let rules: Vec<_> = geometry
+            .iter()
+            .map(|g| model.rule_for_noise(g, &start, office_moment_am2(), office_sigma()))
+            .collect();
+        let obs = observe_by(&model, &rules, &geometry, &truth);
         let problem = RoomFitProblem {
             base: FitProblem {
                 observations: &obs,
@@ -457,7 +560,7 @@ mod tests {
             model: &model,
             geometry: &geometry,
         };
-        let start = retract(&truth, &Vector5::new(0.05, -0.03, 0.02, 0.04, -0.03));
+        assert_eq!(fit_rules(&problem, &start), rules);
         let fit = fit_pose(&problem, &start, &SolverOptions::default());
         assert!(fit.converged);
         assert!(
@@ -505,11 +608,39 @@ mod tests {
             let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
             let options = SolverOptions::default();
             let cached = fit_pose(&problem, &start, &options);
-            let direct = fit_pose_direct(&problem, &start, &options);
+            let rules = fit_rules(&problem, &start);
+            let direct = fit_pose_direct(&problem, &rules, &start, &options);
             assert!(cached.converged && direct.converged);
             let (dm, da) = moved(&cached.pose, &direct.pose);
             assert!(dm < 1e-7 && da < 1e-7, "{dm:e} m, {da:e} rad");
-            assert!((cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0));
+            assert!(
+                (cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0),
+                "{} vs {}",
+                cached.cost,
+                direct.cost
+            );
+            // The rules a hundredth of σ allows move the minimum by a small
+            // part of what the noise does: against the full rule's.
+            let full = vec![model.quadrature; geometry.len()];
+            let exact = fit_pose_direct(&problem, &full, &start, &options);
+            let whitened: Vec<_> = geometry
+                .iter()
+                .map(|g| {
+                    (
+                        *g,
+                        CMatrix3::identity() * Complex64::new(sigma.recip(), 0.0),
+                    )
+                })
+                .collect();
+            let bound =
+                pose_bound(&model, &whitened, &exact.pose, office_moment_am2()).expect("bound");
+            let (dm, da) = moved(&cached.pose, &exact.pose);
+            assert!(
+                dm < 0.03 * bound.position_m && da < 0.03 * bound.angle_rad,
+                "{dm:e} m of {:e}, {da:e} rad of {:e}; rules {rules:?}",
+                bound.position_m,
+                bound.angle_rad
+            );
             // The noise moved the pose, by about what the bound says.
             assert!((cached.pose.position_m - truth.position_m).norm() > 1e-7);
         }

@@ -338,3 +338,82 @@ fn the_pose_jacobian_matches_finite_differences() {
         }
     }
 }
+
+/// A rule chosen for the noise differs from the full rule by less than a
+/// hundredth of σ at every sensor, from 0.5 m to 6 m, in every direction
+/// and orientation tried, with offset coils and both conductors.
+#[test]
+fn the_rule_chosen_for_the_noise_stays_below_a_hundredth_of_it() {
+    let model = full_room();
+    let sigma = 3.3e-7;
+    let moment = 0.265;
+    let mut fewer = 0;
+    let mut tried = 0;
+    for k in 0..200 {
+        let f = |i: u32| ((k * 7919 + i * 104_729) % 1000) as f64 / 1000.0;
+        let pose = Pose::from_angles(
+            Vector3::new(0.5 + 6.0 * f(1), 0.5 + 4.0 * f(2), 0.3 + 2.4 * f(3)),
+            PI * f(4),
+            2.0 * PI * f(5),
+        );
+        let dir = Vector3::new(f(6) - 0.5, f(7) - 0.5, f(8) - 0.5).normalize();
+        let geometry = SensorGeometry {
+            position_m: pose.position_m + dir * (0.5 + 5.5 * f(9)),
+            rotation: nalgebra::Rotation3::from_euler_angles(f(10) * 6.0, f(11), f(12) * 3.0),
+            coil_offsets_m: [
+                Vector3::new(-0.0094, 0.0033, -0.0098),
+                Vector3::new(-0.0296, 0.0024, 0.0034),
+                Vector3::new(-0.0030, 0.0127, -0.0026),
+            ],
+        };
+        let rule = model.rule_for_noise(&geometry, &pose, moment, sigma);
+        let exact = model.sensor_field(&geometry, &pose, moment);
+        let cheap = model.sensor_field_by(rule, &geometry, &pose, moment);
+        let err = (cheap - exact).norm();
+        assert!(
+            err <= 0.01 * sigma,
+            "{k}: {rule:?}, error {err:e} A/m, σ {sigma:e}, sensor at {:?}, TX at {:?}",
+            geometry.position_m,
+            pose.position_m
+        );
+        let (u, v) = crate::pose::tangent_basis(&pose.normal);
+        let (h, cols) =
+            model.sensor_field_with_pose_columns_by(rule, &geometry, &pose, moment, &u, &v);
+        assert!((h - cheap).norm() <= 1e-12 * exact.norm());
+        assert!(cols.iter().all(|c| c.iter().all(|x| x.re.is_finite())));
+        tried += 1;
+        if rule.tx_nodes * rule.coil_nodes < model.quadrature.tx_nodes * model.quadrature.coil_nodes
+        {
+            fewer += 1;
+        }
+    }
+    // Most sensors are far enough for fewer nodes.
+    assert!(fewer * 2 > tried, "{fewer} of {tried}");
+}
+
+/// The algebraic root is the polar one: the same branch, to rounding.
+#[test]
+fn the_principal_root_is_the_polar_one() {
+    for k in 0..2000 {
+        let f = |i: u32| ((k * 7919 + i * 104_729) % 2001) as f64 / 1000.0 - 1.0;
+        let z = Complex64::new(f(1) * 10f64.powf(3.0 * f(2)), f(3) * 10f64.powf(3.0 * f(4)));
+        let (fast, polar) = (principal_sqrt(z), z.sqrt());
+        assert!(
+            (fast - polar).norm() <= 1e-15 * polar.norm().max(1e-300),
+            "{z}: {fast} vs {polar}"
+        );
+        assert!(fast.re >= 0.0);
+    }
+    assert_eq!(
+        principal_sqrt(Complex64::new(4.0, 0.0)),
+        Complex64::new(2.0, 0.0)
+    );
+    assert_eq!(
+        principal_sqrt(Complex64::new(-4.0, 0.0)),
+        Complex64::new(0.0, 2.0)
+    );
+    assert_eq!(
+        principal_sqrt(Complex64::new(0.0, 0.0)),
+        Complex64::new(0.0, 0.0)
+    );
+}
