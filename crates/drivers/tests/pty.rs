@@ -95,3 +95,61 @@ fn sensor_network_over_a_pseudo_terminal_records_and_replays() {
     let err = net.identify(4).unwrap_err();
     assert!(err.to_string().contains("byte"), "{err}");
 }
+
+/// A port pulled out while another process still holds its master (an
+/// inherited descriptor) stays silent rather than hanging up: the host's
+/// read must still report the port gone once its path no longer names the
+/// device it opened, and report plain timeouts while it does.
+#[test]
+fn a_port_whose_path_is_gone_or_moved_is_vanished_not_a_timeout() {
+    use drivers::transport::TransportError;
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("gateway");
+    let (master, slave) = TTYPort::pair().expect("pseudo-terminal pair");
+    std::os::unix::fs::symlink(slave.name().unwrap(), &link).unwrap();
+    let mut host = SerialTransport::open(
+        "gateway",
+        link.to_str().unwrap(),
+        115_200,
+        Duration::from_secs(1),
+    )
+    .unwrap();
+    let mut buf = [0u8; 16];
+    let t = Duration::from_millis(20);
+    let e = host.read(&mut buf, t).unwrap_err();
+    assert!(e.is_timeout(), "{e}");
+    // The emulator lets go of the port, but a copy of its master lives on:
+    // no hang-up reaches the host.
+    let held = master.try_clone_native().unwrap();
+    drop((master, slave));
+    let e = host.read(&mut buf, t).unwrap_err();
+    assert!(e.is_timeout(), "the path still names the device: {e}");
+    std::fs::remove_file(&link).unwrap();
+    let e = host.read(&mut buf, t).unwrap_err();
+    assert!(matches!(e, TransportError::Vanished { .. }), "{e}");
+    assert!(e.to_string().contains("no longer names"), "{e}");
+    // Back at the same path, another pseudo-terminal behind it.
+    let (other, other_slave) = TTYPort::pair().unwrap();
+    std::os::unix::fs::symlink(other_slave.name().unwrap(), &link).unwrap();
+    let e = host
+        .write_all(b"x")
+        .and_then(|()| host.read(&mut buf, t).map(|_| ()));
+    assert!(matches!(e, Err(TransportError::Vanished { .. })), "{e:?}");
+    // The new port opens and works.
+    let mut again = SerialTransport::open(
+        "gateway",
+        link.to_str().unwrap(),
+        115_200,
+        Duration::from_secs(1),
+    )
+    .unwrap();
+    let mut dev = SerialTransport::from_port("emulator", Box::new(other));
+    dev.write_all(b"ok").unwrap();
+    let mut got = Vec::new();
+    while got.len() < 2 {
+        let n = again.read(&mut buf, Duration::from_secs(1)).unwrap();
+        got.extend_from_slice(&buf[..n]);
+    }
+    assert_eq!(got, b"ok");
+    drop((held, other_slave));
+}

@@ -43,7 +43,8 @@ fn child_capture() {
     };
     let mut req = request(kind, PathBuf::from(out), Some(points.parse().unwrap()));
     req.resume = true;
-    capture(&config, &req).unwrap();
+    let summary = capture(&config, &req).unwrap();
+    println!("port reopens {}", summary.port_reopens);
     println!(
         "peak RSS {} kB",
         peak_rss_kb(std::process::id()).unwrap_or(0)
@@ -234,6 +235,54 @@ fn harsh_faults_reduced_killed_and_resumed_lose_nothing() {
         print_row(scenario.seed(), 0.1, o);
         assert!(o.summary.link_total().retries > 0, "{o:?}");
     }
+}
+
+/// A capture in another process than the lab, the gateway's port gone
+/// for a second: the host must see the port go (a hang-up, or its path no
+/// longer naming the device it opened) and reopen it, rather than spend its
+/// radio budget on timeouts. The child is spawned after the lab made its
+/// pseudo-terminals, so a master inherited across the spawn would keep the
+/// old port alive in the child.
+#[test]
+fn a_gateway_port_gone_under_a_capture_in_another_process_is_reopened() {
+    const POINTS: u32 = 6;
+    let scenario = office();
+    let dir = tempfile::tempdir().unwrap();
+    let [_, base] = baseline(
+        &scenario,
+        scenario.seed(),
+        &dir.path().join("base"),
+        [1, POINTS],
+    );
+    let faults = Faults {
+        port_drop: Some(PortDrop {
+            device: Device::Gateway,
+            at_point: 3,
+            seconds: 1.0,
+            plan: PlanFilter::Any,
+        }),
+        ..Faults::none()
+    };
+    let lab = lab_seeded(&scenario, &dir.path().join("lab"), faults, scenario.seed());
+    // The soak's timings: a 1 s radio budget no longer than the outage.
+    let (config, config_path) = config_for(&lab, dir.path(), Some(50));
+    let out = dir.path().join("trajectory.jsonl");
+    let child = spawn_child(&config_path, &out, CaptureKind::Trajectory, POINTS);
+    let output = child.wait_with_output().unwrap();
+    let stats = lab.server.stop().unwrap();
+    assert!(output.status.success(), "{output:?}");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let reopens: u32 = stdout
+        .lines()
+        .find_map(|l| l.split("port reopens ").nth(1))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("the child reports its reopens: {stdout}"));
+    assert_eq!((stats.port_drops, stats.port_restores), (1, 1));
+    assert!(reopens >= 1, "{stdout}");
+    let c = read(&out);
+    assert_eq!(ks(&c), (0..POINTS).collect::<Vec<_>>());
+    assert_whole(&c, &config);
+    assert_same_readings(&c, &base);
 }
 
 /// The full runs: five seeds, frame loss 0.1 and 0.2, 40 calibration and

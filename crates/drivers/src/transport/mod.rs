@@ -45,7 +45,8 @@ pub trait Transport: Send {
     ///
     /// Returns the number of bytes read (always `> 0` for a non-empty
     /// `buf`), [`TransportError::Timeout`] when nothing arrived in time, or
-    /// [`TransportError::Closed`] when the other side is gone.
+    /// [`TransportError::Closed`] when the other side is gone (a serial
+    /// port also [`TransportError::Vanished`] when its path did).
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError>;
 
     /// Discards input that has arrived but not been read yet.
@@ -119,6 +120,12 @@ pub enum TransportError {
     /// emulator, a dropped memory peer).
     #[error("{device}: the link is closed")]
     Closed { device: String },
+
+    /// A wait timed out on a port whose path no longer names the device
+    /// that was opened (gone, or another device now): the port was pulled
+    /// out even though the old device still answers reads with silence.
+    #[error("{device}: the port is gone: {} no longer names the device that was opened", path.display())]
+    Vanished { device: String, path: PathBuf },
 
     /// The transcript of a [`Recorder`] could not be written; the recording
     /// would be incomplete, so the exchange fails rather than go on silently.

@@ -1,7 +1,18 @@
 //! A transport on a serial port (a real UART, a USB adapter or a
 //! pseudo-terminal served by an emulator), on the `serialport` crate.
+//!
+//! A port that goes away usually says so: a pulled adapter or a closed
+//! pseudo-terminal master makes reads fail (EIO, or poll's hang-up), which
+//! becomes [`TransportError::Closed`]. It does not when something else still
+//! holds the device open (a pseudo-terminal master inherited by another
+//! process keeps the old pair alive and silent): reads then merely time
+//! out. So a port opened by path remembers the device the path named, and a
+//! read or write that times out looks again; a path that is gone or names
+//! another device is [`TransportError::Vanished`], which the rig reopens
+//! like a closed port instead of spending its retry budget on timeouts.
 
 use std::io::{self, Read, Write};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use serialport::{ClearBuffer, SerialPort};
@@ -16,6 +27,9 @@ pub struct SerialTransport {
     name: String,
     port: Box<dyn SerialPort>,
     write_timeout: Duration,
+    /// The path opened and the device it named then; `None` for a port
+    /// the caller opened itself.
+    opened: Option<(PathBuf, Option<u64>)>,
 }
 
 impl std::fmt::Debug for SerialTransport {
@@ -55,10 +69,14 @@ impl SerialTransport {
                 baud,
                 source,
             })?;
+        let path = PathBuf::from(path);
+        let device = device_id(&path);
+        let opened = Some((path, device));
         Ok(Self {
             name,
             port,
             write_timeout,
+            opened,
         })
     }
 
@@ -69,6 +87,19 @@ impl SerialTransport {
             name: name.into(),
             port,
             write_timeout,
+            opened: None,
+        }
+    }
+
+    /// After a timeout: [`TransportError::Vanished`] if the path opened no
+    /// longer names the device that was opened, else the timeout.
+    fn timed_out(&self, timeout: Duration) -> TransportError {
+        match &self.opened {
+            Some((path, id)) if device_id(path) != *id => TransportError::Vanished {
+                device: self.name.clone(),
+                path: path.clone(),
+            },
+            _ => TransportError::timeout(&self.name, timeout),
         }
     }
 
@@ -91,6 +122,23 @@ impl SerialTransport {
     }
 }
 
+/// The device a path names now (following links), `None` if it names
+/// none. A device node's number on Unix; elsewhere only whether the path
+/// exists.
+fn device_id(path: &std::path::Path) -> Option<u64> {
+    let meta = std::fs::metadata(path).ok()?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        Some(meta.rdev())
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = meta;
+        Some(0)
+    }
+}
+
 impl Transport for SerialTransport {
     fn name(&self) -> &str {
         &self.name
@@ -103,9 +151,7 @@ impl Transport for SerialTransport {
             .map_err(|e| self.io_error("setting the write timeout", e.into()))?;
         match self.port.write_all(bytes).and_then(|()| self.port.flush()) {
             Ok(()) => Ok(()),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => {
-                Err(TransportError::timeout(&self.name, timeout))
-            }
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => Err(self.timed_out(timeout)),
             Err(e) => Err(self.io_error("writing", e)),
         }
     }
@@ -124,9 +170,7 @@ impl Transport for SerialTransport {
                 }),
                 Ok(n) => Ok(n),
                 // On POSIX a read timeout is an error, not Ok(0).
-                Err(e) if e.kind() == io::ErrorKind::TimedOut => {
-                    Err(TransportError::timeout(&self.name, timeout))
-                }
+                Err(e) if e.kind() == io::ErrorKind::TimedOut => Err(self.timed_out(timeout)),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Err(e) => Err(self.io_error("reading", e)),
             };

@@ -186,15 +186,19 @@ pub(crate) fn open_link(
     }
 }
 
-/// Whether a driver error means the port itself is gone (closed or an OS
-/// error), as opposed to a device that did not answer or answered wrong.
+/// Whether a driver error means the port itself is gone (closed, its path
+/// gone, or an OS error), as opposed to a device that did not answer or answered wrong.
 pub trait LinkFault {
     fn transport_error(&self) -> Option<&TransportError>;
 
     fn link_lost(&self) -> bool {
         matches!(
             self.transport_error(),
-            Some(TransportError::Closed { .. } | TransportError::Io { .. })
+            Some(
+                TransportError::Closed { .. }
+                    | TransportError::Vanished { .. }
+                    | TransportError::Io { .. }
+            )
         )
     }
 }
