@@ -1,18 +1,28 @@
-//! A whole capture localized on every core: the capture parsed in chunks
-//! of lines, the points fitted (eq. 38) in chunks that each start on their
-//! own, and the poses file formatted in chunks, each step on its own thread
-//! per chunk (`std::thread::scope`).
+//! A whole capture localized on every core. [`CaptureFile`] reads the file
+//! and its header; [`CaptureFile::localize`] then cuts the body into chunks
+//! of lines, and each thread takes chunk after chunk and parses, fits
+//! (eq. 38) and formats its lines in one pass, so that no step waits for
+//! another and no record is kept once its pose is made. The older steps
+//! ([`read_capture`], [`locate_capture`], [`poses_csv`]) serve the callers
+//! that need the whole capture in memory (the tracking filter).
 //!
 //! The recursive fit starts each point from the previous estimate; a chunk
 //! after the first starts as the first point of a capture does, from its
 //! reference where it has one, else from a search of the room. Every other
-//! point is fitted exactly as [`Localizer::locate_capture`] fits it.
+//! point is fitted exactly as [`Localizer::locate_capture`] fits it. Errors
+//! are the sequential reader's, named by the file's line: a damaged line
+//! anywhere before any fit's error.
 
-use crate::capture::{Capture, CaptureError, CaptureWarning};
+use crate::capture::{
+    Capture, CaptureError, CaptureHeader, CaptureRecord, CaptureWarning, parse_record,
+    validate_record,
+};
 use crate::localizer::{LocalizeError, Localizer, StartMode};
-use crate::poses_csv::{PoseRow, to_csv};
+use crate::poses_csv::{POSES_HEADER, PoseRow, push_rows, to_csv};
 use std::io::Read;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The threads to use: the machine's cores.
 pub fn threads() -> usize {
@@ -183,6 +193,283 @@ pub fn poses_csv(rows: &[PoseRow], threads: usize) -> String {
     out
 }
 
+/// Why a batch localization stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum BatchError {
+    #[error(transparent)]
+    Capture(#[from] CaptureError),
+    #[error(transparent)]
+    Localize(#[from] LocalizeError),
+}
+
+/// A capture file in memory with its header read and checked, its records
+/// not parsed yet.
+#[derive(Debug)]
+pub struct CaptureFile {
+    path: PathBuf,
+    text: Vec<u8>,
+    header: CaptureHeader,
+    /// Where line 2 starts (`text.len()` when there is none).
+    body: usize,
+}
+
+/// What [`CaptureFile::localize`] made.
+#[derive(Debug)]
+pub struct Localized {
+    pub rows: Vec<PoseRow>,
+    /// The poses file, as [`to_csv`] writes `rows`.
+    pub csv: String,
+    pub warnings: Vec<CaptureWarning>,
+}
+
+/// Bytes per chunk (about 1000 office records): enough that a chunk's own
+/// start (a reference, or a search where there is none) is a small share of
+/// its work, few enough that a core slowed by other work leaves chunks to
+/// the other one.
+const CHUNK_BYTES: usize = 2 << 20;
+
+impl CaptureFile {
+    /// Reads `path` and its header line, checked as [`Capture::read`]
+    /// checks it.
+    pub fn open(path: &Path) -> Result<Self, CaptureError> {
+        let text = std::fs::read(path).map_err(|source| CaptureError::Io {
+            file: path.to_owned(),
+            source,
+        })?;
+        let body = text
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(text.len(), |i| i + 1);
+        let (capture, _) = Capture::from_reader(&text[..body], path)?;
+        Ok(CaptureFile {
+            path: path.to_owned(),
+            text,
+            header: capture.header,
+            body,
+        })
+    }
+
+    pub fn header(&self) -> &CaptureHeader {
+        &self.header
+    }
+
+    /// Parses, fits and formats every point on `threads` threads.
+    pub fn localize(
+        &self,
+        localizer: &Localizer,
+        mode: StartMode,
+        threads: usize,
+    ) -> Result<Localized, BatchError> {
+        self.localize_in(localizer, mode, threads, CHUNK_BYTES)
+    }
+
+    fn localize_in(
+        &self,
+        localizer: &Localizer,
+        mode: StartMode,
+        threads: usize,
+        chunk_bytes: usize,
+    ) -> Result<Localized, BatchError> {
+        let body = &self.text[self.body..];
+        let cuts = cut_lines(body, chunk_bytes);
+        let next = AtomicUsize::new(0);
+        let done: Vec<Mutex<Option<Chunk>>> = cuts.iter().map(|_| Mutex::new(None)).collect();
+        let last_chunk = cuts.len().saturating_sub(1);
+        std::thread::scope(|s| {
+            for _ in 0..threads.clamp(1, cuts.len().max(1)) {
+                s.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(r) = cuts.get(i) else { break };
+                        let out = self.chunk(&body[r.clone()], i == last_chunk, localizer, mode);
+                        if let Ok(mut slot) = done[i].lock() {
+                            *slot = Some(out);
+                        }
+                    }
+                });
+            }
+        });
+        let chunks: Vec<Chunk> = done
+            .into_iter()
+            .map(|m| {
+                m.into_inner()
+                    .ok()
+                    .flatten()
+                    .expect("every chunk was localized")
+            })
+            .collect();
+        // The file's first damaged line, then the first point that could
+        // not be fitted: the order of a read followed by a fit.
+        let mut line = 2;
+        let mut warnings = Vec::new();
+        for c in &chunks {
+            if let Some((at, message)) = &c.damage {
+                return Err(CaptureError::Line {
+                    file: self.path.clone(),
+                    line: line + at,
+                    message: message.clone(),
+                }
+                .into());
+            }
+            if let Some(at) = c.torn {
+                warnings.push(CaptureWarning::TornLastLine {
+                    file: self.path.clone(),
+                    line: line + at,
+                });
+            }
+            line += c.lines;
+        }
+        let mut rows = Vec::with_capacity(chunks.iter().map(|c| c.rows.len()).sum());
+        let mut csv = String::with_capacity(
+            POSES_HEADER.len() + 1 + chunks.iter().map(|c| c.csv.len()).sum::<usize>(),
+        );
+        csv.push_str(POSES_HEADER);
+        csv.push('\n');
+        for c in chunks {
+            if let Some(e) = c.error {
+                return Err(e.into());
+            }
+            rows.extend(c.rows);
+            csv.push_str(&c.csv);
+        }
+        Ok(Localized {
+            rows,
+            csv,
+            warnings,
+        })
+    }
+
+    /// One chunk of lines: every line parsed (a damaged one ends the
+    /// chunk), each record fitted until one cannot be.
+    fn chunk(
+        &self,
+        text: &[u8],
+        last_chunk: bool,
+        localizer: &Localizer,
+        mode: StartMode,
+    ) -> Chunk {
+        let mut out = Chunk::default();
+        let mut pos = 0;
+        while pos < text.len() {
+            let (piece, terminated, next) = match memchr::memchr(b'\n', &text[pos..]) {
+                Some(i) => (&text[pos..pos + i], true, pos + i + 1),
+                None => (&text[pos..], false, text.len()),
+            };
+            pos = next;
+            let file_last = last_chunk && next == text.len();
+            let at = out.lines;
+            out.lines += 1;
+            let line = if terminated {
+                piece.strip_suffix(b"\r").unwrap_or(piece)
+            } else {
+                piece
+            };
+            match self.record(line, file_last, terminated) {
+                Ok(Some(record)) => {
+                    if out.error.is_none() {
+                        match locate_next(localizer, &record, out.rows.last(), mode) {
+                            Ok(row) => out.rows.push(row),
+                            Err(e) => out.error = Some(e),
+                        }
+                    }
+                }
+                Ok(None) => {}
+                Err(Some(message)) => {
+                    out.damage = Some((at, message));
+                    break;
+                }
+                Err(None) => out.torn = Some(at),
+            }
+        }
+        if !out.rows.is_empty() {
+            out.csv.reserve(out.rows.len() * 200);
+            push_rows(&mut out.csv, &out.rows);
+        }
+        out
+    }
+
+    /// One line as [`Capture::from_reader`] takes it: a record, `None` for
+    /// the file's empty last line, `Err(None)` for a torn last line and
+    /// `Err(Some(why))` for damage.
+    fn record(
+        &self,
+        line: &[u8],
+        file_last: bool,
+        terminated: bool,
+    ) -> Result<Option<CaptureRecord>, Option<String>> {
+        if let Some(record) = crate::record_line::parse(line) {
+            validate_record(&record, &self.header).map_err(Some)?;
+            return Ok(Some(record));
+        }
+        let text = std::str::from_utf8(line).map_err(|_| Some("not valid UTF-8".to_owned()))?;
+        if text.trim().is_empty() {
+            return if file_last {
+                Ok(None)
+            } else {
+                Err(Some("empty line inside the capture".into()))
+            };
+        }
+        match parse_record(line) {
+            Ok(record) => {
+                validate_record(&record, &self.header).map_err(Some)?;
+                Ok(Some(record))
+            }
+            Err(_) if file_last && !terminated => Err(None),
+            Err(e) => Err(Some(format!("bad record: {e}"))),
+        }
+    }
+}
+
+/// What one chunk gave.
+#[derive(Debug, Default)]
+struct Chunk {
+    /// Lines read (up to and with a damaged one).
+    lines: usize,
+    rows: Vec<PoseRow>,
+    csv: String,
+    /// A torn last line of the file (its index in the chunk).
+    torn: Option<usize>,
+    /// The first damaged line (its index in the chunk) and why.
+    damage: Option<(usize, String)>,
+    /// The first point that could not be fitted.
+    error: Option<LocalizeError>,
+}
+
+/// Ranges of `text` of about `bytes` bytes each, each cut after a line
+/// end (found from the cut on, so the text is not scanned here).
+fn cut_lines(text: &[u8], bytes: usize) -> Vec<std::ops::Range<usize>> {
+    let mut cuts = Vec::new();
+    let mut from = 0;
+    while text.len() - from > bytes {
+        match memchr::memchr(b'\n', &text[from + bytes..]) {
+            Some(i) if from + bytes + i + 1 < text.len() => {
+                let to = from + bytes + i + 1;
+                cuts.push(from..to);
+                from = to;
+            }
+            _ => break,
+        }
+    }
+    cuts.push(from..text.len());
+    cuts
+}
+
+/// The pose of `record`, started as [`Localizer::locate_capture`] starts it
+/// after `previous` (the chunk's last pose).
+fn locate_next(
+    localizer: &Localizer,
+    record: &CaptureRecord,
+    previous: Option<&PoseRow>,
+    mode: StartMode,
+) -> Result<PoseRow, LocalizeError> {
+    let reference = record.reference.as_ref().map(|r| r.pose());
+    let start = match mode {
+        StartMode::Reference => Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?),
+        StartMode::Recursive => previous.map(|r| r.pose).or(reference),
+    };
+    localizer.locate(record, start.as_ref())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,6 +581,93 @@ mod tests {
             assert!((a.pose.position_m - b.pose.position_m).norm() < 1e-7);
         }
         assert_eq!(poses_csv(&one, 3), to_csv(&one));
+    }
+
+    /// The one-pass localization of a file gives the sequential fit's poses
+    /// and poses file, and reads a damaged file as the reader does.
+    #[test]
+    fn the_one_pass_file_localization_is_the_sequential_one() {
+        // Chunks of 64 kB: seven, the last one short.
+        const CHUNK: usize = 64 << 10;
+        let (mut capture, localizer) = walk(400);
+        // A key of a newer writer on some lines: parsed the full way.
+        capture.records[5]
+            .extra
+            .insert("missing".into(), serde_json::json!([3]));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("walk.jsonl");
+        write_capture(&path, &capture).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 5 * CHUNK as u64);
+        let (read, _) = Capture::read(&path).unwrap();
+        assert_eq!(read, capture);
+        for mode in [StartMode::Recursive, StartMode::Reference] {
+            let one = localizer.locate_capture(&capture, mode);
+            for threads in [1, 2, 3] {
+                let many = CaptureFile::open(&path)
+                    .unwrap()
+                    .localize_in(&localizer, mode, threads, CHUNK);
+                match (&one, many) {
+                    (Ok(one), Ok(many)) => {
+                        assert!(many.warnings.is_empty());
+                        assert_eq!(many.rows.len(), one.len());
+                        for (a, b) in many.rows.iter().zip(one) {
+                            assert_eq!(a.k, b.k);
+                            assert!((a.pose.position_m - b.pose.position_m).norm() < 1e-7);
+                        }
+                        assert_eq!(many.csv, to_csv(&many.rows));
+                    }
+                    (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+                    (a, b) => panic!("{a:?} against {b:?}"),
+                }
+            }
+        }
+        // Damage: the file's line named, whichever chunk holds it; a torn
+        // last line is a warning.
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (at, bad) in [
+            (30, "{\"k\": oops"),
+            (150, ""),
+            (260, "{\"k\": 1}"),
+            (399, "{\"k\": 1,"),
+        ] {
+            let mut damaged = lines.clone();
+            damaged[at] = bad;
+            std::fs::write(&path, damaged.join("\n") + "\n").unwrap();
+            let e = CaptureFile::open(&path)
+                .unwrap()
+                .localize_in(&localizer, StartMode::Recursive, 2, CHUNK)
+                .unwrap_err()
+                .to_string();
+            assert_eq!(e, Capture::read(&path).unwrap_err().to_string());
+            assert!(e.contains(&format!(":{}:", at + 1)), "{e}");
+        }
+        let torn = lines.join("\n") + "\n{\"k\": 99, \"sens";
+        std::fs::write(&path, torn).unwrap();
+        let done = CaptureFile::open(&path)
+            .unwrap()
+            .localize_in(&localizer, StartMode::Recursive, 2, CHUNK)
+            .unwrap();
+        let (c, w) = Capture::read(&path).unwrap();
+        assert_eq!(done.rows.len(), c.records.len());
+        assert_eq!(
+            done.warnings
+                .iter()
+                .map(|w| w.to_string())
+                .collect::<Vec<_>>(),
+            w.iter().map(|w| w.to_string()).collect::<Vec<_>>()
+        );
+        assert_eq!(done.warnings.len(), 1);
+    }
+
+    #[test]
+    fn lines_are_cut_after_line_ends() {
+        let text = b"a\nb\nc\nd";
+        assert_eq!(cut_lines(text, 2), vec![0..4, 4..7]);
+        assert_eq!(cut_lines(text, 1), vec![0..2, 2..4, 4..6, 6..7]);
+        assert_eq!(cut_lines(text, 3), vec![0..4, 4..7]);
+        assert_eq!(cut_lines(b"a\nb\n", 2), vec![0..4]);
+        assert_eq!(cut_lines(b"", 2), vec![0..0]);
     }
 
     #[test]

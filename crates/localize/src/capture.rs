@@ -246,7 +246,7 @@ impl Capture {
                 }
                 return Err(line_err(line_no, "empty line inside the capture".into()));
             }
-            match serde_json::from_str::<CaptureRecord>(text) {
+            match parse_record(text.as_bytes()) {
                 Ok(record) => {
                     validate_record(&record, &header).map_err(|m| line_err(line_no, m))?;
                     records.push(record);
@@ -265,7 +265,44 @@ impl Capture {
     }
 }
 
-fn validate_record(record: &CaptureRecord, header: &CaptureHeader) -> Result<(), String> {
+/// A record line that holds only the keys of this version, parsed without
+/// the buffering of every value that `#[serde(flatten)]` costs; most lines
+/// are like this.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlainRecord {
+    k: u32,
+    reference: Option<Reference>,
+    sensors: Vec<SensorReading>,
+}
+
+/// One record line: the written form read quickly where it is one
+/// (`crate::record_line`), else the plain form, else the full one
+/// (keys of a newer writer kept in `extra`), whose error is the one
+/// reported, so a bad line reads the same either way.
+pub(crate) fn parse_record(line: &[u8]) -> Result<CaptureRecord, serde_json::Error> {
+    if let Some(record) = crate::record_line::parse(line) {
+        return Ok(record);
+    }
+    match serde_json::from_slice::<PlainRecord>(line) {
+        Ok(PlainRecord {
+            k,
+            reference,
+            sensors,
+        }) => Ok(CaptureRecord {
+            k,
+            reference,
+            sensors,
+            extra: serde_json::Map::new(),
+        }),
+        Err(_) => serde_json::from_slice::<CaptureRecord>(line),
+    }
+}
+
+pub(crate) fn validate_record(
+    record: &CaptureRecord,
+    header: &CaptureHeader,
+) -> Result<(), String> {
     let mut seen = std::collections::BTreeSet::new();
     for s in &record.sensors {
         if !header.sensors.iter().any(|h| h.address == s.address) {

@@ -22,6 +22,7 @@ pub mod phase;
 pub mod pose;
 pub mod poses_csv;
 pub mod prisms;
+mod record_line;
 pub mod room;
 pub mod room_fit;
 pub mod rotation;

@@ -49,6 +49,12 @@ pub enum PosesError {
 pub fn to_csv(rows: &[PoseRow]) -> String {
     let mut s = String::from(POSES_HEADER);
     s.push('\n');
+    push_rows(&mut s, rows);
+    s
+}
+
+/// Appends the lines of `rows` (no header) to `s`, as [`to_csv`] writes them.
+pub fn push_rows(s: &mut String, rows: &[PoseRow]) {
     for r in rows {
         let n = r.pose.normal;
         let p = r.pose.position_m;
@@ -74,7 +80,6 @@ pub fn to_csv(rows: &[PoseRow]) -> String {
             r.chi2_p
         );
     }
-    s
 }
 
 pub fn write(path: &Path, rows: &[PoseRow]) -> Result<(), PosesError> {

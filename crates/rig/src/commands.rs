@@ -260,28 +260,49 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
     let config = read_config(&a.config)?;
     // Parsed, fitted and formatted on every core (localize::batch).
     let threads = localize::batch::threads();
-    let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
-    for w in warnings {
-        eprintln!("warning: {w}");
-    }
-    pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
-    let calibration = a
-        .calibration
-        .as_deref()
-        .map(CalibrationFile::read)
-        .transpose()?;
-    let (config, calibration) = match a.model {
+    let calibration = || {
+        a.calibration
+            .as_deref()
+            .map(CalibrationFile::read)
+            .transpose()
+    };
+    let with_model = |config: RigConfig, calibration| match a.model {
         Some(crate::cli::ModelArg::Dipole) => pipeline::point_dipole_host(&config, calibration),
         _ => (config, calibration),
     };
-    let rows = if a.filter || a.smooth {
-        crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?
+    let config_name = a.config.display().to_string();
+    let (rows, csv) = if a.filter || a.smooth {
+        // The filter needs the whole capture in memory.
+        let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+        pipeline::check_sensors(&config, &capture, &config_name)?;
+        let (config, calibration) = with_model(config, calibration()?);
+        let rows = crate::track::localize_tracked(&config, &capture, calibration.as_ref(), a)?;
+        let csv = localize::batch::poses_csv(&rows, threads);
+        (rows, csv)
     } else {
+        // Each record is parsed, fitted and formatted by one thread in one
+        // pass. The file is read while the calibration is; the capture's
+        // errors come first, as when one followed the other.
+        let (file, calibration) = std::thread::scope(|s| {
+            let file = s.spawn(|| localize::batch::CaptureFile::open(&a.capture));
+            let calibration = calibration();
+            (file.join(), calibration)
+        });
+        let file =
+            file.map_err(|_| anyhow::anyhow!("reading {} failed", a.capture.display()))??;
+        pipeline::check_header_sensors(&config, file.header(), &config_name)?;
+        let (config, calibration) = with_model(config, calibration?);
         let localizer = pipeline::localizer(&config, calibration.as_ref())?;
-        localize::batch::locate_capture(&localizer, &capture, start_mode(a.start), threads)?
+        let done = file.localize(&localizer, start_mode(a.start), threads)?;
+        for w in &done.warnings {
+            eprintln!("warning: {w}");
+        }
+        (done.rows, done.csv)
     };
-    std::fs::write(&a.out, localize::batch::poses_csv(&rows, threads))
-        .with_context(|| format!("writing {}", a.out.display()))?;
+    std::fs::write(&a.out, csv).with_context(|| format!("writing {}", a.out.display()))?;
     let converged = rows.iter().filter(|r| r.converged).count();
     let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
     println!(

@@ -50,10 +50,18 @@ pub fn check_sensors(
     capture: &Capture,
     config_name: &str,
 ) -> Result<(), PipelineError> {
+    check_header_sensors(config, &capture.header, config_name)
+}
+
+/// [`check_sensors`] from a capture's header alone.
+pub fn check_header_sensors(
+    config: &RigConfig,
+    header: &localize::capture::CaptureHeader,
+    config_name: &str,
+) -> Result<(), PipelineError> {
     let configured: BTreeSet<SensorAddress> =
         config.sensors.iter().map(|s| s.sensor_address()).collect();
-    let captured: BTreeSet<SensorAddress> =
-        capture.header.sensors.iter().map(|s| s.address).collect();
+    let captured: BTreeSet<SensorAddress> = header.sensors.iter().map(|s| s.address).collect();
     if let Some(&address) = captured.difference(&configured).next() {
         return Err(PipelineError::SensorNotConfigured {
             address,

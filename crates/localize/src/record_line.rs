@@ -1,0 +1,321 @@
+//! A quick reader of the record lines this crate writes: a capture's body
+//! is mostly numbers (each sensor's `V_RX` of eq. 1, the reference's
+//! prisms), and a general JSON parser spends most of a batch localization's
+//! reading time on them.
+//!
+//! It reads only the exact form [`crate::capture::write_capture`] gives a
+//! record (keys in their order, no spaces, no keys of a newer writer) and
+//! answers `None` for anything else, which then goes to the general parser;
+//! so it never reads a line differently from it, only faster. Numbers are
+//! checked against JSON's grammar and converted by the standard library's
+//! correctly rounded conversion, which gives the same `f64` as the general
+//! parser's exact conversion.
+
+use crate::SensorAddress;
+use crate::capture::{CaptureRecord, Reference, SensorReading, SignalPath};
+
+/// The record of `line` (without its line end) if it is in the written
+/// form, else `None`.
+pub(crate) fn parse(line: &[u8]) -> Option<CaptureRecord> {
+    // Once per line: each number is then a slice of text.
+    let text = std::str::from_utf8(line).ok()?;
+    let mut c = Cursor {
+        b: line,
+        s: text,
+        i: 0,
+    };
+    c.lit(b"{\"k\":")?;
+    let k = u32::try_from(c.uint()?).ok()?;
+    c.lit(b",\"reference\":")?;
+    let reference = if c.lit(b"null").is_some() {
+        None
+    } else {
+        Some(c.reference()?)
+    };
+    c.lit(b",\"sensors\":[")?;
+    let mut sensors = Vec::with_capacity(8);
+    if c.lit(b"]").is_none() {
+        loop {
+            sensors.push(c.sensor()?);
+            if c.lit(b",").is_none() {
+                c.lit(b"]")?;
+                break;
+            }
+        }
+    }
+    c.lit(b"}")?;
+    (c.i == line.len()).then(|| CaptureRecord {
+        k,
+        reference,
+        sensors,
+        extra: serde_json::Map::new(),
+    })
+}
+
+struct Cursor<'a> {
+    b: &'a [u8],
+    s: &'a str,
+    i: usize,
+}
+
+impl Cursor<'_> {
+    fn lit(&mut self, s: &[u8]) -> Option<()> {
+        if self.b[self.i..].starts_with(s) {
+            self.i += s.len();
+            Some(())
+        } else {
+            None
+        }
+    }
+
+    fn peek(&self) -> Option<u8> {
+        self.b.get(self.i).copied()
+    }
+
+    fn digits(&mut self) -> usize {
+        let from = self.i;
+        while self.peek().is_some_and(|b| b.is_ascii_digit()) {
+            self.i += 1;
+        }
+        self.i - from
+    }
+
+    /// A JSON integer without sign, fraction or exponent.
+    fn uint(&mut self) -> Option<u64> {
+        let from = self.i;
+        let n = self.digits();
+        if n == 0 || (n > 1 && self.b[from] == b'0') {
+            return None;
+        }
+        self.s.get(from..self.i)?.parse().ok()
+    }
+
+    /// A JSON number as a finite `f64`.
+    fn num(&mut self) -> Option<f64> {
+        let from = self.i;
+        if self.peek() == Some(b'-') {
+            self.i += 1;
+        }
+        let int = self.i;
+        let n = self.digits();
+        if n == 0 || (n > 1 && self.b[int] == b'0') {
+            return None;
+        }
+        if self.peek() == Some(b'.') {
+            self.i += 1;
+            if self.digits() == 0 {
+                return None;
+            }
+        }
+        if matches!(self.peek(), Some(b'e' | b'E')) {
+            self.i += 1;
+            if matches!(self.peek(), Some(b'+' | b'-')) {
+                self.i += 1;
+            }
+            if self.digits() == 0 {
+                return None;
+            }
+        }
+        let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
+        v.is_finite().then_some(v)
+    }
+
+    fn nums<const N: usize>(&mut self) -> Option<[f64; N]> {
+        self.lit(b"[")?;
+        let mut out = [0.0; N];
+        for (j, v) in out.iter_mut().enumerate() {
+            if j > 0 {
+                self.lit(b",")?;
+            }
+            *v = self.num()?;
+        }
+        self.lit(b"]")?;
+        Some(out)
+    }
+
+    fn reference(&mut self) -> Option<Reference> {
+        self.lit(b"{\"position_m\":")?;
+        let position_m = self.nums::<3>()?;
+        self.lit(b",\"elevation_rad\":")?;
+        let elevation_rad = self.num()?;
+        self.lit(b",\"azimuth_rad\":")?;
+        let azimuth_rad = self.num()?;
+        self.lit(b",\"prisms_m\":[")?;
+        let a = self.nums::<3>()?;
+        self.lit(b",")?;
+        let b = self.nums::<3>()?;
+        self.lit(b",")?;
+        let c = self.nums::<3>()?;
+        self.lit(b"]}")?;
+        Some(Reference {
+            position_m,
+            elevation_rad,
+            azimuth_rad,
+            prisms_m: [a, b, c],
+        })
+    }
+
+    fn sensor(&mut self) -> Option<SensorReading> {
+        self.lit(b"{\"address\":")?;
+        let address = SensorAddress(u8::try_from(self.uint()?).ok()?);
+        self.lit(b",\"v_rx\":[")?;
+        let x = self.nums::<2>()?;
+        self.lit(b",")?;
+        let y = self.nums::<2>()?;
+        self.lit(b",")?;
+        let z = self.nums::<2>()?;
+        self.lit(b"],\"path\":[")?;
+        let mut path = [SignalPath::Amp; 3];
+        for (j, p) in path.iter_mut().enumerate() {
+            if j > 0 {
+                self.lit(b",")?;
+            }
+            *p = if self.lit(b"\"amp\"").is_some() {
+                SignalPath::Amp
+            } else {
+                self.lit(b"\"at\"")?;
+                SignalPath::At
+            };
+        }
+        self.lit(b"],\"saturated\":[")?;
+        let mut saturated = [false; 3];
+        for (j, s) in saturated.iter_mut().enumerate() {
+            if j > 0 {
+                self.lit(b",")?;
+            }
+            *s = if self.lit(b"true").is_some() {
+                true
+            } else {
+                self.lit(b"false")?;
+                false
+            };
+        }
+        self.lit(b"]}")?;
+        Some(SensorReading {
+            address,
+            v_rx: [x, y, z],
+            path,
+            saturated,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn finite() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            any::<f64>().prop_filter("finite", |v| v.is_finite()),
+            -10.0f64..10.0,
+            Just(0.0),
+            Just(-0.0),
+            Just(1e-300),
+            Just(f64::MIN_POSITIVE / 4.0),
+        ]
+    }
+
+    fn reading() -> impl Strategy<Value = SensorReading> {
+        (
+            any::<u8>(),
+            proptest::array::uniform3(proptest::array::uniform2(finite())),
+            proptest::array::uniform3(prop_oneof![Just(SignalPath::Amp), Just(SignalPath::At)]),
+            proptest::array::uniform3(any::<bool>()),
+        )
+            .prop_map(|(a, v_rx, path, saturated)| SensorReading {
+                address: SensorAddress(a),
+                v_rx,
+                path,
+                saturated,
+            })
+    }
+
+    fn record() -> impl Strategy<Value = CaptureRecord> {
+        let reference = (
+            proptest::array::uniform3(finite()),
+            finite(),
+            finite(),
+            proptest::array::uniform3(proptest::array::uniform3(finite())),
+        )
+            .prop_map(|(position_m, e, a, prisms_m)| Reference {
+                position_m,
+                elevation_rad: e,
+                azimuth_rad: a,
+                prisms_m,
+            });
+        (
+            any::<u32>(),
+            proptest::option::of(reference),
+            proptest::collection::vec(reading(), 0..9),
+        )
+            .prop_map(|(k, reference, sensors)| CaptureRecord {
+                k,
+                reference,
+                sensors,
+                extra: serde_json::Map::new(),
+            })
+    }
+
+    fn general(line: &[u8]) -> Option<CaptureRecord> {
+        serde_json::from_slice(line).ok()
+    }
+
+    proptest! {
+        /// Every written record reads back the same, bit for bit.
+        #[test]
+        fn written_records_read_as_the_general_parser_reads_them(r in record()) {
+            let line = serde_json::to_string(&r).unwrap();
+            let quick = parse(line.as_bytes());
+            prop_assert!(quick.is_some(), "{}", line);
+            let quick = quick.unwrap();
+            prop_assert_eq!(&quick, &general(line.as_bytes()).unwrap());
+            for (a, b) in quick.sensors.iter().zip(&r.sensors) {
+                for (x, y) in a.v_rx.iter().flatten().zip(b.v_rx.iter().flatten()) {
+                    prop_assert_eq!(x.to_bits(), y.to_bits());
+                }
+            }
+        }
+
+        /// A changed line is read as the general parser reads it, or left
+        /// to it: never read differently.
+        #[test]
+        fn a_changed_line_is_never_read_differently(
+            r in record(),
+            at in any::<prop::sample::Index>(),
+            edit in prop_oneof![
+                Just(None),
+                any::<u8>().prop_map(Some),
+                prop::sample::select(b"0123456789-+.eE,:[]{}\" ntf".to_vec()).prop_map(Some),
+            ],
+        ) {
+            let mut line = serde_json::to_string(&r).unwrap().into_bytes();
+            let i = at.index(line.len());
+            match edit {
+                None => { line.remove(i); }
+                Some(b) => line[i] = b,
+            }
+            if let Some(quick) = parse(&line) {
+                prop_assert_eq!(Some(quick), general(&line));
+            }
+        }
+    }
+
+    #[test]
+    fn other_forms_are_left_to_the_general_parser() {
+        let line = br#"{"k":1,"reference":null,"sensors":[]}"#;
+        assert!(parse(line).is_some());
+        for other in [
+            &br#"{"k": 1,"reference":null,"sensors":[]}"#[..],
+            br#"{"k":1,"reference":null,"sensors":[],"missing":[3]}"#,
+            br#"{"k":01,"reference":null,"sensors":[]}"#,
+            br#"{"k":1.0,"reference":null,"sensors":[]}"#,
+            br#"{"k":1,"reference":null,"sensors":[]} "#,
+            br#"{"k":4294967296,"reference":null,"sensors":[]}"#,
+        ] {
+            assert!(parse(other).is_none(), "{}", String::from_utf8_lossy(other));
+        }
+        let big = br#"{"k":1,"reference":{"position_m":[1e400,0,0],"elevation_rad":0,"azimuth_rad":0,"prisms_m":[[0,0,0],[0,0,0],[0,0,0]]},"sensors":[]}"#;
+        assert!(parse(big).is_none());
+    }
+}
