@@ -45,6 +45,14 @@ fn child_capture() {
     req.resume = true;
     let summary = capture(&config, &req).unwrap();
     println!("port reopens {}", summary.port_reopens);
+    let l = summary.link_total();
+    println!(
+        "radio link {} frames, {} retries, {} lost, {:.1} % answered",
+        l.frames_sent,
+        l.retries,
+        l.lost,
+        100.0 * l.success_rate()
+    );
     println!(
         "peak RSS {} kB",
         peak_rss_kb(std::process::id()).unwrap_or(0)
@@ -376,6 +384,14 @@ fn soak_2000_points_memory_stays_flat() {
         .find_map(|l| l.strip_prefix("peak RSS "))
         .and_then(|l| l.trim_end_matches(" kB").parse::<u64>().ok());
     let stats = lab.server.stop().unwrap();
+    for line in stdout.lines() {
+        if let Some(l) = line.split("port reopens ").nth(1) {
+            println!("soak: port reopens {l}");
+        }
+        if let Some(l) = line.split("radio link ").nth(1) {
+            println!("soak: radio link {l}");
+        }
+    }
     let c = read(&out);
     assert_eq!(ks(&c), (0..POINTS).collect::<Vec<_>>());
     assert_whole(&c, &config);
