@@ -44,6 +44,7 @@ pub mod bound;
 pub mod chi2;
 pub mod problem;
 pub mod residuals;
+pub mod room;
 pub mod sparse_lm;
 #[cfg(any(test, feature = "test-support"))]
 pub mod synthetic;
@@ -462,6 +463,7 @@ pub fn calibrate_joint(
     }
 
     let mut problem = JointProblem {
+        room: None,
         sensors_m: sensors.iter().map(|s| s.position_m).collect(),
         gauge: sensors.iter().map(|s| s.g_start).collect(),
         points,
@@ -476,6 +478,7 @@ pub fn calibrate_joint(
         scale_pin: None,
     };
     let mut state = JointState {
+        room: None,
         g: start_fits.iter().map(|f| f.fit.g).collect(),
         poses: starts.clone(),
     };

@@ -115,6 +115,10 @@ pub struct JointProblem {
     /// Hold the common scale of every G where it is (see [`ScalePin`]);
     /// `None` leaves it to the data.
     pub scale_pin: Option<ScalePin>,
+    /// The room's field model and the priors of its unknowns
+    /// ([`super::room`]); `None` is model.md's point dipole at
+    /// `sensors_m`, with G and the poses the only unknowns.
+    pub room: Option<super::room::RoomTerms>,
 }
 
 /// A penalty `w·(aᵀg − c)²` on the common scale of all G: `a` is the unit
@@ -211,6 +215,8 @@ pub fn rotation_angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
 pub struct JointState {
     pub g: Vec<CMatrix3>,
     pub poses: Vec<PoseState>,
+    /// The room's unknowns, where the problem has [`JointProblem::room`].
+    pub room: Option<super::room::RoomState>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -164,6 +164,8 @@ pub struct BlockResiduals {
     /// Per point, per prism: the distance between the measured and the
     /// fitted prism, m.
     pub prism_distance_m: Vec<Option<[f64; 3]>>,
+    /// The χ² of the room's priors (`super::room`), 0 without a room.
+    pub prior: f64,
 }
 
 /// The residual norms of every block at `state`.
@@ -174,25 +176,34 @@ pub fn block_residuals(problem: &JointProblem, state: &JointState) -> BlockResid
         field: Vec::with_capacity(problem.points.len()),
         prisms: Vec::with_capacity(problem.points.len()),
         prism_distance_m: Vec::with_capacity(problem.points.len()),
+        prior: super::room::prior_cost(problem, state),
     };
-    for ((point, ps), w) in problem.points.iter().zip(&state.poses).zip(&ws) {
-        out.field.push(
-            point
-                .readings
-                .iter()
-                .zip(w)
-                .map(|(r, w)| {
-                    let (h, dh) = field_and_pose_jacobian(
-                        &problem.sensors_m[r.sensor],
-                        ps,
-                        problem.moment_am2,
-                    );
-                    field_block(&state.g[r.sensor], &r.v_rx, &h, &dh, w)
-                        .0
-                        .norm_squared()
-                })
-                .collect(),
-        );
+    let room_costs = problem
+        .room
+        .is_some()
+        .then(|| super::room::field_costs(problem, state));
+    for (k, ((point, ps), w)) in problem.points.iter().zip(&state.poses).zip(&ws).enumerate() {
+        if let Some(costs) = &room_costs {
+            out.field.push(costs[k].clone());
+        } else {
+            out.field.push(
+                point
+                    .readings
+                    .iter()
+                    .zip(w)
+                    .map(|(r, w)| {
+                        let (h, dh) = field_and_pose_jacobian(
+                            &problem.sensors_m[r.sensor],
+                            ps,
+                            problem.moment_am2,
+                        );
+                        field_block(&state.g[r.sensor], &r.v_rx, &h, &dh, w)
+                            .0
+                            .norm_squared()
+                    })
+                    .collect(),
+            );
+        }
         match &point.prisms_m {
             Some(measured) => {
                 let (q, _) = prism_block(ps, &problem.prism_offsets_m, measured, inv_sigma_p);
@@ -224,7 +235,9 @@ pub struct ConsistencyTest {
 /// The degrees of freedom of `problem`'s χ²: 6 real field residuals per
 /// reading and 9 per point with prisms, less 17 per sensor (18 in G, one
 /// phase gauge), 6 per pose with prisms or 5 without (the roll unseen), and
-/// one phase per reading (eq. 42).
+/// one phase per reading (eq. 42). With the room, each sensor's 12
+/// geometry unknowns come with 12 prior observations (no net change), and
+/// each conductor takes 2.
 pub fn degrees_of_freedom(problem: &JointProblem) -> f64 {
     let blocks: usize = problem.points.iter().map(|p| p.readings.len()).sum();
     let prism_points = problem
@@ -237,13 +250,16 @@ pub fn degrees_of_freedom(problem: &JointProblem) -> f64 {
             + 6 * prism_points
             + 5 * (problem.points.len() - prism_points)
             + blocks) as f64
+        - problem.room.as_ref().map_or(0.0, |t| {
+            (super::room::CONDUCTOR_PARAMS * t.model.conductors.len()) as f64
+        })
 }
 
 /// The χ² test at `state` from its block residuals.
 pub fn consistency(problem: &JointProblem, residuals: &BlockResiduals) -> ConsistencyTest {
     let field: f64 = residuals.field.iter().flatten().sum();
     let prisms: f64 = residuals.prisms.iter().flatten().sum();
-    let statistic = 2.0 * field + prisms;
+    let statistic = 2.0 * field + prisms + residuals.prior;
     let dof = degrees_of_freedom(problem);
     ConsistencyTest {
         statistic,

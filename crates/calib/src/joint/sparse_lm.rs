@@ -47,7 +47,7 @@ struct Linearization {
 }
 
 /// The gauge row of sensor η: `∂ Im tr(G_refᴴ G) / ∂params`.
-fn gauge_row(g_ref: &CMatrix3) -> Vec18 {
+pub(super) fn gauge_row(g_ref: &CMatrix3) -> Vec18 {
     let mut row = Vec18::zeros();
     for r in 0..3 {
         for c in 0..3 {
@@ -62,7 +62,10 @@ fn gauge_row(g_ref: &CMatrix3) -> Vec18 {
 
 fn check_shape(problem: &JointProblem, state: &JointState) -> Result<(), SolveError> {
     let ns = problem.sensors_m.len();
-    if problem.gauge.len() != ns || state.g.len() != ns || state.poses.len() != problem.points.len()
+    if problem.gauge.len() != ns
+        || state.g.len() != ns
+        || state.poses.len() != problem.points.len()
+        || problem.room.is_some() != state.room.is_some()
     {
         return Err(SolveError::Shape {
             sensors: ns,
@@ -85,7 +88,7 @@ fn check_shape(problem: &JointProblem, state: &JointState) -> Result<(), SolveEr
 
 /// Weigh the gauge row like one well-measured field residual, so that it
 /// pins the phase without dwarfing or vanishing against the data.
-fn gauge_weights(problem: &JointProblem) -> Vec<f64> {
+pub(super) fn gauge_weights(problem: &JointProblem) -> Vec<f64> {
     // The field of the TX at 1 m sets the scale of a field residual.
     let h_scale = problem.moment_am2 / (4.0 * std::f64::consts::PI);
     problem
@@ -279,6 +282,7 @@ fn apply(
             .zip(&step.dp)
             .map(|(p, d)| p.retract(d))
             .collect(),
+        room: None,
     };
     if let Some((lo, hi)) = bounds {
         for p in &mut next.poses {
@@ -301,6 +305,9 @@ pub fn solve(
     options: &SolveOptions,
 ) -> Result<SolveReport, SolveError> {
     check_shape(problem, state)?;
+    if problem.room.is_some() {
+        return super::room::solve(problem, state, options);
+    }
     // Every step's positions are clamped into the bounds; a start outside
     // them would make every candidate a jump back in that no damping
     // shortens, and the search would end where it began.
@@ -408,6 +415,13 @@ pub fn covariance(
     state: &JointState,
 ) -> Result<JointCovariance, SolveError> {
     check_shape(problem, state)?;
+    if problem.room.is_some() {
+        let cov = super::room::covariance(problem, state)?;
+        return Ok(JointCovariance {
+            g: cov.g(state.g.len()),
+            poses: cov.poses,
+        });
+    }
     let gauge_w = gauge_weights(problem);
     let ws = whitenings(problem, &state.g);
     let lin = linearize(problem, state, &gauge_w, &ws);

@@ -107,6 +107,7 @@ fn problem_of(
     field_loss: Loss,
 ) -> JointProblem {
     JointProblem {
+        room: None,
         sensors_m: setup.sensors.iter().map(|s| s.position_m).collect(),
         gauge: setup.sensors.iter().map(|s| s.g_start).collect(),
         points: capture
@@ -155,6 +156,7 @@ fn noise_free_start_off_by_the_tachymeter_converges_to_the_truth() {
     let offsets = setup.prism_offsets();
     let problem = problem_of(&setup, &exact.capture, true, Loss::Squared);
     let mut state = JointState {
+        room: None,
         g: g_start.clone(),
         poses: noisy_prisms
             .records
@@ -603,6 +605,7 @@ fn the_solver_solves_a_self_calibration_without_prisms() {
         })
         .collect();
     let mut state = JointState {
+        room: None,
         g: paper_g(&setup, &start_capture),
         poses: starts,
     };
@@ -643,6 +646,7 @@ fn a_scale_pin_holds_the_common_scale_and_releasing_it_restores_it() {
     let (setup, cal) = office(21);
     let problem = problem_of(&setup, &cal.capture, false, Loss::Squared);
     let start = JointState {
+        room: None,
         g: setup
             .sensors
             .iter()

@@ -202,6 +202,7 @@ fn trimmed_fit(
             break;
         }
         let mut sub_state = JointState {
+            room: None,
             g: state.g.clone(),
             poses: keep.iter().map(|&i| state.poses[i]).collect(),
         };
@@ -361,6 +362,7 @@ fn solve_tolerant(
             ..problem.clone()
         };
         let mut sub_state = JointState {
+            room: None,
             g: state.g.clone(),
             poses: keep.iter().map(|&i| state.poses[i]).collect(),
         };

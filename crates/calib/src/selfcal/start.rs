@@ -103,6 +103,7 @@ pub(super) fn begin(
         .map(|a| a.unwrap_or(pose_state(&Pose::new(box_m.0, Vector3::z()), 0.0)))
         .collect();
     let mut state = JointState {
+        room: None,
         g: anchor_g.unwrap_or_else(|| {
             if options.realness_start && how == Start::Preferred {
                 realness_g(&problem, &start, sensors, &box_m, &options.localize)
@@ -203,6 +204,7 @@ pub(super) fn read_points(
         }
     }
     let problem = JointProblem {
+        room: None,
         sensors_m: sensors.iter().map(|s| s.position_m).collect(),
         gauge: sensors.iter().map(|s| s.g_start).collect(),
         points,

@@ -448,6 +448,7 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
     .unwrap()
     .problem;
     let mut state = JointState {
+        room: None,
         g: setup
             .sensors
             .iter()

@@ -69,6 +69,7 @@ fn the_prediction_is_the_joint_calibrations_bound_with_calibration() {
         })
         .collect();
     let problem = JointProblem {
+        room: None,
         sensors_m: model.sensors_m.clone(),
         gauge: model.g.clone(),
         points,
@@ -81,6 +82,7 @@ fn the_prediction_is_the_joint_calibrations_bound_with_calibration() {
         scale_pin: None,
     };
     let state = JointState {
+        room: None,
         g: model.g.clone(),
         poses: poses
             .iter()

@@ -1,0 +1,877 @@
+//! The joint problem in a real room (room.md): the field model is
+//! `localize::room` (loop TX, finite coils, coil centres, conductors as
+//! complex images) instead of eq. (1) at the surveyed positions, and the
+//! room's unknowns are estimated with every G and every calibration pose.
+//!
+//! # Unknowns
+//! Per sensor η, 30 real parameters: its G (18, as [`super::problem`]), the
+//! correction δ_η of its surveyed position (3) and the centres `o_ηi` of its
+//! three coils in its body frame, relative to the position (9). Per
+//! conductor, its complex depth `p = exp(ℓ)`, `ℓ = ln|p| + j·arg p` (2):
+//! every value of ℓ with `|Im ℓ| < π/2` is a depth with `Re p > 0`, which
+//! the physics requires, so the solver moves freely in ℓ and only the phase
+//! is clamped (at ±(π/2 − 10⁻³)). A good conductor has `arg p = −π/4`
+//! exactly; the phase is left free so that a χ² test can tell a model that
+//! does not fit. Every p starts at [`START_SKIN_DEPTH_M`] (a skin depth of
+//! 1 m, `p = δ(1 − j)/2`, ferroconcrete at 125 kHz) unless the room model
+//! carries a non-zero start; the field is smooth in ℓ, and a search from it
+//! reaches the depths of the office's slab (0.36 − 0.36j m) in a few steps.
+//!
+//! # Priors, and the gauge they fix
+//! The field sees each coil at its centre `r_η + δ_η + R_nb·o_ηi`: the data
+//! fix those nine coordinates per sensor, not the twelve unknowns. The
+//! split between δ_η and the offsets is a three-dimensional gauge the data
+//! cannot fix, so both get a prior: δ_η ~ N(0, σ_s²) with σ_s the survey's
+//! accuracy (rig.toml's `[room] survey_sigma_m`, default
+//! [`DEFAULT_SURVEY_SIGMA_M`]), and every offset coordinate ~ N(0, σ_o²)
+//! with σ_o a fraction of a coil's radius (`[room] coil_offset_sigma_m`,
+//! default [`DEFAULT_OFFSET_SIGMA_M`]). The priors enter the likelihood as
+//! observations (`½(δ/σ_s)²`, `½(o/σ_o)²`) and the χ² test counts them as
+//! such. The conductors' depths get no prior: poses at several heights fix
+//! them (room.md, "Identifiability"). G's common phase keeps its gauge row.
+//!
+//! # Jacobian
+//! The pose columns are `localize::room`'s analytic ones. The geometry and
+//! depth columns are central differences of `RoomModel::sensor_field`: a
+//! coil's flux mean depends on its own centre only, so six evaluations (the
+//! position moved ±h along each axis) give every coil's 3×3 gradient, and
+//! from it the columns of δ and of all nine offsets; the field is
+//! holomorphic in p, so two evaluations with p moved by ±h give `∂H/∂p`,
+//! and `∂H/∂ℓ = p·∂H/∂p`. With h = 10⁻⁴ m against distances of a metre
+//! the truncation error is about `(h/r)²/6 ≈ 10⁻⁹` of the column and the
+//! rounding about `ε·r/h ≈ 10⁻¹²`, far below the 10⁻³ relative noise of the
+//! nearest sensor: the Gauss-Newton steps and the covariance are unaffected.
+//!
+//! # Solve
+//! The same reweighted Gauss-Newton in Levenberg-Marquardt as
+//! [`super::sparse_lm`], with the poses eliminated by the Schur complement:
+//! the reduced system holds the 30 parameters of every sensor and the
+//! conductors' 2 each (a shared block every reading couples to).
+
+use super::problem::{
+    G_PARAMS, JointProblem, JointState, POSE_PARAMS, SolveError, SolveOptions, SolveReport,
+    g_to_params, params_to_g,
+};
+use super::residuals::{Mat6x18, prism_block, whitenings};
+use super::sparse_lm::{gauge_row, gauge_weights};
+use localize::lm::{Damping, Ending, minimize_with};
+use localize::room::{RoomModel, SensorGeometry};
+use localize::{CMatrix3, CVector3, Complex64};
+use nalgebra::{DMatrix, DVector, Matrix6, Rotation3, Vector3, Vector6};
+
+/// Per sensor: δ (3) and the three coil centres (9).
+pub const GEOMETRY_PARAMS: usize = 12;
+/// Per sensor in the reduced system: G, then δ, then the offsets.
+pub const SENSOR_PARAMS: usize = G_PARAMS + GEOMETRY_PARAMS;
+/// Per conductor: `ln|p|`, `arg p`.
+pub const CONDUCTOR_PARAMS: usize = 2;
+/// The survey's σ per coordinate when rig.toml gives none, m.
+pub const DEFAULT_SURVEY_SIGMA_M: f64 = 0.005;
+/// The σ of each coil-centre coordinate when rig.toml gives none, m: about
+/// an eighth of the office's 15 cm coils, twice the largest offset its
+/// builder would leave.
+pub const DEFAULT_OFFSET_SIGMA_M: f64 = 0.02;
+/// The skin depth every conductor's p starts from, m.
+pub const START_SKIN_DEPTH_M: f64 = 1.0;
+/// The steps of the central differences (see the module doc).
+const GEOMETRY_STEP_M: f64 = 1e-4;
+const DEPTH_STEP: f64 = 1e-4;
+const MAX_PHASE: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
+
+/// What the room adds to the joint problem: the field model (its
+/// conductors' planes and sides; their depths are [`RoomState::log_p`]),
+/// each sensor's rotation `R_nb`, and the priors' σ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomTerms {
+    pub model: RoomModel,
+    /// Per sensor, in the order of [`JointProblem::sensors_m`].
+    pub rotations: Vec<Rotation3<f64>>,
+    pub survey_sigma_m: f64,
+    pub offset_sigma_m: f64,
+}
+
+/// The room's unknowns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomState {
+    /// Per sensor, the correction of its surveyed position, m.
+    pub delta_m: Vec<Vector3<f64>>,
+    /// Per sensor, each coil's centre in the body frame, m.
+    pub offsets_m: Vec<[Vector3<f64>; 3]>,
+    /// Per conductor, `ln p`.
+    pub log_p: Vec<Complex64>,
+}
+
+/// `p = δ(1 − j)/2` of a good conductor of skin depth δ.
+pub fn depth_of_skin_depth(skin_depth_m: f64) -> Complex64 {
+    Complex64::new(0.5 * skin_depth_m, -0.5 * skin_depth_m)
+}
+
+impl RoomState {
+    /// Every correction and offset zero; each conductor at its model's p
+    /// where that is a depth (`Re p > 0`), else at [`START_SKIN_DEPTH_M`].
+    pub fn start(sensors: usize, terms: &RoomTerms) -> Self {
+        Self {
+            delta_m: vec![Vector3::zeros(); sensors],
+            offsets_m: vec![[Vector3::zeros(); 3]; sensors],
+            log_p: terms
+                .model
+                .conductors
+                .iter()
+                .map(|c| {
+                    if c.p_m.re > 0.0 {
+                        c.p_m.ln()
+                    } else {
+                        depth_of_skin_depth(START_SKIN_DEPTH_M).ln()
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    /// Each conductor's p.
+    pub fn p(&self) -> Vec<Complex64> {
+        self.log_p.iter().map(|l| l.exp()).collect()
+    }
+}
+
+impl RoomTerms {
+    /// The field model with the conductors' depths of `state`.
+    pub fn model_at(&self, state: &RoomState) -> RoomModel {
+        let mut model = self.model.clone();
+        for (c, l) in model.conductors.iter_mut().zip(&state.log_p) {
+            c.p_m = l.exp();
+        }
+        model
+    }
+
+    /// Sensor η's geometry at `state`.
+    pub fn geometry(
+        &self,
+        sensors_m: &[Vector3<f64>],
+        state: &RoomState,
+        eta: usize,
+    ) -> SensorGeometry {
+        SensorGeometry {
+            position_m: sensors_m[eta] + state.delta_m[eta],
+            rotation: self.rotations[eta],
+            coil_offsets_m: state.offsets_m[eta],
+        }
+    }
+
+    fn conductor_params(&self) -> usize {
+        CONDUCTOR_PARAMS * self.model.conductors.len()
+    }
+}
+
+fn terms(problem: &JointProblem) -> &RoomTerms {
+    problem
+        .room
+        .as_ref()
+        .expect("the room path needs the problem's room terms")
+}
+
+fn room_state(state: &JointState) -> &RoomState {
+    state
+        .room
+        .as_ref()
+        .expect("the room path needs the state's room unknowns")
+}
+
+/// The model field of one reading and its columns: pose `(r, δ)` (the roll
+/// column zero), geometry (δ, then coil 0..2's offsets), and per conductor
+/// `(ln|p|, arg p)`.
+struct ReadingModel {
+    h: CVector3,
+    pose: [CVector3; POSE_PARAMS],
+    geometry: [CVector3; GEOMETRY_PARAMS],
+    depth: Vec<CVector3>,
+}
+
+fn reading_model(
+    model: &RoomModel,
+    geometry: &SensorGeometry,
+    ps: &super::problem::PoseState,
+    moment_am2: f64,
+) -> ReadingModel {
+    let pose = ps.pose();
+    let u = -(ps.rotation * Vector3::y());
+    let v = ps.rotation * Vector3::x();
+    let (h, cols) = model.sensor_field_with_pose_columns(geometry, &pose, moment_am2, &u, &v);
+    let pose_cols = [
+        cols[0],
+        cols[1],
+        cols[2],
+        cols[3],
+        cols[4],
+        CVector3::zeros(),
+    ];
+    let r = geometry.rotation.matrix();
+    // d[i][j] = ∂u_i/∂c_j: coil i's flux mean against its centre.
+    let mut d = [[Complex64::new(0.0, 0.0); 3]; 3];
+    let mut geo = [CVector3::zeros(); GEOMETRY_PARAMS];
+    for j in 0..3 {
+        let mut plus = *geometry;
+        plus.position_m[j] += GEOMETRY_STEP_M;
+        let mut minus = *geometry;
+        minus.position_m[j] -= GEOMETRY_STEP_M;
+        let dh = (model.sensor_field(&plus, &pose, moment_am2)
+            - model.sensor_field(&minus, &pose, moment_am2))
+            / Complex64::new(2.0 * GEOMETRY_STEP_M, 0.0);
+        geo[j] = dh;
+        for (i, row) in d.iter_mut().enumerate() {
+            row[j] = (0..3).map(|l| dh[l] * r[(l, i)]).sum();
+        }
+    }
+    for i in 0..3 {
+        let axis = r.column(i).map(|x| Complex64::new(x, 0.0));
+        for k in 0..3 {
+            let s: Complex64 = (0..3).map(|j| d[i][j] * r[(j, k)]).sum();
+            geo[3 + 3 * i + k] = axis * s;
+        }
+    }
+    let mut depth = Vec::with_capacity(CONDUCTOR_PARAMS * model.conductors.len());
+    for c in 0..model.conductors.len() {
+        let p = model.conductors[c].p_m;
+        let step = DEPTH_STEP * p.norm().max(1e-3);
+        let mut plus = model.clone();
+        plus.conductors[c].p_m = p + step;
+        let mut minus = model.clone();
+        minus.conductors[c].p_m = p - step;
+        let dh_dp = (plus.sensor_field(geometry, &pose, moment_am2)
+            - minus.sensor_field(geometry, &pose, moment_am2))
+            / Complex64::new(2.0 * step, 0.0);
+        depth.push(dh_dp * p);
+        depth.push(dh_dp * (p * Complex64::new(0.0, 1.0)));
+    }
+    ReadingModel {
+        h,
+        pose: pose_cols,
+        geometry: geo,
+        depth,
+    }
+}
+
+/// The projected field residual `f = W(G v e^{−jα} − h)` for a complex
+/// model field, as [`super::residuals::field_block`], and what its model
+/// columns need.
+struct Projected {
+    f: Vector6<f64>,
+    jg: Mat6x18,
+    c_inv: Complex64,
+    wy: CVector3,
+    wye: CVector3,
+}
+
+fn project(g: &CMatrix3, v: &CVector3, h: &CVector3, w: &CMatrix3) -> Projected {
+    let wy = w * (g * v);
+    let wh = w * h;
+    let c = wh.dotc(&wy);
+    let c_abs = c.norm();
+    let (e, c_inv) = if c_abs > 0.0 {
+        (c.conj() / c_abs, c.inv())
+    } else {
+        (Complex64::new(1.0, 0.0), Complex64::new(0.0, 0.0))
+    };
+    let wye = wy * e;
+    let mut f = Vector6::zeros();
+    for i in 0..3 {
+        let r = wye[i] - wh[i];
+        f[i] = r.re;
+        f[i + 3] = r.im;
+    }
+    let mut jg = Mat6x18::zeros();
+    for row in 0..3 {
+        let w_col = w.column(row).into_owned();
+        for col in 0..3 {
+            for (part, unit) in [(0, Complex64::new(1.0, 0.0)), (1, Complex64::new(0.0, 1.0))] {
+                let wdy = w_col * (v[col] * unit);
+                let d_alpha = (wh.dotc(&wdy) * c_inv).im;
+                let idx = 2 * (3 * row + col) + part;
+                for i in 0..3 {
+                    let dr = wdy[i] * e - Complex64::new(0.0, d_alpha) * wye[i];
+                    jg[(i, idx)] = dr.re;
+                    jg[(i + 3, idx)] = dr.im;
+                }
+            }
+        }
+    }
+    Projected {
+        f,
+        jg,
+        c_inv,
+        wy,
+        wye,
+    }
+}
+
+/// `∂f/∂θ` for a model column `dh = ∂h/∂θ` (the phase follows).
+fn model_column(p: &Projected, w: &CMatrix3, dh: &CVector3) -> Vector6<f64> {
+    let wdh = w * dh;
+    let d_alpha = (wdh.dotc(&p.wy) * p.c_inv).im;
+    let mut out = Vector6::zeros();
+    for i in 0..3 {
+        let dr = Complex64::new(0.0, -d_alpha) * p.wye[i] - wdh[i];
+        out[i] = dr.re;
+        out[i + 3] = dr.im;
+    }
+    out
+}
+
+/// Where the columns of one reading's reduced Jacobian go: its sensor's 30,
+/// then the conductors'.
+fn indices(eta: usize, sensors: usize, conductor_params: usize) -> Vec<usize> {
+    (0..SENSOR_PARAMS)
+        .map(|c| SENSOR_PARAMS * eta + c)
+        .chain((0..conductor_params).map(|c| SENSOR_PARAMS * sensors + c))
+        .collect()
+}
+
+/// The size of the reduced system.
+fn reduced_size(problem: &JointProblem) -> usize {
+    SENSOR_PARAMS * problem.sensors_m.len() + terms(problem).conductor_params()
+}
+
+/// `Σ (δ/σ_s)² + (o/σ_o)²`: the priors' χ².
+pub fn prior_chi2(terms: &RoomTerms, state: &RoomState) -> f64 {
+    let d: f64 = state.delta_m.iter().map(|d| d.norm_squared()).sum();
+    let o: f64 = state
+        .offsets_m
+        .iter()
+        .flat_map(|o| o.iter())
+        .map(|o| o.norm_squared())
+        .sum();
+    d / terms.survey_sigma_m.powi(2) + o / terms.offset_sigma_m.powi(2)
+}
+
+struct Linearization {
+    objective: f64,
+    u: Vec<Matrix6<f64>>,
+    bp: Vec<Vector6<f64>>,
+    v: DMatrix<f64>,
+    bv: DVector<f64>,
+    /// Per point, per reading: its sensor and `J_poseᵀ J_reduced`.
+    w: Vec<Vec<(usize, DMatrix<f64>)>>,
+    pin_residual: f64,
+}
+
+fn scatter_add(m: &mut DMatrix<f64>, rows: &[usize], cols: &[usize], block: &DMatrix<f64>, s: f64) {
+    for (a, &i) in rows.iter().enumerate() {
+        for (b, &j) in cols.iter().enumerate() {
+            m[(i, j)] += s * block[(a, b)];
+        }
+    }
+}
+
+fn linearize(
+    problem: &JointProblem,
+    state: &JointState,
+    gauge_w: &[f64],
+    ws: &[Vec<CMatrix3>],
+) -> Linearization {
+    let terms = terms(problem);
+    let room = room_state(state);
+    let model = terms.model_at(room);
+    let ns = problem.sensors_m.len();
+    let q = terms.conductor_params();
+    let n = reduced_size(problem);
+    let m = SENSOR_PARAMS + q;
+    let geometries: Vec<SensorGeometry> = (0..ns)
+        .map(|eta| terms.geometry(&problem.sensors_m, room, eta))
+        .collect();
+    let inv_sigma_p = problem.prism_sigma_m.recip();
+    let mut lin = Linearization {
+        objective: 0.0,
+        u: Vec::with_capacity(problem.points.len()),
+        bp: Vec::with_capacity(problem.points.len()),
+        v: DMatrix::zeros(n, n),
+        bv: DVector::zeros(n),
+        w: Vec::with_capacity(problem.points.len()),
+        pin_residual: 0.0,
+    };
+    for ((point, ps), wk) in problem.points.iter().zip(&state.poses).zip(ws) {
+        let mut u = Matrix6::zeros();
+        let mut bp = Vector6::zeros();
+        let mut w = Vec::with_capacity(point.readings.len());
+        for (reading, whiten) in point.readings.iter().zip(wk) {
+            let eta = reading.sensor;
+            let rm = reading_model(&model, &geometries[eta], ps, problem.moment_am2);
+            let pr = project(&state.g[eta], &reading.v_rx, &rm.h, whiten);
+            let mut jp = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+            for (c, dh) in rm.pose.iter().enumerate() {
+                jp.set_column(c, &model_column(&pr, whiten, dh));
+            }
+            let mut jr = DMatrix::<f64>::zeros(6, m);
+            jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
+            for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
+                jr.set_column(G_PARAMS + c, &model_column(&pr, whiten, dh));
+            }
+            let f = pr.f;
+            let s = f.norm_squared();
+            lin.objective += problem.field_loss.rho(s);
+            let wt = problem.field_loss.weight(s);
+            u += jp.tr_mul(&jp) * wt;
+            bp += jp.tr_mul(&f) * wt;
+            let idx = indices(eta, ns, q);
+            let jtj = jr.tr_mul(&jr);
+            scatter_add(&mut lin.v, &idx, &idx, &jtj, wt);
+            let jtf = jr.tr_mul(&DVector::from_column_slice(f.as_slice()));
+            for (a, &i) in idx.iter().enumerate() {
+                lin.bv[i] += wt * jtf[a];
+            }
+            let jp_d = DMatrix::from_column_slice(6, 6, jp.as_slice());
+            w.push((eta, jp_d.tr_mul(&jr) * wt));
+        }
+        match &point.prisms_m {
+            Some(measured) => {
+                let (qv, j) = prism_block(ps, &problem.prism_offsets_m, measured, inv_sigma_p);
+                let s = qv.norm_squared();
+                lin.objective += 0.5 * problem.prism_loss.rho(s);
+                let wt = 0.5 * problem.prism_loss.weight(s);
+                u += j.tr_mul(&j) * wt;
+                bp += j.tr_mul(&qv) * wt;
+            }
+            None => u[(5, 5)] += 1.0,
+        }
+        lin.u.push(u);
+        lin.bp.push(bp);
+        lin.w.push(w);
+    }
+    for (eta, g) in state.g.iter().enumerate() {
+        let row = gauge_row(&problem.gauge[eta]) * gauge_w[eta];
+        let res = (problem.gauge[eta].adjoint() * g).trace().im * gauge_w[eta];
+        let o = SENSOR_PARAMS * eta;
+        for i in 0..G_PARAMS {
+            lin.bv[o + i] += row[i] * res;
+            for j in 0..G_PARAMS {
+                lin.v[(o + i, o + j)] += row[i] * row[j];
+            }
+        }
+    }
+    // The priors: `½(x/σ)²` per coordinate, whose Gauss-Newton terms are
+    // `½/σ²` on the diagonal and `½x/σ²` in the gradient.
+    for eta in 0..ns {
+        let o = SENSOR_PARAMS * eta + G_PARAMS;
+        let values = room.delta_m[eta]
+            .iter()
+            .map(|x| (*x, terms.survey_sigma_m))
+            .chain(
+                room.offsets_m[eta]
+                    .iter()
+                    .flat_map(|v| v.iter().map(|x| (*x, terms.offset_sigma_m))),
+            );
+        for (c, (x, sigma)) in values.enumerate() {
+            let inv = sigma.powi(-2);
+            lin.objective += 0.5 * x * x * inv;
+            lin.v[(o + c, o + c)] += 0.5 * inv;
+            lin.bv[o + c] += 0.5 * x * inv;
+        }
+    }
+    if let Some(pin) = &problem.scale_pin {
+        lin.pin_residual = pin.residual(&state.g);
+        lin.objective += pin.weight * lin.pin_residual.powi(2);
+    }
+    lin
+}
+
+struct Reduced {
+    s: DMatrix<f64>,
+    rhs: DVector<f64>,
+    u_inv: Vec<Matrix6<f64>>,
+}
+
+fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Reduced, SolveError> {
+    let ns = problem.sensors_m.len();
+    let q = terms(problem).conductor_params();
+    let n = lin.v.nrows();
+    let mut s = lin.v.clone();
+    for i in 0..n {
+        s[(i, i)] *= 1.0 + lambda;
+    }
+    let mut rhs = lin.bv.clone();
+    let mut u_inv = Vec::with_capacity(lin.u.len());
+    for (k, (u, w)) in lin.u.iter().zip(&lin.w).enumerate() {
+        let mut u = *u;
+        for i in 0..POSE_PARAMS {
+            u[(i, i)] *= 1.0 + lambda;
+        }
+        let ui = u
+            .cholesky()
+            .map(|c| c.inverse())
+            .ok_or(SolveError::SingularPose {
+                k: problem.points[k].k,
+            })?;
+        let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
+        let ub = DVector::from_column_slice((ui * lin.bp[k]).as_slice());
+        let t: Vec<DMatrix<f64>> = w.iter().map(|(_, wb)| &ui_d * wb).collect();
+        let idx: Vec<Vec<usize>> = w.iter().map(|(eta, _)| indices(*eta, ns, q)).collect();
+        for (a, (_, wa)) in w.iter().enumerate() {
+            let r = wa.tr_mul(&ub);
+            for (c, &i) in idx[a].iter().enumerate() {
+                rhs[i] -= r[c];
+            }
+            for b in a..w.len() {
+                let block = wa.tr_mul(&t[b]);
+                scatter_add(&mut s, &idx[a], &idx[b], &block, -1.0);
+                if a != b {
+                    scatter_add(&mut s, &idx[b], &idx[a], &block.transpose(), -1.0);
+                }
+            }
+        }
+        u_inv.push(ui);
+    }
+    if let Some(pin) = &problem.scale_pin {
+        let mut a = DVector::<f64>::zeros(n);
+        for (eta, d) in pin.direction.iter().enumerate() {
+            a.rows_mut(SENSOR_PARAMS * eta, G_PARAMS).copy_from(d);
+        }
+        s.ger(pin.weight, &a, &a, 1.0);
+        rhs.axpy(pin.weight * lin.pin_residual, &a, 1.0);
+    }
+    Ok(Reduced { s, rhs, u_inv })
+}
+
+struct Step {
+    dx: DVector<f64>,
+    dp: Vec<Vector6<f64>>,
+}
+
+fn damped_step(
+    problem: &JointProblem,
+    lin: &Linearization,
+    lambda: f64,
+) -> Result<Step, SolveError> {
+    let ns = problem.sensors_m.len();
+    let q = terms(problem).conductor_params();
+    let red = reduce(problem, lin, lambda)?;
+    let chol = red.s.cholesky().ok_or(SolveError::SingularReduced)?;
+    let dx = -chol.solve(&red.rhs);
+    let dp = lin
+        .w
+        .iter()
+        .enumerate()
+        .map(|(k, w)| {
+            let mut b = lin.bp[k];
+            for (eta, wk) in w {
+                let x = DVector::from_iterator(
+                    wk.ncols(),
+                    indices(*eta, ns, q).into_iter().map(|i| dx[i]),
+                );
+                let wx = wk * x;
+                for i in 0..6 {
+                    b[i] += wx[i];
+                }
+            }
+            -(red.u_inv[k] * b)
+        })
+        .collect();
+    Ok(Step { dx, dp })
+}
+
+fn apply(
+    problem: &JointProblem,
+    state: &JointState,
+    step: &Step,
+    bounds: Option<&(Vector3<f64>, Vector3<f64>)>,
+) -> JointState {
+    let ns = problem.sensors_m.len();
+    let room = room_state(state);
+    let dx = &step.dx;
+    let block =
+        |eta: usize, from: usize, len: usize| dx.rows(SENSOR_PARAMS * eta + from, len).into_owned();
+    let g = state
+        .g
+        .iter()
+        .enumerate()
+        .map(|(eta, g)| {
+            let d = nalgebra::SVector::<f64, 18>::from_iterator(
+                block(eta, 0, G_PARAMS).iter().copied(),
+            );
+            params_to_g(&(g_to_params(g) + d))
+        })
+        .collect();
+    let delta_m = (0..ns)
+        .map(|eta| {
+            room.delta_m[eta] + Vector3::from_iterator(block(eta, G_PARAMS, 3).iter().copied())
+        })
+        .collect();
+    let offsets_m = (0..ns)
+        .map(|eta| {
+            std::array::from_fn(|i| {
+                room.offsets_m[eta][i]
+                    + Vector3::from_iterator(block(eta, G_PARAMS + 3 + 3 * i, 3).iter().copied())
+            })
+        })
+        .collect();
+    let base = SENSOR_PARAMS * ns;
+    let log_p = room
+        .log_p
+        .iter()
+        .enumerate()
+        .map(|(c, l)| {
+            let re = l.re + dx[base + 2 * c];
+            let im = (l.im + dx[base + 2 * c + 1]).clamp(-MAX_PHASE, MAX_PHASE);
+            Complex64::new(re, im)
+        })
+        .collect();
+    let mut next = JointState {
+        g,
+        poses: state
+            .poses
+            .iter()
+            .zip(&step.dp)
+            .map(|(p, d)| p.retract(d))
+            .collect(),
+        room: Some(RoomState {
+            delta_m,
+            offsets_m,
+            log_p,
+        }),
+    };
+    if let Some((lo, hi)) = bounds {
+        for p in &mut next.poses {
+            p.position_m = p.position_m.sup(lo).inf(hi);
+        }
+    }
+    next
+}
+
+fn check_shape(problem: &JointProblem, state: &JointState) -> Result<(), SolveError> {
+    let ns = problem.sensors_m.len();
+    let t = terms(problem);
+    let r = room_state(state);
+    if t.rotations.len() != ns
+        || r.delta_m.len() != ns
+        || r.offsets_m.len() != ns
+        || r.log_p.len() != t.model.conductors.len()
+    {
+        return Err(SolveError::Shape {
+            sensors: ns,
+            gauges: problem.gauge.len(),
+            g: state.g.len(),
+            poses: state.poses.len(),
+            points: problem.points.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Levenberg-Marquardt on the joint problem with the room, as
+/// [`super::sparse_lm::solve`] (called from it).
+pub(super) fn solve(
+    problem: &JointProblem,
+    state: &mut JointState,
+    options: &SolveOptions,
+) -> Result<SolveReport, SolveError> {
+    check_shape(problem, state)?;
+    let weighted = problem
+        .points
+        .iter()
+        .flat_map(|p| &p.readings)
+        .any(|r| r.floor_v != Vector3::zeros());
+    let rounds = if weighted {
+        options.reweighting_rounds.max(1)
+    } else {
+        1
+    };
+    let mut report = SolveReport {
+        objective: f64::NAN,
+        iterations: 0,
+        converged: false,
+    };
+    let gauge_w = gauge_weights(problem);
+    for _ in 0..rounds {
+        let ws = whitenings(problem, &state.g);
+        let damping = Damping {
+            max_iterations: options.max_iterations,
+            initial_lambda: options.initial_lambda,
+            min_lambda: 1e-12,
+            raise_from: 1e-9,
+        };
+        let r = minimize_with(
+            state,
+            &damping,
+            |s| {
+                let lin = linearize(problem, s, &gauge_w, &ws);
+                (lin.objective, lin)
+            },
+            |s, lin, lambda| match damped_step(problem, lin, lambda) {
+                Ok(step) => {
+                    let next = apply(problem, s, &step, options.position_bounds_m.as_ref());
+                    Ok(Some((next, step)))
+                }
+                Err(SolveError::SingularReduced) => Ok(None),
+                Err(e) => Err(e),
+            },
+            |s, step, before, after| {
+                let ns = problem.sensors_m.len();
+                let small_g = s.g.iter().enumerate().all(|(eta, g)| {
+                    step.dx.rows(SENSOR_PARAMS * eta, G_PARAMS).norm()
+                        <= options.step_tolerance * g.norm()
+                });
+                let small_room = (0..ns).all(|eta| {
+                    step.dx
+                        .rows(SENSOR_PARAMS * eta + G_PARAMS, GEOMETRY_PARAMS)
+                        .amax()
+                        <= options.step_tolerance
+                }) && step
+                    .dx
+                    .rows(SENSOR_PARAMS * ns, step.dx.len() - SENSOR_PARAMS * ns)
+                    .iter()
+                    .all(|x| x.abs() <= options.step_tolerance);
+                let small_step = small_g
+                    && small_room
+                    && step.dp.iter().all(|d| d.amax() <= options.step_tolerance);
+                small_step || before - after <= options.cost_tolerance * after
+            },
+        )?;
+        if r.ending == Ending::Singular {
+            return Err(SolveError::SingularReduced);
+        }
+        report = SolveReport {
+            objective: r.cost,
+            iterations: report.iterations + r.iterations,
+            converged: r.converged,
+        };
+    }
+    Ok(report)
+}
+
+/// The covariance of a solution with the room: every reduced parameter
+/// (per sensor G, δ, offsets; then each conductor's `ln|p|`, `arg p`), G
+/// in its phase gauge as [`super::sparse_lm::covariance`], and each pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomCovariance {
+    pub reduced: DMatrix<f64>,
+    pub poses: Vec<Matrix6<f64>>,
+}
+
+impl RoomCovariance {
+    /// The covariance of every G alone (18 per sensor).
+    pub fn g(&self, sensors: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(G_PARAMS * sensors, G_PARAMS * sensors, |i, j| {
+            let (a, b) = (i / G_PARAMS, j / G_PARAMS);
+            self.reduced[(
+                SENSOR_PARAMS * a + i % G_PARAMS,
+                SENSOR_PARAMS * b + j % G_PARAMS,
+            )]
+        })
+    }
+
+    /// Sensor η's 12×12 geometry block (δ, then the offsets).
+    pub fn geometry(&self, eta: usize) -> DMatrix<f64> {
+        let o = SENSOR_PARAMS * eta + G_PARAMS;
+        self.reduced
+            .view((o, o), (GEOMETRY_PARAMS, GEOMETRY_PARAMS))
+            .into_owned()
+    }
+
+    /// σ of `(Re p, Im p)` of conductor `c` at depth `p`, `sensors` sensors.
+    pub fn depth_sigma(&self, sensors: usize, c: usize, p: Complex64) -> [f64; 2] {
+        let o = SENSOR_PARAMS * sensors + CONDUCTOR_PARAMS * c;
+        let cov = self.reduced.view((o, o), (2, 2)).into_owned();
+        // dp = p·(dℓ_re + j dℓ_im).
+        let j = nalgebra::Matrix2::new(p.re, -p.im, p.im, p.re);
+        let cov = nalgebra::Matrix2::from_fn(|i, k| cov[(i, k)]);
+        let c = j * cov * j.transpose();
+        [c[(0, 0)].max(0.0).sqrt(), c[(1, 1)].max(0.0).sqrt()]
+    }
+}
+
+/// The inverse Fisher information at a solution with the room.
+pub fn covariance(
+    problem: &JointProblem,
+    state: &JointState,
+) -> Result<RoomCovariance, SolveError> {
+    check_shape(problem, state)?;
+    let ns = problem.sensors_m.len();
+    let q = terms(problem).conductor_params();
+    let gauge_w = gauge_weights(problem);
+    let ws = whitenings(problem, &state.g);
+    let lin = linearize(problem, state, &gauge_w, &ws);
+    let red = reduce(problem, &lin, 0.0)?;
+    let n = red.s.nrows();
+    let s_inv = red
+        .s
+        .cholesky()
+        .ok_or(SolveError::SingularReduced)?
+        .inverse();
+    let mut p = DMatrix::<f64>::identity(n, n);
+    for (eta, g) in state.g.iter().enumerate() {
+        let d = g_to_params(&(g * Complex64::new(0.0, 1.0)));
+        let row = gauge_row(&problem.gauge[eta]);
+        let gd = row.dot(&d);
+        if gd.abs() > 0.0 {
+            let mut block = p.view_mut((SENSOR_PARAMS * eta, SENSOR_PARAMS * eta), (18, 18));
+            block -= d * row.transpose() / gd;
+        }
+    }
+    let cov = &p * (&s_inv * 0.5) * p.transpose();
+    let reduced = (&cov + cov.transpose()) * 0.5;
+    let poses = lin
+        .w
+        .iter()
+        .enumerate()
+        .map(|(k, w)| {
+            let ui = red.u_inv[k];
+            let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
+            let mut t = DMatrix::<f64>::zeros(POSE_PARAMS, n);
+            for (eta, wk) in w {
+                let tk = &ui_d * wk;
+                for (c, i) in indices(*eta, ns, q).into_iter().enumerate() {
+                    for r in 0..POSE_PARAMS {
+                        t[(r, i)] += tk[(r, c)];
+                    }
+                }
+            }
+            let coupled = &t * &s_inv * t.transpose();
+            let mut c = (ui + Matrix6::from_fn(|i, j| coupled[(i, j)])) * 0.5;
+            if problem.points[k].prisms_m.is_none() {
+                c.row_mut(5).fill(0.0);
+                c.column_mut(5).fill(0.0);
+            }
+            c
+        })
+        .collect();
+    Ok(RoomCovariance { reduced, poses })
+}
+
+/// Each reading's `‖f‖²` with the room's field (see
+/// [`super::residuals::block_residuals`]).
+pub(super) fn field_costs(problem: &JointProblem, state: &JointState) -> Vec<Vec<f64>> {
+    let terms = terms(problem);
+    let room = room_state(state);
+    let model = terms.model_at(room);
+    let ws = whitenings(problem, &state.g);
+    let geometries: Vec<SensorGeometry> = (0..problem.sensors_m.len())
+        .map(|eta| terms.geometry(&problem.sensors_m, room, eta))
+        .collect();
+    problem
+        .points
+        .iter()
+        .zip(&state.poses)
+        .zip(&ws)
+        .map(|((point, ps), w)| {
+            let pose = ps.pose();
+            point
+                .readings
+                .iter()
+                .zip(w)
+                .map(|(r, w)| {
+                    let h = model.sensor_field(&geometries[r.sensor], &pose, problem.moment_am2);
+                    project(&state.g[r.sensor], &r.v_rx, &h, w).f.norm_squared()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The priors' χ² at `state` where the problem has a room, else 0.
+pub(super) fn prior_cost(problem: &JointProblem, state: &JointState) -> f64 {
+    match (&problem.room, &state.room) {
+        (Some(t), Some(r)) => prior_chi2(t, r),
+        _ => 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests;
