@@ -188,6 +188,43 @@ pub struct JointCalibration {
     pub converged: bool,
     /// Points without a reference, left out.
     pub unreferenced_points: usize,
+    /// What the room-aware calibration estimated of the room
+    /// ([`calibrate_joint_room`]); `None` for the point dipole.
+    pub room: Option<RoomEstimate>,
+}
+
+/// One sensor's room unknowns as estimated, with their σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorRoomEstimate {
+    /// The surveyed position plus the estimated correction.
+    pub position_m: Vector3<f64>,
+    pub position_sigma_m: Vector3<f64>,
+    /// The correction alone (surveyed → estimated).
+    pub correction_m: Vector3<f64>,
+    /// Each coil's centre, body frame, relative to `position_m`.
+    pub coil_offsets_m: [Vector3<f64>; 3],
+    pub coil_offsets_sigma_m: [Vector3<f64>; 3],
+}
+
+/// One conductor's estimated depth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConductorEstimate {
+    pub plane_z_m: f64,
+    pub side: localize::room::Side,
+    pub p_m: localize::Complex64,
+    /// σ of `Re p` and `Im p`.
+    pub p_sigma_m: [f64; 2],
+}
+
+/// The room as a room-aware calibration estimated it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomEstimate {
+    /// In the order of the calibration's sensors.
+    pub sensors: Vec<SensorRoomEstimate>,
+    pub conductors: Vec<ConductorEstimate>,
+    /// The χ² of the priors on the corrections and offsets (part of the
+    /// consistency statistic).
+    pub prior_chi2: f64,
 }
 
 /// Why a joint calibration could not be done.
@@ -205,6 +242,15 @@ pub enum JointError {
     NoReferences,
     #[error("joint solve")]
     Solve(#[from] SolveError),
+    #[error(
+        "the room's terms: {rotations} sensor rotations for {sensors} sensors, survey σ {survey_sigma_m} m, coil-offset σ {offset_sigma_m} m (both must be positive)"
+    )]
+    BadRoom {
+        rotations: usize,
+        sensors: usize,
+        survey_sigma_m: f64,
+        offset_sigma_m: f64,
+    },
 }
 
 impl From<&JointSensor> for BoundSensor {
@@ -317,9 +363,29 @@ impl JointCalibration {
     }
 
     /// The calibration file (method `joint`) with the refined poses, the
-    /// flagged points and the G covariance.
+    /// flagged points and the G covariance; with the room, each sensor's
+    /// estimated position and coil centres and each conductor's depth, all
+    /// with their σ.
     pub fn to_file(&self) -> CalibrationFile {
         let mut file = sensors_file("joint", &self.sensors, &self.covariance);
+        if let Some(room) = &self.room {
+            for (s, r) in file.sensors.iter_mut().zip(&room.sensors) {
+                s.position_m = Some(r.position_m.into());
+                s.position_sigma_m = Some(r.position_sigma_m.into());
+                s.coil_offsets_m = Some(r.coil_offsets_m.map(Into::into));
+                s.coil_offsets_sigma_m = Some(r.coil_offsets_sigma_m.map(Into::into));
+            }
+            file.conductors = room
+                .conductors
+                .iter()
+                .map(|c| crate::file::ConductorCalibration {
+                    plane_z_m: c.plane_z_m,
+                    side: c.side,
+                    p_m: [c.p_m.re, c.p_m.im],
+                    p_sigma_m: Some(c.p_sigma_m),
+                })
+                .collect();
+        }
         file.poses = self
             .poses
             .iter()
@@ -390,6 +456,65 @@ pub fn calibrate_joint(
     prism_sigma_m: f64,
     options: &JointOptions,
 ) -> Result<JointCalibration, JointError> {
+    calibrate_joint_in(
+        capture,
+        sensors,
+        moment_am2,
+        sigma_a_per_m,
+        (prism_offsets_m, prism_sigma_m),
+        None,
+        options,
+    )
+}
+
+/// The room-aware joint calibration ([`room`]): as [`calibrate_joint`],
+/// with `room`'s field model, and every sensor's position, coil centres
+/// and each conductor's depth estimated with G and the poses. The start is
+/// the same (the paper's G, the prisms' poses), every correction and offset
+/// at zero, each depth at [`room::RoomState::start`]'s.
+#[allow(clippy::too_many_arguments)]
+pub fn calibrate_joint_room(
+    capture: &Capture,
+    sensors: &[SensorStart],
+    moment_am2: f64,
+    sigma_a_per_m: f64,
+    prism_offsets_m: [[f64; 3]; 3],
+    prism_sigma_m: f64,
+    room: room::RoomTerms,
+    options: &JointOptions,
+) -> Result<JointCalibration, JointError> {
+    calibrate_joint_in(
+        capture,
+        sensors,
+        moment_am2,
+        sigma_a_per_m,
+        (prism_offsets_m, prism_sigma_m),
+        Some(room),
+        options,
+    )
+}
+
+fn calibrate_joint_in(
+    capture: &Capture,
+    sensors: &[SensorStart],
+    moment_am2: f64,
+    sigma_a_per_m: f64,
+    (prism_offsets_m, prism_sigma_m): ([[f64; 3]; 3], f64),
+    room: Option<room::RoomTerms>,
+    options: &JointOptions,
+) -> Result<JointCalibration, JointError> {
+    if let Some(r) = &room {
+        let good = |x: f64| x.is_finite() && x > 0.0;
+        if r.rotations.len() != sensors.len() || !good(r.survey_sigma_m) || !good(r.offset_sigma_m)
+        {
+            return Err(JointError::BadRoom {
+                rotations: r.rotations.len(),
+                sensors: sensors.len(),
+                survey_sigma_m: r.survey_sigma_m,
+                offset_sigma_m: r.offset_sigma_m,
+            });
+        }
+    }
     let good = |x: f64| x.is_finite() && x > 0.0;
     if !good(sigma_a_per_m) || !good(prism_sigma_m) {
         return Err(JointError::BadSigma {
@@ -462,8 +587,11 @@ pub fn calibrate_joint(
         return Err(JointError::NoReferences);
     }
 
+    let room_start = room
+        .as_ref()
+        .map(|t| room::RoomState::start(sensors.len(), t));
     let mut problem = JointProblem {
-        room: None,
+        room,
         sensors_m: sensors.iter().map(|s| s.position_m).collect(),
         gauge: sensors.iter().map(|s| s.g_start).collect(),
         points,
@@ -478,7 +606,7 @@ pub fn calibrate_joint(
         scale_pin: None,
     };
     let mut state = JointState {
-        room: None,
+        room: room_start,
         g: start_fits.iter().map(|f| f.fit.g).collect(),
         poses: starts.clone(),
     };
@@ -517,7 +645,18 @@ pub fn calibrate_joint(
     in_reported_gauge(&mut state.g, sensors);
     flagged.sort_by_key(|f| f.k);
 
-    let cov = sparse_lm::covariance(&problem, &state)?;
+    let room_cov = problem
+        .room
+        .is_some()
+        .then(|| room::covariance(&problem, &state))
+        .transpose()?;
+    let cov = match &room_cov {
+        Some(c) => sparse_lm::JointCovariance {
+            g: c.g(sensors.len()),
+            poses: c.poses.clone(),
+        },
+        None => sparse_lm::covariance(&problem, &state)?,
+    };
     let residuals = block_residuals(&problem, &state);
     let prism_cost: f64 = residuals.prisms.iter().flatten().sum();
     // The χ² test of the whole fit: `2·field cost + prism cost` against its
@@ -569,9 +708,19 @@ pub fn calibrate_joint(
         })
         .collect();
     let SolvedSensors {
-        sensors: joint_sensors,
+        sensors: mut joint_sensors,
         covariance,
     } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
+    let room_estimate = match (&problem.room, &state.room, &room_cov) {
+        (Some(terms), Some(rs), Some(rc)) => {
+            let estimate = room_estimate(terms, rs, rc, sensors, residuals.prior);
+            for (s, r) in joint_sensors.iter_mut().zip(&estimate.sensors) {
+                s.position_m = r.position_m;
+            }
+            Some(estimate)
+        }
+        _ => None,
+    };
     let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
     debug_assert_eq!(covariance.matrix.nrows(), G_PARAMS * sensors.len());
     Ok(JointCalibration {
@@ -586,7 +735,53 @@ pub fn calibrate_joint(
         iterations,
         converged: report.converged,
         unreferenced_points: unreferenced,
+        room: room_estimate,
     })
+}
+
+/// The room's unknowns of a solution with their σ from `cov`.
+fn room_estimate(
+    terms: &room::RoomTerms,
+    state: &room::RoomState,
+    cov: &room::RoomCovariance,
+    sensors: &[SensorStart],
+    prior_chi2: f64,
+) -> RoomEstimate {
+    let sensors = sensors
+        .iter()
+        .enumerate()
+        .map(|(eta, s)| {
+            let c = cov.geometry(eta);
+            let sigma = |i: usize| c[(i, i)].max(0.0).sqrt();
+            SensorRoomEstimate {
+                position_m: s.position_m + state.delta_m[eta],
+                position_sigma_m: Vector3::from_fn(|i, _| sigma(i)),
+                correction_m: state.delta_m[eta],
+                coil_offsets_m: state.offsets_m[eta],
+                coil_offsets_sigma_m: std::array::from_fn(|k| {
+                    Vector3::from_fn(|i, _| sigma(3 + 3 * k + i))
+                }),
+            }
+        })
+        .collect::<Vec<_>>();
+    let conductors = terms
+        .model
+        .conductors
+        .iter()
+        .zip(state.p())
+        .enumerate()
+        .map(|(c, (k, p))| ConductorEstimate {
+            plane_z_m: k.plane_z_m,
+            side: k.side,
+            p_m: p,
+            p_sigma_m: cov.depth_sigma(sensors.len(), c, p),
+        })
+        .collect();
+    RoomEstimate {
+        sensors,
+        conductors,
+        prior_chi2,
+    }
 }
 
 #[cfg(test)]

@@ -239,8 +239,18 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
             pipeline::CalibrationMethod::SelfCal { anchors: a.anchors }
         }
         crate::cli::MethodArg::Paper => pipeline::CalibrationMethod::Paper,
-        crate::cli::MethodArg::Joint => pipeline::CalibrationMethod::Joint,
+        crate::cli::MethodArg::Joint => match a.model {
+            Some(crate::cli::ModelArg::Room) => pipeline::CalibrationMethod::JointRoom,
+            Some(crate::cli::ModelArg::Dipole) => pipeline::CalibrationMethod::Joint,
+            None if config.names_a_room() => pipeline::CalibrationMethod::JointRoom,
+            None => pipeline::CalibrationMethod::Joint,
+        },
     };
+    if a.model == Some(crate::cli::ModelArg::Room) && a.method != crate::cli::MethodArg::Joint {
+        anyhow::bail!(
+            "--model room applies to --method joint only (the paper's and the self-calibration fit the point dipole)"
+        );
+    }
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     report.file.write(&a.out)?;
     let bound = pipeline::calibration_bound(&config, &capture, &report.file);

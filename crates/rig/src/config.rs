@@ -185,6 +185,16 @@ pub struct NoiseConfig {
 pub struct RoomConfig {
     /// The room is the box `[0, size]`; searched when no start is known.
     pub size_m: [f64; 3],
+    /// σ of each coordinate of the surveyed sensor positions, m: the prior
+    /// of the room-aware calibration's position corrections (absent:
+    /// `calib::joint::room::DEFAULT_SURVEY_SIGMA_M`, 5 mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub survey_sigma_m: Option<f64>,
+    /// σ of each coordinate of a coil's centre relative to its sensor's
+    /// position, m: the prior of the room-aware calibration's coil offsets
+    /// (absent: `calib::joint::room::DEFAULT_OFFSET_SIGMA_M`, 2 cm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coil_offset_sigma_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -370,6 +380,14 @@ impl RigConfig {
                     format!("conductor[{i}].plane_z_m"),
                     "expected a finite height in m".into(),
                 ));
+            }
+        }
+        for (key, v) in [
+            ("survey_sigma_m", self.room.survey_sigma_m),
+            ("coil_offset_sigma_m", self.room.coil_offset_sigma_m),
+        ] {
+            if v.is_some_and(|v| !positive(v)) {
+                return Some((sub("room", key), "expected a positive σ in m".into()));
             }
         }
         if !self.room.size_m.iter().all(|&v| positive(v)) {
@@ -616,6 +634,8 @@ impl RigConfig {
             },
             room: RoomConfig {
                 size_m: view.room_size_m,
+                survey_sigma_m: None,
+                coil_offset_sigma_m: None,
             },
             node: NodeConfig {
                 dft_length: view.dft_length,

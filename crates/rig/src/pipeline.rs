@@ -77,6 +77,10 @@ pub enum CalibrationMethod {
     Paper,
     /// All G and all calibration poses at once, the prisms as a prior (calib::joint).
     Joint,
+    /// As `Joint` with the room's field model as rig.toml describes it, and
+    /// every sensor's position, its coils' centres and each conductor's
+    /// depth estimated too (calib::joint::room).
+    JointRoom,
     /// From the field alone (calib::selfcal); with `anchors` the capture's
     /// reference poses, where it holds some, serve as anchors: four or more
     /// seen by every sensor start G, and with a `[tachymeter]` in rig.toml
@@ -180,6 +184,32 @@ pub fn calibrate_with(
                 self_calibration: None,
             })
         }
+        CalibrationMethod::JointRoom => {
+            let t = config
+                .tachymeter
+                .as_ref()
+                .ok_or(PipelineError::NoTachymeter)?;
+            let joint = calib::joint::calibrate_joint_room(
+                capture,
+                &starts,
+                config.moment_am2,
+                config.sigma_a_per_m(),
+                t.prisms_m,
+                t.sigma_m,
+                room_terms(config),
+                &calib::joint::JointOptions::default(),
+            )?;
+            Ok(CalibrationReport {
+                file: joint.to_file(),
+                flagged: joint.flagged.iter().map(|f| f.k).collect(),
+                consistency: Some((
+                    joint.consistency.statistic,
+                    joint.consistency.dof,
+                    joint.consistency.p_value,
+                )),
+                self_calibration: None,
+            })
+        }
         CalibrationMethod::SelfCal { anchors } => {
             let options = calib::selfcal::SelfCalOptions {
                 search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
@@ -214,6 +244,27 @@ pub fn calibrate_with(
                 }),
             })
         }
+    }
+}
+
+/// The room as the room-aware calibration starts from it: rig.toml's TX,
+/// coil and conductor planes (their depths unknown), each sensor's
+/// rotation, and the priors' σ (`[room] survey_sigma_m`,
+/// `coil_offset_sigma_m`, or their defaults).
+pub fn room_terms(config: &RigConfig) -> calib::joint::room::RoomTerms {
+    use calib::joint::room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, RoomTerms};
+    RoomTerms {
+        model: config.room_model(&[]),
+        rotations: config
+            .sensors
+            .iter()
+            .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
+            .collect(),
+        survey_sigma_m: config.room.survey_sigma_m.unwrap_or(DEFAULT_SURVEY_SIGMA_M),
+        offset_sigma_m: config
+            .room
+            .coil_offset_sigma_m
+            .unwrap_or(DEFAULT_OFFSET_SIGMA_M),
     }
 }
 
