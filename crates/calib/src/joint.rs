@@ -32,6 +32,13 @@
 //! calibration that ignores it weighs those coils as if they were a hundred
 //! times better than they are.
 //!
+//! In a real room (room.md) [`calibrate_joint_room`] solves the same
+//! problem with `localize::room`'s field model and the room's unknowns
+//! beside G: every sensor's position, its three coil centres and each
+//! conductor's depth p, with priors where the data cannot fix them
+//! ([`room`] says which and why). Each estimate has its σ in the file, and
+//! [`JointCalibration::room_bound`] is the bound over all of them.
+//!
 //! The joint problem is in [`problem`], its residual blocks and χ² test in
 //! [`residuals`], and the solver in [`sparse_lm`]: a Levenberg-Marquardt
 //! (`localize::lm`) with the poses eliminated by the Schur complement.
@@ -225,6 +232,11 @@ pub struct RoomEstimate {
     /// The χ² of the priors on the corrections and offsets (part of the
     /// consistency statistic).
     pub prior_chi2: f64,
+    /// The solution itself, for [`JointCalibration::room_bound`].
+    pub terms: room::RoomTerms,
+    pub surveyed_m: Vec<Vector3<f64>>,
+    pub state: room::RoomState,
+    pub covariance: room::RoomCovariance,
 }
 
 /// Why a joint calibration could not be done.
@@ -360,6 +372,44 @@ impl JointCalibration {
     ) -> Result<CalibratedBound, BoundError> {
         let sensors: Vec<BoundSensor> = self.sensors.iter().map(BoundSensor::from).collect();
         bound_with_calibration(&sensors, &self.covariance, pose, moment_am2, sigma_a_per_m)
+    }
+
+    /// The room-aware bound at `pose` with every sensor weighted by σ
+    /// alone: `CRB(x | room known)` and the calibration's share over every
+    /// estimated unknown ([`room::bound_at`]); `None` without a room or
+    /// where the pose is not determined.
+    pub fn room_bound(
+        &self,
+        pose: &Pose,
+        moment_am2: f64,
+        sigma_a_per_m: f64,
+    ) -> Option<room::RoomBound> {
+        let used: Vec<(usize, Option<CMatrix3>)> =
+            (0..self.sensors.len()).map(|i| (i, None)).collect();
+        self.room_bound_with(pose, &used, moment_am2, sigma_a_per_m)
+    }
+
+    /// [`Self::room_bound`] for a localization with the sensors `used`
+    /// (indices into [`Self::sensors`]), each with the whitening of its
+    /// field estimate (`None`: σ alone; with the ADC floors of the paths its
+    /// coils were read through, `localize::noise::whitening`).
+    pub fn room_bound_with(
+        &self,
+        pose: &Pose,
+        used: &[(usize, Option<CMatrix3>)],
+        moment_am2: f64,
+        sigma_a_per_m: f64,
+    ) -> Option<room::RoomBound> {
+        let r = self.room.as_ref()?;
+        let g = self.g();
+        let solved = room::SolvedRoom {
+            terms: &r.terms,
+            sensors_m: &r.surveyed_m,
+            g: &g,
+            state: &r.state,
+            covariance: &r.covariance,
+        };
+        room::bound_at(&solved, used, pose, moment_am2, sigma_a_per_m)
     }
 
     /// The calibration file (method `joint`) with the refined poses, the
@@ -778,9 +828,16 @@ fn room_estimate(
         })
         .collect();
     RoomEstimate {
+        surveyed_m: sensors
+            .iter()
+            .map(|s| s.position_m - s.correction_m)
+            .collect(),
         sensors,
         conductors,
         prior_chi2,
+        terms: terms.clone(),
+        state: state.clone(),
+        covariance: cov.clone(),
     }
 }
 

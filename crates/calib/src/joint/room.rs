@@ -193,10 +193,23 @@ fn reading_model(
     ps: &super::problem::PoseState,
     moment_am2: f64,
 ) -> ReadingModel {
-    let pose = ps.pose();
     let u = -(ps.rotation * Vector3::y());
     let v = ps.rotation * Vector3::x();
-    let (h, cols) = model.sensor_field_with_pose_columns(geometry, &pose, moment_am2, &u, &v);
+    reading_model_along(model, geometry, &ps.pose(), moment_am2, &u, &v)
+}
+
+/// [`reading_model`] at a 5-DoF pose with the normal moved along `u` and
+/// `v` (the sixth pose column zero).
+fn reading_model_along(
+    model: &RoomModel,
+    geometry: &SensorGeometry,
+    pose: &localize::Pose,
+    moment_am2: f64,
+    u: &Vector3<f64>,
+    v: &Vector3<f64>,
+) -> ReadingModel {
+    let pose = *pose;
+    let (h, cols) = model.sensor_field_with_pose_columns(geometry, &pose, moment_am2, u, v);
     let pose_cols = [
         cols[0],
         cols[1],
@@ -833,6 +846,80 @@ pub fn covariance(
         })
         .collect();
     Ok(RoomCovariance { reduced, poses })
+}
+
+/// The bound at a trajectory pose with the room's field, with and without
+/// the calibration's uncertainty: `CRB(x | room known)` and `A·Cov·Aᵀ`,
+/// `A = (J_pᵀJ_p)⁻¹ J_pᵀ J_θ` over every reduced unknown θ (each sensor's
+/// G, position correction and coil centres, each conductor's depth), as
+/// `super::bound` does for G alone (the pose in the tangent coordinates
+/// `(x, y, z, a, b)` of `localize::bound`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoomBound {
+    pub known: nalgebra::Matrix5<f64>,
+    pub calibration: nalgebra::Matrix5<f64>,
+}
+
+/// What [`bound_at`] needs of a solution: the problem's room terms and
+/// surveyed positions, the solved state, and its covariance.
+#[derive(Debug, Clone, Copy)]
+pub struct SolvedRoom<'a> {
+    pub terms: &'a RoomTerms,
+    pub sensors_m: &'a [Vector3<f64>],
+    pub g: &'a [CMatrix3],
+    pub state: &'a RoomState,
+    pub covariance: &'a RoomCovariance,
+}
+
+/// [`RoomBound`] at `pose` for a localization with the sensors `used`
+/// (indices, each with its whitening; `None` is `I/σ`).
+pub fn bound_at(
+    solved: &SolvedRoom<'_>,
+    used: &[(usize, Option<CMatrix3>)],
+    pose: &localize::Pose,
+    moment_am2: f64,
+    sigma_a_per_m: f64,
+) -> Option<RoomBound> {
+    let ns = solved.sensors_m.len();
+    let q = solved.terms.conductor_params();
+    let n = solved.covariance.reduced.nrows();
+    let model = solved.terms.model_at(solved.state);
+    let (u, v) = pose.tangent_basis();
+    let mut jtj = nalgebra::Matrix5::<f64>::zeros();
+    let mut jpt = DMatrix::<f64>::zeros(5, n);
+    for &(eta, w) in used {
+        let geometry = solved.terms.geometry(solved.sensors_m, solved.state, eta);
+        let rm = reading_model_along(&model, &geometry, pose, moment_am2, &u, &v);
+        let g = solved.g[eta];
+        let v_rx = g.try_inverse()? * rm.h;
+        let w =
+            w.unwrap_or_else(|| CMatrix3::identity() * Complex64::new(sigma_a_per_m.recip(), 0.0));
+        let pr = project(&g, &v_rx, &rm.h, &w);
+        let mut jp = nalgebra::SMatrix::<f64, 6, 5>::zeros();
+        for c in 0..5 {
+            jp.set_column(c, &model_column(&pr, &w, &rm.pose[c]));
+        }
+        let mut jr = DMatrix::<f64>::zeros(6, SENSOR_PARAMS + q);
+        jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
+        for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
+            jr.set_column(G_PARAMS + c, &model_column(&pr, &w, dh));
+        }
+        jtj += jp.tr_mul(&jp);
+        let jp_d = DMatrix::from_column_slice(6, 5, jp.as_slice());
+        let block = jp_d.tr_mul(&jr);
+        for (c, i) in indices(eta, ns, q).into_iter().enumerate() {
+            for r in 0..5 {
+                jpt[(r, i)] += block[(r, c)];
+            }
+        }
+    }
+    let jtj_inv = jtj.try_inverse()?;
+    let a = DMatrix::from_fn(5, 5, |i, j| jtj_inv[(i, j)]) * &jpt;
+    let cal = &a * &solved.covariance.reduced * a.transpose();
+    Some(RoomBound {
+        known: jtj_inv * 0.5,
+        calibration: nalgebra::Matrix5::from_fn(|i, j| 0.5 * (cal[(i, j)] + cal[(j, i)])),
+    })
 }
 
 /// Each reading's `‖f‖²` with the room's field (see
