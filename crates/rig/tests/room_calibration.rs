@@ -335,7 +335,7 @@ fn office_with_the_room_model_estimates_no_room() {
 }
 
 #[test]
-#[ignore = "four office-real runs, a minute in the test profile; see TESTING.md"]
+#[ignore = "six office-real runs, minutes in the test profile; see TESTING.md"]
 fn a_ceiling_rig_toml_does_not_name_is_flagged() {
     let text = office_real_text()
         + "\n[[conductor]]\nplane_z_m = 3.05\nconductivity_s_per_m = 4.0\nside = \"above\"\n";
@@ -344,6 +344,8 @@ fn a_ceiling_rig_toml_does_not_name_is_flagged() {
     assert_eq!(named.conductors.len(), 2);
     let mut floor_only = named.clone();
     floor_only.conductors.retain(|c| c.plane_z_m < 1.0);
+    // A room model that cannot fit searches its iterations out: minutes in
+    // the test profile.
     for seed in [5u64, 6] {
         let unknown = run(&scenario, &floor_only, seed, true);
         assert!(
