@@ -256,6 +256,22 @@ fn office_real_room_calibration_explains_the_room() {
     assert!(config.names_a_room());
     let r = run(&scenario, &config, 2019, true);
     assert_recovers(&r, "office-real seed 2019", 2.5);
+    // The file `rig calibrate` writes reads back as `rig localize` reads it,
+    // with every estimate and its σ.
+    let file = r.calibration.to_file();
+    let dir = std::env::temp_dir().join(format!("room-calibration-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("calibration.toml");
+    file.write(&path).expect("writes");
+    let read = calib::CalibrationFile::read(&path).expect("reads");
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(read, file);
+    assert!(
+        read.sensors
+            .iter()
+            .all(|s| s.position_sigma_m.is_some() && s.coil_offsets_sigma_m.is_some())
+    );
+    assert!(read.conductors.iter().all(|c| c.p_sigma_m.is_some()));
     // The floor's depth, against the lab's (σ from the calibration).
     let est = &r.calibration.room.as_ref().unwrap().conductors[0];
     let truth = scenario.room_model().conductors[0].p_m;
