@@ -1,6 +1,10 @@
 //! The calibration file of model.md: TOML with `format = "mlps-calibration"`,
 //! `version = 1` and one `[[sensor]]` table per sensor holding `address`,
 //! `g` (rows of G as `[re, im]`), `residual` (the cost) and `points`.
+//! `adc_noise_floor = false` says that the calibration weighed each coil by
+//! the field noise σ alone (the paper's method, eq. 36) and that a
+//! localization with it does the same (eq. 38); without the key, both
+//! follow rig.toml's `[node] adc_noise_floor`.
 //!
 //! A joint calibration (`method = "joint"`, [`crate::joint`]) adds, in
 //! tables of their own so that the keys of model.md keep their meaning and a
@@ -20,7 +24,10 @@
 //! same `[[pose]]` and `[g_covariance]` tables (its `moved_m` and
 //! `turned_rad` from the first localization, as there is no tachymeter pose;
 //! `prisms_used` marks the anchors) and `[consistency]`: the χ² `statistic`
-//! of the fit, its `dof`, `p_value` and the `rounds` of its loop.
+//! of the fit, its `dof`, `p_value` and the `rounds` of its loop. The joint
+//! calibration writes `[consistency]` too, without `rounds`, and where its
+//! test fails a `verdict`: the diagnosis of where the residual sits and
+//! what it suggests (`crate::joint::diagnosis`).
 
 use crate::joint::GCovariance;
 use localize::truth::{ComplexRows, matrix_to_rows, rows_to_matrix};
@@ -205,8 +212,18 @@ pub struct ConsistencyRecord {
     pub dof: f64,
     /// `P(χ²_dof > statistic)`.
     pub p_value: f64,
-    /// Rounds of the self-calibration's loop.
+    /// Rounds of the self-calibration's loop; absent (0) for the joint
+    /// calibration, which has none.
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub rounds: u32,
+    /// What a failed test suggests: where the residual sits and why
+    /// (`crate::joint::diagnosis`); absent where the test passes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verdict: Option<String>,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// A calibration file.
@@ -217,6 +234,12 @@ pub struct CalibrationFile {
     /// How it was obtained (`paper`, `joint`, ...).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub method: Option<String>,
+    /// How the calibration weighed each coil, and so how a localization
+    /// with it weighs them: `false` is the field noise σ alone, as the
+    /// paper's eq. (36) and (38) do; absent, as rig.toml's
+    /// `[node] adc_noise_floor` says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adc_noise_floor: Option<bool>,
     #[serde(rename = "sensor")]
     pub sensors: Vec<SensorCalibration>,
     /// The refined calibration poses (joint calibration).
@@ -228,7 +251,7 @@ pub struct CalibrationFile {
     /// The covariance of all G (joint calibration).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub g_covariance: Option<CovarianceRecord>,
-    /// The χ² test of the fit (self-calibration).
+    /// The χ² test of the fit (self and joint calibration).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub consistency: Option<ConsistencyRecord>,
     /// The conductors' estimated depths (room.md), in rig.toml's order.
@@ -253,6 +276,7 @@ impl CalibrationFile {
             format: CALIBRATION_FORMAT.into(),
             version: 1,
             method: Some(method.into()),
+            adc_noise_floor: None,
             sensors,
             poses: Vec::new(),
             flagged: Vec::new(),

@@ -36,12 +36,14 @@
 //! [`residuals`], and the solver in [`sparse_lm`]: a Levenberg-Marquardt
 //! (`localize::lm`) with the poses eliminated by the Schur complement.
 //! [`bound`] turns the G covariance into the bound of a trajectory pose that
-//! includes the calibration's uncertainty. The self-calibration solves the
+//! includes the calibration's uncertainty; [`diagnosis`] says why a fit
+//! fails its χ² test. The self-calibration solves the
 //! same problem without prisms and reports its sensors through
 //! [`SolvedSensors`], [`in_reported_gauge`] and [`sensors_file`].
 
 pub mod bound;
 pub mod chi2;
+pub mod diagnosis;
 pub mod problem;
 pub mod residuals;
 pub mod sparse_lm;

@@ -15,6 +15,12 @@
 //! squares problem; given G, the phases are eq. 42), which bring a start that
 //! is tens of per cent off into the basin, then Levenberg-Marquardt on the 18
 //! real unknowns with the exact Jacobian of the projected residual.
+//!
+//! The paper weighs every coil by the field noise σ alone, and so does this
+//! module where the sensors carry no ADC floors (`SensorStart::adc` is
+//! `None`): that is how the rig runs "the paper's method". With floors, each
+//! residual is whitened by them instead ([`calibrate_sensor`]), which is how
+//! the joint calibration starts.
 
 use localize::phase::correlation;
 use localize::{CMatrix3, CVector3, Complex64};

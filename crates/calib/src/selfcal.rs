@@ -296,6 +296,7 @@ impl SelfCalibration {
             dof: self.consistency.dof,
             p_value: self.consistency.p_value,
             rounds: self.rounds,
+            verdict: None,
         });
         file
     }

@@ -212,10 +212,14 @@ pub struct CalibrateArgs {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MethodArg {
-    /// The paper's eq. (36): each sensor alone, the tachymeter poses taken as exact.
+    /// The paper's eq. (36): each sensor alone, the tachymeter poses taken
+    /// as exact, each coil weighed by the field noise σ alone as the paper
+    /// does (and so is a localization with the file, eq. 38).
     Paper,
     /// All G and all calibration poses at once, the prisms as a prior; flags
-    /// points whose prisms disagree with the field.
+    /// points whose prisms disagree with the field. Where its χ² test
+    /// fails, the file is written and a verdict says which sensors and
+    /// poses stand out and why.
     Joint,
     /// From the field alone, no reference poses (a capture without a
     /// tachymeter); the sensors' positions, rotations and the TX moment known.

@@ -246,6 +246,14 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
     let bound = pipeline::calibration_bound(&config, &capture, &report.file);
     print!("{}", calibration_summary(&report, bound.as_ref()));
     println!("wrote {}", a.out.display());
+    // The file is the lab's to judge: it is written, and the verdict (also
+    // in its [consistency] table) says loudly why its model fails.
+    if report.diagnosis.as_ref().is_some_and(|d| !d.passed) {
+        eprintln!(
+            "warning: the joint calibration fails its χ² test: its G does not explain the data to the noise, and localizing with {} will say so for every pose; the verdict above says where the residual sits and why",
+            a.out.display()
+        );
+    }
     Ok(())
 }
 
@@ -367,8 +375,12 @@ pub fn calibration_summary(
     bound: Option<&pipeline::BoundSummary>,
 ) -> String {
     let mut out = String::new();
-    if let Some((chi2, dof, p)) = report.consistency {
-        out += &format!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})\n");
+    match (&report.diagnosis, report.consistency) {
+        (Some(d), _) => out += &d.to_string(),
+        (None, Some((chi2, dof, p))) => {
+            out += &format!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})\n");
+        }
+        (None, None) => {}
     }
     if let Some(s) = report.self_calibration {
         let start = if s.started_from_anchors {
@@ -403,18 +415,64 @@ pub fn calibration_summary(
 #[derive(Debug, Clone)]
 pub struct DemoResult {
     pub rows: Vec<Row>,
+    /// What the table cannot hold: why a calibration refused or failed its
+    /// χ² test, and which host each case ran on.
+    pub notes: Vec<String>,
     pub files: SimulatedFiles,
     pub calibration_file: PathBuf,
 }
 
-/// One localization of the demo: which G, which start, where to write.
-struct DemoCase<'a> {
-    name: &'static str,
-    calibration: Option<&'a CalibrationFile>,
-    mode: StartMode,
-    file: &'static str,
-    /// The paper's measured (position m, angle °), where it reports one.
-    paper: Option<(f64, f64)>,
+/// The demo's table as it is built: each case is one call.
+struct DemoTable<'a> {
+    out: &'a Path,
+    trajectory: &'a Capture,
+    truth: &'a Truth,
+    rows: Vec<Row>,
+    notes: Vec<String>,
+}
+
+impl DemoTable<'_> {
+    /// Localize the trajectory on `host` with `calibration` from `mode`,
+    /// write the poses to `file` and add the case's errors against the
+    /// truth; `paper` is the paper's measured (position m, angle °), where
+    /// it reports one. Returns the poses.
+    fn localized(
+        &mut self,
+        name: &str,
+        host: &RigConfig,
+        calibration: Option<&CalibrationFile>,
+        mode: StartMode,
+        file: &str,
+        paper: Option<(f64, f64)>,
+    ) -> Result<Vec<localize::poses_csv::PoseRow>> {
+        let poses = pipeline::localize(host, self.trajectory, calibration, mode)?;
+        localize::poses_csv::write(&self.out.join(file), &poses)?;
+        let e = pipeline::evaluate(self.trajectory, &poses, Some(self.truth))?;
+        self.rows.push(Row::figures(
+            name,
+            e.rmse_position_m,
+            e.rmse_angle_deg,
+            Some((e.converged, e.points)),
+            paper,
+        ));
+        Ok(poses)
+    }
+
+    /// A case that has no figures, `why` in their place.
+    fn without_figures(&mut self, name: &str, why: &str) {
+        self.rows.push(Row::without_figures(name, why));
+    }
+
+    /// A bound's row, RMS over the trajectory.
+    fn bound(&mut self, name: &str, position_m: f64, angle_deg: f64) {
+        self.rows
+            .push(Row::figures(name, position_m, angle_deg, None, None));
+    }
+
+    /// A line under the table.
+    fn note(&mut self, text: String) {
+        self.notes.push(text);
+    }
 }
 
 /// The paper's experiment: simulate, calibrate, localize four ways, bound.
@@ -481,8 +539,9 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     let paper =
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Paper)?.file;
     paper.write(&out.join("calibration.paper.toml"))?;
-    let joint =
-        pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?.file;
+    let joint_report =
+        pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?;
+    let joint = joint_report.file.clone();
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
     // A room rig.toml names is beyond what these calibrations model: their
@@ -490,6 +549,18 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     // the room model allows on the same capture.
     let room = config.names_a_room();
     let (host, _) = pipeline::point_dipole_host(&config, None);
+    let mut table = DemoTable {
+        out,
+        trajectory: &traj,
+        truth: &truth,
+        rows: Vec::new(),
+        notes: Vec::new(),
+    };
+    if room {
+        table.note(
+            "rig.toml names a room (finite loops, conductors): every case above the oracle is model.md's point-dipole host, as the paper's; the oracle is the lab's truth with the room model.".into(),
+        );
+    }
     // The same field data with every reference ignored: the self-calibration.
     // In a room it does not model it may refuse, which is its verdict.
     let selfcal = match pipeline::calibrate_with(
@@ -497,145 +568,120 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         &cal_capture,
         pipeline::CalibrationMethod::SelfCal { anchors: false },
     ) {
-        Ok(r) => Some(r.file),
-        Err(e) if room => {
-            eprintln!("self-calibration refused: {e:#}");
-            None
-        }
+        Ok(r) => Ok(r.file),
+        Err(pipeline::PipelineError::SelfCal(e)) if room => Err(e),
         Err(e) => return Err(e.into()),
     };
-    if let Some(selfcal) = &selfcal {
+    if let Ok(selfcal) = &selfcal {
         selfcal.write(&out.join("calibration.self.toml"))?;
     }
-    let oracle = if room {
-        Some(CalibrationFile::read(&files.true_calibration)?)
-    } else {
-        None
-    };
-    let case = |name, calibration, mode, file, paper| DemoCase {
-        name,
-        calibration,
-        mode,
-        file,
-        paper,
-    };
-    let cases = [
-        case(
-            "uncalibrated, from reference",
-            None,
-            StartMode::Reference,
-            "poses.uncalibrated.reference.csv",
-            Some((0.468, 24.8)),
-        ),
-        case(
-            "uncalibrated, recursive",
-            None,
-            StartMode::Recursive,
-            "poses.uncalibrated.recursive.csv",
-            None,
-        ),
-        case(
-            "paper's calibration, recursive",
-            Some(&paper),
-            StartMode::Recursive,
-            "poses.paper.recursive.csv",
-            Some((0.106, 6.1)),
-        ),
-        case(
-            "paper's calibration, from reference",
-            Some(&paper),
-            StartMode::Reference,
-            "poses.paper.reference.csv",
-            None,
-        ),
-        case(
-            "joint calibration, recursive",
-            Some(&joint),
-            StartMode::Recursive,
-            "poses.joint.recursive.csv",
-            None,
-        ),
-        case(
-            "joint calibration, from reference",
-            Some(&joint),
-            StartMode::Reference,
-            "poses.joint.reference.csv",
-            None,
-        ),
-    ];
-    let mut cases = Vec::from(cases);
-    if let Some(selfcal) = &selfcal {
-        cases.push(case(
-            "self-calibration (no references), recursive",
-            Some(selfcal),
-            StartMode::Recursive,
-            "poses.self.recursive.csv",
-            None,
-        ));
+
+    let uncal = Some((0.468, 24.8));
+    let measured = Some((0.106, 6.1));
+    let r = StartMode::Reference;
+    let rec = StartMode::Recursive;
+    table.localized(
+        "uncalibrated, from reference",
+        &host,
+        None,
+        r,
+        "poses.uncalibrated.reference.csv",
+        uncal,
+    )?;
+    table.localized(
+        "uncalibrated, recursive",
+        &host,
+        None,
+        rec,
+        "poses.uncalibrated.recursive.csv",
+        None,
+    )?;
+    table.localized(
+        "paper's calibration, recursive",
+        &host,
+        Some(&paper),
+        rec,
+        "poses.paper.recursive.csv",
+        measured,
+    )?;
+    table.localized(
+        "paper's calibration, from reference",
+        &host,
+        Some(&paper),
+        r,
+        "poses.paper.reference.csv",
+        None,
+    )?;
+    table.localized(
+        "joint calibration, recursive",
+        &host,
+        Some(&joint),
+        rec,
+        "poses.joint.recursive.csv",
+        None,
+    )?;
+    table.localized(
+        "joint calibration, from reference",
+        &host,
+        Some(&joint),
+        r,
+        "poses.joint.reference.csv",
+        None,
+    )?;
+    if let Some(verdict) = joint_report.diagnosis.as_ref().and_then(|d| d.verdict()) {
+        table.note(format!("joint calibration: {verdict}"));
     }
-    let mut rows = Vec::new();
-    for case in cases {
-        let poses = pipeline::localize(&host, &traj, case.calibration, case.mode)?;
-        localize::poses_csv::write(&out.join(case.file), &poses)?;
-        let e = pipeline::evaluate(&traj, &poses, Some(&truth))?;
-        rows.push(Row {
-            case: case.name.into(),
-            rmse_position_m: e.rmse_position_m,
-            rmse_angle_deg: e.rmse_angle_deg,
-            converged: Some((e.converged, e.points)),
-            paper: case.paper,
-        });
+    const SELF: &str = "self-calibration (no references), recursive";
+    match &selfcal {
+        Ok(selfcal) => {
+            table.localized(
+                SELF,
+                &host,
+                Some(selfcal),
+                rec,
+                "poses.self.recursive.csv",
+                None,
+            )?;
+        }
+        Err(e) => {
+            table.without_figures(SELF, "refused: its χ² test failed (below)");
+            table.note(format!("self-calibration refused: {e}"));
+        }
     }
-    if let Some(oracle) = &oracle {
-        let poses = pipeline::localize(&config, &traj, Some(oracle), StartMode::Reference)?;
-        localize::poses_csv::write(&out.join("poses.oracle.reference.csv"), &poses)?;
-        let e = pipeline::evaluate(&traj, &poses, Some(&truth))?;
-        rows.push(Row {
-            case: "oracle (the lab's truth, room model), from reference".into(),
-            rmse_position_m: e.rmse_position_m,
-            rmse_angle_deg: e.rmse_angle_deg,
-            converged: Some((e.converged, e.points)),
-            paper: None,
-        });
+    if room {
+        let oracle = CalibrationFile::read(&files.true_calibration)?;
+        let poses = table.localized(
+            "oracle (the lab's truth, room model), from reference",
+            &config,
+            Some(&oracle),
+            r,
+            "poses.oracle.reference.csv",
+            None,
+        )?;
         let rms = |f: &dyn Fn(&localize::poses_csv::PoseRow) -> f64| {
             (poses.iter().map(|r| f(r).powi(2)).sum::<f64>() / poses.len().max(1) as f64).sqrt()
         };
-        rows.push(Row {
-            case: "bound with the ADC floor, room model".into(),
-            rmse_position_m: rms(&|r| r.bound_position_m),
-            rmse_angle_deg: rms(&|r| r.bound_angle_rad).to_degrees(),
-            converged: None,
-            paper: None,
-        });
+        table.bound(
+            "bound with the ADC floor, room model",
+            rms(&|r| r.bound_position_m),
+            rms(&|r| r.bound_angle_rad).to_degrees(),
+        );
     }
     let b = pipeline::bound(&host, &traj, Some(&truth), Some(&joint))?;
-    rows.push(Row {
-        case: "Cramér-Rao bound (field noise σ)".into(),
-        rmse_position_m: b.rmse_position_m,
-        rmse_angle_deg: b.rmse_angle_deg,
-        converged: None,
-        paper: None,
-    });
+    table.bound(
+        "Cramér-Rao bound (field noise σ)",
+        b.rmse_position_m,
+        b.rmse_angle_deg,
+    );
     if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
-        rows.push(Row {
-            case: "bound with the ADC floor".into(),
-            rmse_position_m: p,
-            rmse_angle_deg: a,
-            converged: None,
-            paper: None,
-        });
+        table.bound("bound with the ADC floor", p, a);
     }
     if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg) {
-        rows.push(Row {
-            case: "  and the joint G's uncertainty".into(),
-            rmse_position_m: p,
-            rmse_angle_deg: a,
-            converged: None,
-            paper: None,
-        });
+        table.bound("  and the joint G's uncertainty", p, a);
     }
     Ok(DemoResult {
-        rows,
+        rows: table.rows,
+        notes: table.notes,
         files,
         calibration_file,
     })
@@ -672,6 +718,9 @@ fn demo(a: &DemoArgs) -> Result<()> {
     println!(
         "Errors against the virtual lab's truth; the paper's figures are its measurements in a real office."
     );
+    for note in &result.notes {
+        println!("{note}");
+    }
     println!(
         "files in {}: rig.toml, calibration.jsonl, trajectory.jsonl, *.truth.json, calibration.toml, poses.*.csv",
         a.out.display()

@@ -73,7 +73,10 @@ pub const CONSISTENCY_P: f64 = 1e-6;
 /// How the sensors are calibrated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CalibrationMethod {
-    /// The paper's eq. (36), each sensor alone, the tachymeter poses taken as exact.
+    /// The paper's eq. (36), each sensor alone, the tachymeter poses taken
+    /// as exact, and each coil weighed by the field noise σ alone, as the
+    /// paper does (the file says `adc_noise_floor = false`, so a
+    /// localization with it weighs as eq. 38 does).
     Paper,
     /// All G and all calibration poses at once, the prisms as a prior (calib::joint).
     Joint,
@@ -96,6 +99,9 @@ pub struct CalibrationReport {
     /// The self-calibration's rounds, anchors whose prisms were used, and
     /// whether the anchors started G.
     pub self_calibration: Option<SelfCalSummary>,
+    /// Where the joint calibration's χ² sits and what a failed test
+    /// suggests (joint only).
+    pub diagnosis: Option<calib::joint::diagnosis::Diagnosis>,
 }
 
 /// How a self-calibration went, for the operator.
@@ -135,24 +141,30 @@ pub fn calibrate_with(
     let starts = sensor_starts(config);
     match method {
         CalibrationMethod::Paper => {
+            let sigma_alone: Vec<SensorStart> = starts
+                .into_iter()
+                .map(|s| SensorStart { adc: None, ..s })
+                .collect();
             let fits = calibrate_capture(
                 capture,
-                &starts,
+                &sigma_alone,
                 config.moment_am2,
                 config.sigma_a_per_m(),
                 &PaperOptions::default(),
             )?;
-            let file = CalibrationFile::new(
+            let mut file = CalibrationFile::new(
                 "paper",
                 fits.iter()
                     .map(|f| SensorCalibration::new(f.address, &f.fit.g, f.fit.cost, f.fit.points))
                     .collect(),
             );
+            file.adc_noise_floor = Some(false);
             Ok(CalibrationReport {
                 file,
                 flagged: Vec::new(),
                 consistency: None,
                 self_calibration: None,
+                diagnosis: None,
             })
         }
         CalibrationMethod::Joint => {
@@ -169,8 +181,28 @@ pub fn calibrate_with(
                 t.sigma_m,
                 &calib::joint::JointOptions::default(),
             )?;
+            let (problem, state) = calib::joint::diagnosis::joint_problem(
+                capture,
+                &starts,
+                config.moment_am2,
+                config.sigma_a_per_m(),
+                t.prisms_m,
+                t.sigma_m,
+                &joint,
+            );
+            let addresses: Vec<SensorAddress> = starts.iter().map(|s| s.address).collect();
+            let diagnosis =
+                calib::joint::diagnosis::diagnose(&problem, &state, &addresses, &left_out(config));
+            let mut file = joint.to_file();
+            file.consistency = Some(calib::file::ConsistencyRecord {
+                statistic: joint.consistency.statistic,
+                dof: joint.consistency.dof,
+                p_value: joint.consistency.p_value,
+                rounds: 0,
+                verdict: diagnosis.verdict(),
+            });
             Ok(CalibrationReport {
-                file: joint.to_file(),
+                file,
                 flagged: joint.flagged.iter().map(|f| f.k).collect(),
                 consistency: Some((
                     joint.consistency.statistic,
@@ -178,6 +210,7 @@ pub fn calibrate_with(
                     joint.consistency.p_value,
                 )),
                 self_calibration: None,
+                diagnosis: Some(diagnosis),
             })
         }
         CalibrationMethod::SelfCal { anchors } => {
@@ -212,8 +245,35 @@ pub fn calibrate_with(
                     anchors_used: cal.anchors_used,
                     started_from_anchors: cal.started_from_anchors,
                 }),
+                diagnosis: None,
             })
         }
+    }
+}
+
+/// What rig.toml names of the room that the point-dipole calibrations
+/// leave out (room.md, "What the host may know"): the conductors' planes
+/// and the loops' radii, for the diagnosis of a failed χ² test.
+pub fn left_out(config: &RigConfig) -> calib::joint::diagnosis::LeftOut {
+    use localize::room::{CoilModel, TxModel};
+    let room = config.room_model(&[]);
+    calib::joint::diagnosis::LeftOut {
+        conductors: room
+            .conductors
+            .iter()
+            .map(|c| calib::joint::diagnosis::ConductorPlane {
+                plane_z_m: c.plane_z_m,
+                side: c.side,
+            })
+            .collect(),
+        tx_loop_radius_m: match room.tx {
+            TxModel::Loop { radius_m } => Some(radius_m),
+            _ => None,
+        },
+        coil_loop_radius_m: match room.coil {
+            CoilModel::Loop { radius_m } => Some(radius_m),
+            _ => None,
+        },
     }
 }
 
@@ -250,8 +310,11 @@ pub fn localizer(
 ) -> Result<Localizer, PipelineError> {
     // The ADC floor enters the fit through G, which maps coil noise into the
     // field; the nominal G is 55 to 95 % off, its model error dwarfs any
-    // noise, and the paper's uncalibrated case weighs by σ alone.
-    let adc_error_v = calibration.and(dft_error_v(config));
+    // noise, and the paper's uncalibrated case weighs by σ alone. A
+    // calibration made by σ alone (the paper's) is localized by σ alone.
+    let adc_error_v = calibration
+        .filter(|c| c.adc_noise_floor != Some(false))
+        .and(dft_error_v(config));
     let sensors = config
         .sensors
         .iter()

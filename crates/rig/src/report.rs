@@ -16,6 +16,46 @@ pub struct Row {
     pub converged: Option<(usize, usize)>,
     /// The paper's measured figure for this case, if it reports one.
     pub paper: Option<(f64, f64)>,
+    /// In place of the figures, why there are none (a calibration that
+    /// refused); the figures are then NaN.
+    pub note: Option<String>,
+}
+
+impl Row {
+    /// A case with figures.
+    pub fn figures(
+        case: impl Into<String>,
+        rmse_position_m: f64,
+        rmse_angle_deg: f64,
+        converged: Option<(usize, usize)>,
+        paper: Option<(f64, f64)>,
+    ) -> Self {
+        Self {
+            case: case.into(),
+            rmse_position_m,
+            rmse_angle_deg,
+            converged,
+            paper,
+            note: None,
+        }
+    }
+
+    /// A case without figures, and why.
+    pub fn without_figures(case: impl Into<String>, note: impl Into<String>) -> Self {
+        Self {
+            case: case.into(),
+            rmse_position_m: f64::NAN,
+            rmse_angle_deg: f64::NAN,
+            converged: None,
+            paper: None,
+            note: Some(note.into()),
+        }
+    }
+
+    /// A bound's row: figures, no convergence.
+    pub fn is_bound(&self) -> bool {
+        self.converged.is_none() && self.note.is_none()
+    }
 }
 
 /// Format position in cm with precision fitting its size.
@@ -48,6 +88,10 @@ pub fn table(title: &str, rows: &[Row]) -> String {
     );
     let _ = writeln!(s, "{}", "-".repeat(44 + 1 + 13 + 1 + 11 + 1 + 11 + 3 + 18));
     for r in rows {
+        if let Some(note) = &r.note {
+            let _ = writeln!(s, "{:<44} {note}", r.case);
+            continue;
+        }
         let conv = r
             .converged
             .map_or("-".to_owned(), |(c, n)| format!("{c}/{n}"));
@@ -80,6 +124,7 @@ mod tests {
                 rmse_angle_deg: 22.1,
                 converged: Some((100, 100)),
                 paper: Some((0.468, 24.8)),
+                note: None,
             },
             Row {
                 case: "calibrated, recursive".into(),
@@ -87,6 +132,7 @@ mod tests {
                 rmse_angle_deg: 0.71,
                 converged: Some((99, 100)),
                 paper: Some((0.106, 6.1)),
+                note: None,
             },
             Row {
                 case: "Cramér-Rao bound".into(),
@@ -94,7 +140,12 @@ mod tests {
                 rmse_angle_deg: 0.0061,
                 converged: None,
                 paper: None,
+                note: None,
             },
+            Row::without_figures(
+                "self-calibration (no references)",
+                "refused: its χ² test failed (see below)",
+            ),
         ];
         insta::assert_snapshot!(table("The paper's experiment in the virtual lab", &rows));
     }

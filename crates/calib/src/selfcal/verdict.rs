@@ -7,6 +7,7 @@
 use super::rounds::Rounds;
 use super::start::Begun;
 use super::{SelfCalError, SelfCalOptions, SelfCalPose, SelfCalibration};
+use crate::joint::diagnosis;
 use crate::joint::residuals::{self, BlockResiduals, ConsistencyTest};
 use crate::joint::sparse_lm;
 use crate::joint::{JointProblem, JointState, SolvedSensors, in_reported_gauge};
@@ -106,52 +107,7 @@ pub(super) fn conclude(
 
 /// The two-sided χ² test: neither tail below `significance`.
 pub(super) fn passes(test: &ConsistencyTest, significance: f64) -> bool {
-    test.p_value >= significance && 1.0 - test.p_value >= significance
-}
-
-/// The factor `c` by which the moment is off if σ is right: with the moment
-/// divided by `c` (and every G with it, which the field cannot tell apart)
-/// every residual shrinks by `c`, and `c` is where the χ² meets its degrees
-/// of freedom. Where there are ADC floors, they do not scale, so `c` is
-/// found by bisection on the whitened χ² rather than as `√(χ²/dof)`.
-fn moment_factor(problem: &JointProblem, state: &JointState, dof: f64) -> Option<f64> {
-    let (mut scaled, mut scaled_state) = (problem.clone(), state.clone());
-    let mut chi2 = |c: f64| {
-        scaled.moment_am2 = problem.moment_am2 / c;
-        for (g, g0) in scaled_state.g.iter_mut().zip(&state.g) {
-            *g = g0.unscale(c);
-        }
-        residuals::consistency(&scaled, &residuals::block_residuals(&scaled, &scaled_state))
-            .statistic
-    };
-    // χ²(c) falls as c grows.
-    let (mut lo, mut hi) = (0.25f64, 4.0f64);
-    if !(chi2(lo) >= dof && chi2(hi) <= dof) {
-        return None;
-    }
-    for _ in 0..50 {
-        let mid = (lo * hi).sqrt();
-        if chi2(mid) > dof {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Some((lo * hi).sqrt())
-}
-
-/// Each sensor's χ² share: `(2·Σ‖f‖², dof)` with the pose's five degrees of
-/// freedom spread over the readings of its point.
-fn sensor_shares(problem: &JointProblem, residuals: &BlockResiduals) -> Vec<(f64, f64)> {
-    let mut out = vec![(0.0, -17.0); problem.sensors_m.len()];
-    for (point, costs) in problem.points.iter().zip(&residuals.field) {
-        let n = point.readings.len() as f64;
-        for (r, c) in point.readings.iter().zip(costs) {
-            out[r.sensor].0 += 2.0 * c;
-            out[r.sensor].1 += 5.0 - 5.0 / n;
-        }
-    }
-    out
+    diagnosis::passes(test, significance)
 }
 
 /// What to do about a failed test: a sensor that stands out (its position
@@ -166,8 +122,8 @@ fn hint(
     rounds: u32,
     options: &SelfCalOptions,
 ) -> (String, Option<f64>) {
-    let shares = sensor_shares(problem, residuals);
-    let ratios: Vec<f64> = shares.iter().map(|(c, d)| c / d.max(1.0)).collect();
+    let shares = diagnosis::sensor_shares(problem, residuals);
+    let ratios: Vec<f64> = shares.iter().map(diagnosis::Share::ratio).collect();
     let mut sorted = ratios.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
@@ -195,7 +151,7 @@ fn hint(
         if stands_out {
             (format!("{sensor}; if they are right, {settle}"), None)
         } else {
-            let c = moment_factor(problem, state, test.dof);
+            let c = diagnosis::moment_factor(problem, state, test.dof);
             let fits = c.map_or_else(String::new, |c| {
                 format!(
                     "; with σ right, the moment that fits is {:.4} A·m² ({:.3}× the configured one)",

@@ -618,7 +618,7 @@ mod tests {
             assert!((m.rmse_angle_deg() / row.rmse_angle_deg - 1.0).abs() < 1e-7);
             assert_eq!(Some((m.converged, m.series.errors_cm.len())), row.converged);
         }
-        let bounds: Vec<_> = demo.rows.iter().filter(|r| r.converged.is_none()).collect();
+        let bounds: Vec<_> = demo.rows.iter().filter(|r| r.is_bound()).collect();
         assert_eq!(page.bounds.len(), bounds.len());
         for (b, row) in page.bounds.iter().zip(&bounds) {
             assert_eq!(b.name, row.case);
