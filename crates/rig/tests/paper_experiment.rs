@@ -21,7 +21,23 @@ fn office() -> (Scenario, RigConfig) {
 fn noise_free_office_recovers_every_g_and_every_pose() {
     let (scenario, config) = office();
     let sim = simulate(&scenario, scenario.seed(), true).expect("simulates");
-    let calibration = pipeline::calibrate(&config, &sim.calibration.capture).expect("calibrates");
+    // Eq. (36) with every coil weighed by its ADC floor too (as the joint
+    // calibration starts): noise-free, the quantisation is all that is
+    // left, and σ alone (the paper's weighting) leaves G about 1.3e-3 off.
+    let fits = calib::paper::calibrate_capture(
+        &sim.calibration.capture,
+        &pipeline::sensor_starts(&config),
+        config.moment_am2,
+        config.sigma_a_per_m(),
+        &Default::default(),
+    )
+    .expect("calibrates");
+    let calibration = calib::CalibrationFile::new(
+        "paper",
+        fits.iter()
+            .map(|f| calib::SensorCalibration::new(f.address, &f.fit.g, f.fit.cost, f.fit.points))
+            .collect(),
+    );
     for s in &calibration.sensors {
         let truth = rows_to_matrix(&sim.calibration.truth.g[&s.address.to_string()]);
         let err = g_relative_error(&s.g(), &truth);
