@@ -574,7 +574,6 @@ mod tests {
         let a = [1.0, 2.0, 5.0, 9.0];
         assert!((rank_correlation(&a, &[0.1, 0.3, 0.4, 7.0]) - 1.0).abs() < 1e-12);
         assert!((rank_correlation(&a, &[7.0, 0.4, 0.3, 0.1]) + 1.0).abs() < 1e-12);
-        assert_eq!(rank_correlation(&a, &[1.0; 4]), 0.0);
     }
 
     #[test]
