@@ -589,7 +589,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     };
     if room {
         table.note(
-            "rig.toml names a room (finite loops, conductors): every case above the oracle is model.md's point-dipole host, as the paper's; the oracle is the lab's truth with the room model.".into(),
+            "rig.toml names a room (finite loops, conductors): the uncalibrated, paper's, joint and self-calibration cases are model.md's point-dipole host, as the paper's; the room-aware joint calibration and the oracle (the lab's truth) fit the room model.".into(),
         );
     }
     // The same field data with every reference ignored: the self-calibration.
@@ -680,6 +680,25 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         }
     }
     if room {
+        // The joint calibration with the room's unknowns, on the room host.
+        let room_joint = pipeline::calibrate_with(
+            &config,
+            &cal_capture,
+            pipeline::CalibrationMethod::JointRoom,
+        )?
+        .file;
+        room_joint.write(&out.join("calibration.room.toml"))?;
+        table.localized(
+            "room-aware joint calibration, from reference",
+            &config,
+            Some(&room_joint),
+            r,
+            "poses.room.reference.csv",
+            None,
+        )?;
+        table.note(
+            "the room-aware self-calibration (no references) is not built: the self-calibration fits the point dipole.".into(),
+        );
         let oracle = CalibrationFile::read(&files.true_calibration)?;
         let poses = table.localized(
             "oracle (the lab's truth, room model), from reference",
