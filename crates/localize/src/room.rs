@@ -25,6 +25,7 @@
 use crate::{CVector3, Complex64, MU0, Pose};
 use nalgebra::{Rotation3, Vector3};
 use std::f64::consts::PI;
+use std::sync::OnceLock;
 
 /// The TX as the field model sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -208,21 +209,173 @@ pub fn semicircle_rule(n: usize, radius: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Sources and the coil nodes each of them is summed over.
-type SourceGroup = (Vec<Source>, Vec<(f64, f64)>);
+/// The most nodes a disc rule takes (more are not used): ten already
+/// reproduce a loop's field to rounding at a metre.
+pub const MAX_NODES: usize = 32;
 
-/// One source of the sum: a dipole at a complex position with a real moment
-/// vector, and how the position and moment move with the pose.
+/// The semicircle rule of radius 1 with `n` nodes (1 to [`MAX_NODES`]),
+/// computed once: the rules are used on every evaluation.
+fn unit_rule(n: usize) -> &'static [(f64, f64)] {
+    static RULES: OnceLock<Vec<Vec<(f64, f64)>>> = OnceLock::new();
+    let rules = RULES.get_or_init(|| (1..=MAX_NODES).map(|n| semicircle_rule(n, 1.0)).collect());
+    &rules[n.clamp(1, MAX_NODES) - 1]
+}
+
+/// A disc rule: its radius (zero for a point) and its node count.
 #[derive(Debug, Clone, Copy)]
-struct Source {
-    position: CVector3,
-    moment: Vector3<f64>,
-    moment_am2: f64,
-    weight: f64,
-    /// The node's offset along the TX axis (j·t·n), before the mirror.
-    t: f64,
-    /// `−1` on z for an image (the mirror), else `+1`.
+struct DiscRule {
+    radius: f64,
+    nodes: usize,
+}
+
+/// Rules up to this many nodes have their pair tables made once.
+const TABLED_NODES: usize = 8;
+
+/// The node pairs of a TX rule of `nt` and a coil rule of `ns` nodes at
+/// radius 1, `[t, s, w]`, in one flat list (one loop without inner exits,
+/// whose iterations the processor overlaps); `halved`: only the first half,
+/// each doubled but the middle one (see [`node_sums`]).
+fn make_pairs(nt: usize, ns: usize, halved: bool) -> Vec<[f64; 3]> {
+    let all: Vec<[f64; 3]> = unit_rule(nt)
+        .iter()
+        .flat_map(|&(t, wt)| unit_rule(ns).iter().map(move |&(s, ws)| [t, s, wt * ws]))
+        .collect();
+    if !halved {
+        return all;
+    }
+    let n = all.len();
+    all[..n.div_ceil(2)]
+        .iter()
+        .enumerate()
+        .map(|(l, &[t, s, w])| [t, s, if 2 * l + 1 == n { w } else { 2.0 * w }])
+        .collect()
+}
+
+/// `f` of the pair table of [`make_pairs`].
+#[inline(always)]
+fn with_pairs<R>(nt: usize, ns: usize, halved: bool, f: impl FnOnce(&[[f64; 3]]) -> R) -> R {
+    static TABLES: OnceLock<Vec<Vec<[f64; 3]>>> = OnceLock::new();
+    let (nt, ns) = (nt.clamp(1, MAX_NODES), ns.clamp(1, MAX_NODES));
+    if nt > TABLED_NODES || ns > TABLED_NODES {
+        return f(&make_pairs(nt, ns, halved));
+    }
+    let tables = TABLES.get_or_init(|| {
+        (1..=TABLED_NODES)
+            .flat_map(|nt| {
+                (1..=TABLED_NODES).flat_map(move |ns| [false, true].map(|h| make_pairs(nt, ns, h)))
+            })
+            .collect()
+    });
+    f(&tables[((nt - 1) * TABLED_NODES + ns - 1) * 2 + usize::from(halved)])
+}
+
+/// `j·z`.
+#[inline(always)]
+fn jmul(z: Complex64) -> Complex64 {
+    Complex64::new(-z.im, z.re)
+}
+
+#[inline(always)]
+fn dot_cr(a: &[Complex64; 3], b: &[f64; 3]) -> Complex64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// One coil's sums over one source's nodes and its own (see
+/// [`node_sums`]): the field along the coil's axis, and the coefficients
+/// of its gradients on the coil's axis `â`, the source's axis `n_s` and the
+/// offset `d`.
+#[derive(Debug, Clone, Copy, Default)]
+struct NodeSums {
+    field: Complex64,
+    /// `Σ w·∂f/∂r` as `pos[0]·â + pos[1]·n_s + pos[2]·d`.
+    pos: [Complex64; 3],
+    /// `Σ w·(μ·∂f/∂m − j t·∂f/∂r)`, the same way.
+    nrm: [Complex64; 3],
+}
+
+/// The disc means of `f = H·â` (eq. 1 at complex distances) over a source's
+/// nodes `P = P₀ + j t n_s` and a coil's nodes `Q = C + j s â`, with the
+/// moment `μ·n_s`, for `d = C − P₀` (complex for an image).
+///
+/// Every node pair's distance is `r = d + j(s â − t n_s)`, so `r·r`, `r·â`
+/// and `r·m` follow from the four dot products of `d`, `â` and `n_s`, and
+/// every gradient is a combination of those three vectors: the sums are
+/// scalar, a third of the work of forming each `r` and each gradient as
+/// vectors. With `α = 3c(r·m)/r⁵`, `β = 3c(r·â)/r⁵`,
+/// `γ = c(3 â·m/r⁵ − 15(r·â)(r·m)/r⁷)`: `∂f/∂r = α â + β m + γ r` and
+/// `∂f/∂m = β r − c â/r³`.
+#[inline(always)]
+fn node_sums<const COLUMNS: bool>(
+    d: &[Complex64; 3],
+    axis: &[f64; 3],
+    n_s: &[f64; 3],
+    moment: f64,
+    tx: DiscRule,
+    coil: DiscRule,
+    real_d: bool,
+) -> NodeSums {
+    let c = 1.0 / (4.0 * PI);
+    let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    let da = dot_cr(d, axis);
+    let dn = dot_cr(d, n_s);
+    let an = axis[0] * n_s[0] + axis[1] * n_s[1] + axis[2] * n_s[2];
+    let mu = moment;
+    let mut out = NodeSums::default();
+    // Both rules are symmetric (`s_k = −s_{n+1−k}`, equal weights), so with
+    // a real `d` the pair `(−s, −t)` sees the conjugate distance of
+    // `(s, t)` and, `f` being real on real arguments, every conjugate term:
+    // half the pairs, doubled, and the real part.
+    with_pairs(tx.nodes, coil.nodes, real_d, |pairs| {
+        for &[tu, su, w] in pairs {
+            let t = tx.radius * tu;
+            let s = coil.radius * su;
+            let r2 = dd - (s * s + t * t - 2.0 * s * t * an) + jmul((da * s - dn * t) * 2.0);
+            let r_inv = inv_principal_sqrt(r2);
+            let r_inv2 = r_inv * r_inv;
+            let r3 = r_inv2 * r_inv;
+            let r5 = r3 * r_inv2;
+            let ra = Complex64::new(da.re, da.im + (s - t * an));
+            let rm = Complex64::new(mu * dn.re, mu * (dn.im + s * an - t));
+            let beta = ra * r5 * (3.0 * c);
+            let cr3 = r3 * c;
+            out.field += (beta * rm - cr3 * (mu * an)) * w;
+            if COLUMNS {
+                let alpha = rm * r5 * (3.0 * c);
+                let gamma = (r5 * (3.0 * mu * an) - ra * rm * r5 * r_inv2 * 15.0) * c;
+                let mu_beta = beta * mu;
+                out.pos[0] += (alpha + jmul(gamma * s)) * w;
+                out.pos[1] += (mu_beta - jmul(gamma * t)) * w;
+                out.pos[2] += gamma * w;
+                out.nrm[0] +=
+                    (jmul(mu_beta * s) - cr3 * mu - jmul(alpha * t) + gamma * (s * t)) * w;
+                out.nrm[1] += (jmul(mu_beta * (-2.0 * t)) - gamma * (t * t)) * w;
+                out.nrm[2] += (mu_beta - jmul(gamma * t)) * w;
+            }
+        }
+    });
+    if real_d {
+        fn re(z: Complex64) -> Complex64 {
+            Complex64::new(z.re, 0.0)
+        }
+        out.field = re(out.field);
+        out.pos = out.pos.map(re);
+        out.nrm = out.nrm.map(re);
+    }
+    out
+}
+
+/// One source of a coil's sum: the offset `d` from its centre to the coil's
+/// (complex for an image), its axis, the mirror it went through (`−1` on z
+/// for an image) and its rules.
+#[derive(Debug, Clone, Copy)]
+struct SourceTerm {
+    d: [Complex64; 3],
+    n_s: [f64; 3],
     mirror_z: f64,
+    tx: DiscRule,
+    coil: DiscRule,
+    /// `d` is real (the TX itself, not an image).
+    real_d: bool,
 }
 
 impl RoomModel {
@@ -251,63 +404,74 @@ impl RoomModel {
         self.tx == TxModel::Dipole && self.coil == CoilModel::Point && self.conductors.is_empty()
     }
 
-    /// The TX's sources with `tx_nodes` nodes over its disc: the TX itself,
-    /// or (`images`) its image in every conductor.
-    fn sources(&self, pose: &Pose, moment_am2: f64, tx_nodes: usize, images: bool) -> Vec<Source> {
-        let n = pose.normal.into_inner();
-        let tx_nodes = match self.tx {
-            TxModel::Dipole => vec![(0.0, 1.0)],
-            TxModel::Loop { radius_m } => semicircle_rule(tx_nodes, radius_m),
-        };
-        let mut out = Vec::with_capacity(tx_nodes.len() * self.conductors.len().max(1));
-        for &(t, w) in &tx_nodes {
-            let position = pose.position_m.map(|x| Complex64::new(x, 0.0))
-                + n.map(|x| Complex64::new(0.0, t * x));
-            if !images {
-                out.push(Source {
-                    position,
-                    moment: n * moment_am2,
-                    moment_am2,
-                    weight: w,
-                    t,
-                    mirror_z: 1.0,
-                });
-                continue;
-            }
-            for c in &self.conductors {
-                out.push(Source {
-                    position: c.image_of(&position),
-                    moment: Vector3::new(n.x, n.y, -n.z) * moment_am2,
-                    moment_am2,
-                    weight: w,
-                    t,
-                    mirror_z: -1.0,
-                });
-            }
+    fn tx_rule(&self, nodes: usize) -> DiscRule {
+        match self.tx {
+            TxModel::Dipole => DiscRule {
+                radius: 0.0,
+                nodes: 1,
+            },
+            TxModel::Loop { radius_m } => DiscRule {
+                radius: radius_m,
+                nodes,
+            },
         }
-        out
     }
 
-    fn coil_nodes(&self, nodes: usize) -> Vec<(f64, f64)> {
+    fn coil_rule(&self, nodes: usize) -> DiscRule {
         match self.coil {
-            CoilModel::Point => vec![(0.0, 1.0)],
-            CoilModel::Loop { radius_m } => semicircle_rule(nodes, radius_m),
+            CoilModel::Point => DiscRule {
+                radius: 0.0,
+                nodes: 1,
+            },
+            CoilModel::Loop { radius_m } => DiscRule {
+                radius: radius_m,
+                nodes,
+            },
         }
     }
 
-    /// The sources with the coil nodes each is summed over: the TX by
-    /// `rule`'s first pair of counts, the images by its second.
-    fn groups(&self, pose: &Pose, moment_am2: f64, rule: Quadrature) -> [SourceGroup; 2] {
-        [
-            (
-                self.sources(pose, moment_am2, rule.tx_nodes, false),
-                self.coil_nodes(rule.coil_nodes),
-            ),
-            (
-                self.sources(pose, moment_am2, rule.image_tx_nodes, true),
-                self.coil_nodes(rule.image_coil_nodes),
-            ),
-        ]
+    /// Calls `each` with every source a coil centred at `centre` sums over:
+    /// the TX by `rule`'s first pair of counts, its image in every
+    /// conductor by the second.
+    #[inline(always)]
+    fn for_each_source(
+        &self,
+        rule: Quadrature,
+        pose: &Pose,
+        centre: &Vector3<f64>,
+        mut each: impl FnMut(&SourceTerm),
+    ) {
+        let x = pose.position_m;
+        let n = pose.normal.into_inner();
+        let re = |v: f64| Complex64::new(v, 0.0);
+        each(&SourceTerm {
+            d: std::array::from_fn(|k| re(centre[k] - x[k])),
+            n_s: [n.x, n.y, n.z],
+            mirror_z: 1.0,
+            tx: self.tx_rule(rule.tx_nodes),
+            coil: self.coil_rule(rule.coil_nodes),
+            real_d: true,
+        });
+        if self.conductors.is_empty() {
+            return;
+        }
+        let (tx, coil) = (
+            self.tx_rule(rule.image_tx_nodes),
+            self.coil_rule(rule.image_coil_nodes),
+        );
+        for cond in &self.conductors {
+            // The mirror `(x, y, z) → (x, y, 2z₀ − z)` moved `2p` further.
+            let z = Complex64::new(2.0 * cond.plane_z_m - x.z, 0.0)
+                + cond.p_m * (2.0 * cond.side.sign());
+            each(&SourceTerm {
+                d: [re(centre.x - x.x), re(centre.y - x.y), re(centre.z) - z],
+                n_s: [n.x, n.y, -n.z],
+                mirror_z: -1.0,
+                tx,
+                coil,
+                real_d: false,
+            });
+        }
     }
 
     /// The smallest disc rules (at most [`Self::quadrature`]'s) whose error
@@ -413,32 +577,17 @@ impl RoomModel {
             return crate::dipole::field(&geometry.position_m, pose, moment_am2)
                 .map(|x| Complex64::new(x, 0.0));
         }
-        let groups = self.groups(pose, moment_am2, rule);
         let r_nb = geometry.rotation.matrix();
-        let c = 1.0 / (4.0 * PI);
         let mut u = CVector3::zeros();
         for (i, ui) in u.iter_mut().enumerate() {
-            let axis: Vector3<f64> = r_nb.column(i).into_owned();
-            let a = [axis.x, axis.y, axis.z];
+            let axis = [r_nb[(0, i)], r_nb[(1, i)], r_nb[(2, i)]];
             let centre = geometry.position_m + r_nb * geometry.coil_offsets_m[i];
-            for (s, ws, sources) in groups
-                .iter()
-                .flat_map(|(src, nodes)| nodes.iter().map(move |&(s, ws)| (s, ws, src)))
-            {
-                let point: [Complex64; 3] =
-                    std::array::from_fn(|k| Complex64::new(centre[k], s * a[k]));
-                for src in sources {
-                    // H·a of eq. (1) at the complex distance, in scalars.
-                    let m = [src.moment.x, src.moment.y, src.moment.z];
-                    let r: [Complex64; 3] = std::array::from_fn(|k| point[k] - src.position[k]);
-                    let r_inv = principal_sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).inv();
-                    let r3 = r_inv * r_inv * r_inv;
-                    let ra = r[0] * a[0] + r[1] * a[1] + r[2] * a[2];
-                    let rm = r[0] * m[0] + r[1] * m[1] + r[2] * m[2];
-                    let am = a[0] * m[0] + a[1] * m[1] + a[2] * m[2];
-                    *ui += (ra * rm * r3 * r_inv * r_inv * 3.0 - r3 * am) * (c * ws * src.weight);
-                }
-            }
+            self.for_each_source(rule, pose, &centre, |src| {
+                *ui += node_sums::<false>(
+                    &src.d, &axis, &src.n_s, moment_am2, src.tx, src.coil, src.real_d,
+                )
+                .field;
+            });
         }
         r_nb.map(|x| Complex64::new(x, 0.0)) * u
     }
@@ -485,56 +634,30 @@ impl RoomModel {
             );
             return (to_c(h), cols.map(to_c));
         }
-        let groups = self.groups(pose, moment_am2, rule);
         let r_nb = geometry.rotation.matrix();
-        let c = 1.0 / (4.0 * PI);
         let mut u = CVector3::zeros();
         // Per coil: ∂u_i/∂r_D and ∂u_i/∂n (the normal as a free vector).
         let mut d_pos = [CVector3::zeros(); 3];
         let mut d_nrm = [CVector3::zeros(); 3];
-        // In scalars (complex by real where the factor is real): the same
-        // sums in nalgebra's complex vectors took three times as long.
         for i in 0..3 {
-            let axis: Vector3<f64> = r_nb.column(i).into_owned();
-            let a = [axis.x, axis.y, axis.z];
+            let axis = [r_nb[(0, i)], r_nb[(1, i)], r_nb[(2, i)]];
             let centre = geometry.position_m + r_nb * geometry.coil_offsets_m[i];
-            for (s, ws, sources) in groups
-                .iter()
-                .flat_map(|(src, nodes)| nodes.iter().map(move |&(s, ws)| (s, ws, src)))
-            {
-                let point: [Complex64; 3] =
-                    std::array::from_fn(|k| Complex64::new(centre[k], s * a[k]));
-                for src in sources {
-                    let m = [src.moment.x, src.moment.y, src.moment.z];
-                    let r: [Complex64; 3] = std::array::from_fn(|k| point[k] - src.position[k]);
-                    let r_inv = principal_sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).inv();
-                    let r_inv2 = r_inv * r_inv;
-                    let r3 = r_inv2 * r_inv;
-                    let r5 = r3 * r_inv2;
-                    let ra = r[0] * a[0] + r[1] * a[1] + r[2] * a[2];
-                    let rm = r[0] * m[0] + r[1] * m[1] + r[2] * m[2];
-                    let am = a[0] * m[0] + a[1] * m[1] + a[2] * m[2];
-                    let w = ws * src.weight;
-                    // K·a with K = c(3 r̂r̂ᵀ/r³ − I/r³) symmetric: H·a = (K a)·m.
-                    let ra5 = ra * r5 * 3.0;
-                    let ka: [Complex64; 3] = std::array::from_fn(|k| (r[k] * ra5 - r3 * a[k]) * c);
-                    u[i] += (ra5 * rm - r3 * am) * (c * w);
-                    // g = (∂H/∂r)ᵀ a, from ∂H/∂r_j = c[3 rm r⁻⁵ e_j
-                    // + 3 r⁻⁵ (r m_j + m r_j) − 15 rm r⁻⁷ r r_j].
-                    let rm5 = rm * r5 * 3.0;
-                    let r5_3 = r5 * 3.0;
-                    let q = rm * ra * r5 * r_inv2 * 15.0;
-                    let jt = Complex64::new(0.0, src.t);
-                    for k in 0..3 {
-                        let g = (rm5 * a[k] + r5_3 * (ra * m[k] + r[k] * am) - r[k] * q) * c;
-                        // The source sits at M·r_D + …, so ∂r/∂r_D = −M; the
-                        // moment is m·M·n and the node sits at … + j t M n.
-                        let wm = if k == 2 { w * src.mirror_z } else { w };
-                        d_pos[i][k] -= g * wm;
-                        d_nrm[i][k] += (ka[k] * src.moment_am2 - g * jt) * wm;
-                    }
+            self.for_each_source(rule, pose, &centre, |src| {
+                let sums = node_sums::<true>(
+                    &src.d, &axis, &src.n_s, moment_am2, src.tx, src.coil, src.real_d,
+                );
+                u[i] += sums.field;
+                // The source sits at M·r_D + …, so ∂r/∂r_D = −M; its moment
+                // is μ·M·n and its nodes sit at … + j t M n: both turn by M.
+                let along = |k: [Complex64; 3], j: usize| {
+                    let v = k[0] * axis[j] + k[1] * src.n_s[j] + k[2] * src.d[j];
+                    if j == 2 { v * src.mirror_z } else { v }
+                };
+                for j in 0..3 {
+                    d_pos[i][j] -= along(sums.pos, j);
+                    d_nrm[i][j] += along(sums.nrm, j);
                 }
-            }
+            });
         }
         let r_nb_c = r_nb.map(|x| Complex64::new(x, 0.0));
         let col = |f: &dyn Fn(usize) -> Complex64| r_nb_c * CVector3::new(f(0), f(1), f(2));
@@ -565,6 +688,25 @@ pub fn principal_sqrt(z: Complex64) -> Complex64 {
     } else {
         Complex64::new(b.abs() / (2.0 * t), t.copysign(b))
     }
+}
+
+/// `1/√z` with [`principal_sqrt`]'s root, by two real roots and one
+/// division: with `m = |z|` and `t` the root's larger part, `1/(t·m)` gives
+/// both `1/t` (for the smaller part) and `1/m` (for the inverse).
+#[inline]
+pub fn inv_principal_sqrt(z: Complex64) -> Complex64 {
+    let (a, b) = (z.re, z.im);
+    let m = (a * a + b * b).sqrt();
+    let t = (0.5 * (m + a.abs())).sqrt();
+    let q = (t * m).recip();
+    let small = 0.5 * b * m * q;
+    let (re, im) = if a >= 0.0 {
+        (t, small)
+    } else {
+        (small.abs(), t.copysign(b))
+    };
+    // conj(√z)/|z|
+    Complex64::new(re, -im) * (t * q)
 }
 
 /// Eq. (1) at a complex distance `r` (`r² = r·r`, the principal root) for a

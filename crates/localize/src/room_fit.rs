@@ -72,13 +72,28 @@ pub fn complex_terms(
     cols: &[CVector3; 5],
     inv_sigma: f64,
 ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
-    let w = obs
-        .whitening
-        .unwrap_or_else(|| CMatrix3::identity() * Complex64::new(inv_sigma, 0.0));
-    let wz = w * obs.field;
-    let wh = w * h;
+    match &obs.whitening {
+        // W = I/σ: scalings, not the seven products of a 3×3 complex matrix.
+        None => whitened_terms(
+            obs.field * Complex64::new(inv_sigma, 0.0),
+            |x: &CVector3| x * Complex64::new(inv_sigma, 0.0),
+            h,
+            cols,
+        ),
+        Some(w) => whitened_terms(w * obs.field, |x: &CVector3| w * x, h, cols),
+    }
+}
+
+#[inline(always)]
+fn whitened_terms(
+    wz: CVector3,
+    whiten: impl Fn(&CVector3) -> CVector3,
+    h: &CVector3,
+    cols: &[CVector3; 5],
+) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+    let wh = whiten(h);
     let c = wh.dotc(&wz);
-    let c_abs = c.norm();
+    let c_abs = c.norm_sqr().sqrt();
     let e = if c_abs > 0.0 {
         c.conj() / c_abs
     } else {
@@ -92,13 +107,14 @@ pub fn complex_terms(
         res[i + 3] = r.im;
     }
     let mut jac = SMatrix::<f64, 6, 5>::zeros();
+    let c_inv = if c_abs > 0.0 {
+        c.inv()
+    } else {
+        Complex64::new(0.0, 0.0)
+    };
     for (k, dh) in cols.iter().enumerate() {
-        let wdh = w * dh;
-        let d_alpha = if c_abs > 0.0 {
-            (wdh.dotc(&wz) / c).im
-        } else {
-            0.0
-        };
+        let wdh = whiten(dh);
+        let d_alpha = (wdh.dotc(&wz) * c_inv).im;
         for i in 0..3 {
             let dr = Complex64::new(0.0, -d_alpha) * wze[i] - wdh[i];
             jac[(i, k)] = dr.re;
@@ -253,11 +269,18 @@ fn to_c(x: &Vector3<f64>) -> CVector3 {
 impl Correction {
     /// The room's field at `anchor` (the expensive part) with each sensor's
     /// disc rules `rules`, and the cost there.
-    fn at(problem: &RoomFitProblem<'_>, anchor: &Pose, rules: &[Quadrature]) -> (Self, f64) {
+    /// Also the room's own normal equations there.
+    fn at(
+        problem: &RoomFitProblem<'_>,
+        anchor: &Pose,
+        rules: &[Quadrature],
+    ) -> (Self, f64, (Matrix5<f64>, Vector5<f64>)) {
         let basis = tangent_basis(&anchor.normal);
         let inv_sigma = problem.base.sigma_a_per_m.recip();
         let m = problem.base.moment_am2;
         let mut cost = 0.0;
+        let mut jtj = Matrix5::zeros();
+        let mut jtr = Vector5::zeros();
         let terms = problem
             .base
             .observations
@@ -269,6 +292,9 @@ impl Correction {
                     .model
                     .sensor_field_with_pose_columns_by(*rule, g, anchor, m, &basis.0, &basis.1);
                 cost += complex_observation_cost(o, &h, inv_sigma);
+                let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
+                jtj += j.tr_mul(&j);
+                jtr += j.tr_mul(&r);
                 let (hd, cd) = crate::dipole::field_with_pose_columns(
                     &g.position_m,
                     anchor,
@@ -289,6 +315,7 @@ impl Correction {
                 terms,
             },
             cost,
+            (jtj, jtr),
         )
     }
 
@@ -359,6 +386,11 @@ impl Correction {
 /// value and Jacobian are the room's, so the result is the room's own
 /// maximum-likelihood pose; the difference is smooth and small (a few per
 /// cent of the field), so two or three anchors suffice from a warm start.
+/// The surrogate's error after the first anchor is of the order of the
+/// correction's curvature times the start's error squared, well inside
+/// Gauss-Newton's quadratic range, so from the second anchor on one step of
+/// the room's own normal equations (which the anchor's columns give) takes
+/// the place of a run on the surrogate while it descends.
 /// The cost reported is the room's cost at the returned pose, by those
 /// rules.
 pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
@@ -378,9 +410,37 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
     let mut converged = false;
     let mut cost = f64::INFINITY;
     let mut previous = None;
+    // The anchors converge quadratically (the surrogate is exact to first
+    // order), `e' ≈ C·e²` with `C` read from the last two moves: where the
+    // next would move less than the tolerance, the landing is taken.
+    let settled = |d: f64, before: f64, tol: f64| {
+        d < tol || (before > 0.0 && d.powi(3) < tol * before * before)
+    };
     for _ in 0..MAX_ANCHORS {
-        let (correction, exact_cost) = Correction::at(problem, &anchor, &rules);
+        let (correction, exact_cost, (jtj, jtr)) = Correction::at(problem, &anchor, &rules);
         cost = exact_cost;
+        // From the second anchor on the fit is in Gauss-Newton's quadratic
+        // range: one step of the room's own normal equations there lands
+        // where a run on the surrogate would, at a fraction of the cost;
+        // the room's field there (no columns) gives its cost.
+        if let Some((pm, pa)) = previous {
+            if let Some(step) = jtj.cholesky().map(|c| -c.solve(&jtr)) {
+                let next = retract(&anchor, &step);
+                let next_cost = cost_by(problem, &rules, &next);
+                if next_cost <= cost {
+                    iterations += 1;
+                    let (dm, da) = moved(&anchor, &next);
+                    anchor = next;
+                    cost = next_cost;
+                    if settled(dm, pm, tol_m) && settled(da, pa, tol_rad) {
+                        converged = true;
+                        break;
+                    }
+                    previous = Some((dm, da));
+                    continue;
+                }
+            }
+        }
         let out = crate::lm::minimize(
             anchor,
             &settings,
@@ -397,14 +457,6 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
             converged = out.converged;
             break;
         }
-        // The anchors converge quadratically (the surrogate is exact to
-        // first order), `e' ≈ C·e²` with `C` read from the last two moves:
-        // where the next would move less than the tolerance, the landing is
-        // taken, and only the room's field there (no columns) is evaluated
-        // for its cost.
-        let settled = |d: f64, before: f64, tol: f64| {
-            d < tol || (before > 0.0 && d.powi(3) < tol * before * before)
-        };
         if let Some((pm, pa)) = previous {
             if settled(dm, pm, tol_m) && settled(da, pa, tol_rad) {
                 anchor = out.state;

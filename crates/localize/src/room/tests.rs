@@ -393,7 +393,7 @@ fn the_rule_chosen_for_the_noise_stays_below_a_hundredth_of_it() {
 
 /// The algebraic root is the polar one: the same branch, to rounding.
 #[test]
-fn the_principal_root_is_the_polar_one() {
+fn the_principal_root_and_its_inverse_are_the_polar_ones() {
     for k in 0..2000 {
         let f = |i: u32| ((k * 7919 + i * 104_729) % 2001) as f64 / 1000.0 - 1.0;
         let z = Complex64::new(f(1) * 10f64.powf(3.0 * f(2)), f(3) * 10f64.powf(3.0 * f(4)));
@@ -403,6 +403,11 @@ fn the_principal_root_is_the_polar_one() {
             "{z}: {fast} vs {polar}"
         );
         assert!(fast.re >= 0.0);
+        let (inv, polar_inv) = (inv_principal_sqrt(z), polar.inv());
+        assert!(
+            (inv - polar_inv).norm() <= 1e-15 * polar_inv.norm(),
+            "{z}: {inv} vs {polar_inv}"
+        );
     }
     assert_eq!(
         principal_sqrt(Complex64::new(4.0, 0.0)),
