@@ -325,31 +325,41 @@ fn node_sums<const COLUMNS: bool>(
     // a real `d` the pair `(−s, −t)` sees the conjugate distance of
     // `(s, t)` and, `f` being real on real arguments, every conjugate term:
     // half the pairs, doubled, and the real part.
+    let r2_of =
+        |t: f64, s: f64| dd - (s * s + t * t - 2.0 * s * t * an) + jmul((da * s - dn * t) * 2.0);
     with_pairs(tx.nodes, coil.nodes, real_d, |pairs| {
-        for &[tu, su, w] in pairs {
-            let t = tx.radius * tu;
-            let s = coil.radius * su;
-            let r2 = dd - (s * s + t * t - 2.0 * s * t * an) + jmul((da * s - dn * t) * 2.0);
-            let r_inv = inv_principal_sqrt(r2);
-            let r_inv2 = r_inv * r_inv;
-            let r3 = r_inv2 * r_inv;
-            let r5 = r3 * r_inv2;
-            let ra = Complex64::new(da.re, da.im + (s - t * an));
-            let rm = Complex64::new(mu * dn.re, mu * (dn.im + s * an - t));
-            let beta = ra * r5 * (3.0 * c);
-            let cr3 = r3 * c;
-            out.field += (beta * rm - cr3 * (mu * an)) * w;
-            if COLUMNS {
-                let alpha = rm * r5 * (3.0 * c);
-                let gamma = (r5 * (3.0 * mu * an) - ra * rm * r5 * r_inv2 * 15.0) * c;
-                let mu_beta = beta * mu;
-                out.pos[0] += (alpha + jmul(gamma * s)) * w;
-                out.pos[1] += (mu_beta - jmul(gamma * t)) * w;
-                out.pos[2] += gamma * w;
-                out.nrm[0] +=
-                    (jmul(mu_beta * s) - cr3 * mu - jmul(alpha * t) + gamma * (s * t)) * w;
-                out.nrm[1] += (jmul(mu_beta * (-2.0 * t)) - gamma * (t * t)) * w;
-                out.nrm[2] += (mu_beta - jmul(gamma * t)) * w;
+        // The roots first, in a loop of their own: short and independent,
+        // its iterations overlap, where in the long loop below each
+        // waited for its two roots and its division.
+        const CHUNK: usize = 32;
+        let mut inv = [Complex64::new(0.0, 0.0); CHUNK];
+        for chunk in pairs.chunks(CHUNK) {
+            for (x, &[tu, su, _]) in inv.iter_mut().zip(chunk) {
+                *x = inv_principal_sqrt(r2_of(tx.radius * tu, coil.radius * su));
+            }
+            for (&r_inv, &[tu, su, w]) in inv.iter().zip(chunk) {
+                let t = tx.radius * tu;
+                let s = coil.radius * su;
+                let r_inv2 = r_inv * r_inv;
+                let r3 = r_inv2 * r_inv;
+                let r5 = r3 * r_inv2;
+                let ra = Complex64::new(da.re, da.im + (s - t * an));
+                let rm = Complex64::new(mu * dn.re, mu * (dn.im + s * an - t));
+                let beta = ra * r5 * (3.0 * c);
+                let cr3 = r3 * c;
+                out.field += (beta * rm - cr3 * (mu * an)) * w;
+                if COLUMNS {
+                    let alpha = rm * r5 * (3.0 * c);
+                    let gamma = (r5 * (3.0 * mu * an) - ra * rm * r5 * r_inv2 * 15.0) * c;
+                    let mu_beta = beta * mu;
+                    out.pos[0] += (alpha + jmul(gamma * s)) * w;
+                    out.pos[1] += (mu_beta - jmul(gamma * t)) * w;
+                    out.pos[2] += gamma * w;
+                    out.nrm[0] +=
+                        (jmul(mu_beta * s) - cr3 * mu - jmul(alpha * t) + gamma * (s * t)) * w;
+                    out.nrm[1] += (jmul(mu_beta * (-2.0 * t)) - gamma * (t * t)) * w;
+                    out.nrm[2] += (mu_beta - jmul(gamma * t)) * w;
+                }
             }
         }
     });

@@ -397,6 +397,17 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
     const MAX_ANCHORS: u32 = 12;
     let settings = crate::solver::lm_settings(options);
     let done = crate::solver::stopping_rule(options);
+    // The first anchor's surrogate is itself a few micrometres off the
+    // room's minimum, and the Gauss-Newton step after it converges
+    // quadratically: a run on it to 1e-9 only chases the cost's rounding
+    // (three of seven iterations in the benchmark), so it stops at 1e-7, a
+    // thousandth of the smallest bound.
+    let first = SolverOptions {
+        step_tolerance_m: options.step_tolerance_m.max(1e-7),
+        step_tolerance_rad: options.step_tolerance_rad.max(1e-7),
+        ..*options
+    };
+    let first_done = crate::solver::stopping_rule(&first);
     // The anchors stop when the surrogate's minimum is the anchor itself to
     // well below any error the noise allows (the bound is 1e-4 m and above).
     let (tol_m, tol_rad) = (
@@ -441,13 +452,23 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
                 }
             }
         }
-        let out = crate::lm::minimize(
-            anchor,
-            &settings,
-            |p| correction.normal_equations(problem, p),
-            retract,
-            &done,
-        );
+        let out = if previous.is_none() {
+            crate::lm::minimize(
+                anchor,
+                &settings,
+                |p| correction.normal_equations(problem, p),
+                retract,
+                &first_done,
+            )
+        } else {
+            crate::lm::minimize(
+                anchor,
+                &settings,
+                |p| correction.normal_equations(problem, p),
+                retract,
+                &done,
+            )
+        };
         iterations += out.iterations;
         let (dm, da) = moved(&anchor, &out.state);
         if !out.state.position_m.iter().all(|x| x.is_finite()) {
@@ -657,20 +678,32 @@ mod tests {
                 model: &model,
                 geometry: &geometry,
             };
-            let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
             let options = SolverOptions::default();
-            let cached = fit_pose(&problem, &start, &options);
-            let rules = fit_rules(&problem, &start);
-            let direct = fit_pose_direct(&problem, &rules, &start, &options);
-            assert!(cached.converged && direct.converged);
-            let (dm, da) = moved(&cached.pose, &direct.pose);
-            assert!(dm < 1e-7 && da < 1e-7, "{dm:e} m, {da:e} rad");
-            assert!(
-                (cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0),
-                "{} vs {}",
-                cached.cost,
-                direct.cost
-            );
+            // A warm start, and one from a coarse search's distance.
+            let far = retract(&truth, &Vector5::new(-0.12, 0.08, 0.1, -0.1, 0.15));
+            let fits: Vec<_> = [
+                retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01)),
+                far,
+            ]
+            .iter()
+            .map(|start| {
+                let cached = fit_pose(&problem, start, &options);
+                let rules = fit_rules(&problem, start);
+                let direct = fit_pose_direct(&problem, &rules, start, &options);
+                assert!(cached.converged && direct.converged);
+                let (dm, da) = moved(&cached.pose, &direct.pose);
+                assert!(dm < 1e-7 && da < 1e-7, "{dm:e} m, {da:e} rad");
+                assert!(
+                    (cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0),
+                    "{} vs {}",
+                    cached.cost,
+                    direct.cost
+                );
+                (cached, rules)
+            })
+            .collect();
+            let (cached, rules) = fits[0].clone();
+            let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
             // The rules a hundredth of σ allows move the minimum by a small
             // part of what the noise does: against the full rule's.
             let full = vec![model.quadrature; geometry.len()];
