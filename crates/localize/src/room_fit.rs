@@ -392,9 +392,11 @@ impl Correction {
 /// the room's own normal equations (which the anchor's columns give) takes
 /// the place of a run on the surrogate while it descends.
 /// The cost reported is the room's cost at the returned pose, by those
-/// rules.
+/// rules, to a thousandth of a unit of χ² (after a last step that lowers it
+/// by less than a hundredth, its Gauss-Newton model's).
 pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
     const MAX_ANCHORS: u32 = 12;
+    const PREDICTED_DECREASE: f64 = 0.01;
     let settings = crate::solver::lm_settings(options);
     let done = crate::solver::stopping_rule(options);
     // The first anchor's surrogate is itself a few micrometres off the
@@ -437,10 +439,28 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
         if let Some((pm, pa)) = previous {
             if let Some(step) = jtj.cholesky().map(|c| -c.solve(&jtr)) {
                 let next = retract(&anchor, &step);
+                let (dm, da) = moved(&anchor, &next);
+                // The Gauss-Newton model of the cost at the landing,
+                // `c + 2δᵀJᵀr + δᵀJᵀJδ = c + δᵀJᵀr`, leaves out only the
+                // residuals' curvature, a few per cent of the decrease in a
+                // fit at the noise: where the decrease is below a hundredth
+                // of a unit of χ², the model's cost is taken (off by less
+                // than a thousandth) and the room's field is not evaluated
+                // there again.
+                let decrease = -step.dot(&jtr);
+                if settled(dm, pm, tol_m)
+                    && settled(da, pa, tol_rad)
+                    && (0.0..PREDICTED_DECREASE).contains(&decrease)
+                {
+                    iterations += 1;
+                    anchor = next;
+                    cost = (cost - decrease).max(0.0);
+                    converged = true;
+                    break;
+                }
                 let next_cost = cost_by(problem, &rules, &next);
                 if next_cost <= cost {
                     iterations += 1;
-                    let (dm, da) = moved(&anchor, &next);
                     anchor = next;
                     cost = next_cost;
                     if settled(dm, pm, tol_m) && settled(da, pa, tol_rad) {
@@ -693,8 +713,9 @@ mod tests {
                 assert!(cached.converged && direct.converged);
                 let (dm, da) = moved(&cached.pose, &direct.pose);
                 assert!(dm < 1e-7 && da < 1e-7, "{dm:e} m, {da:e} rad");
+                // The last step's cost is its Gauss-Newton model's.
                 assert!(
-                    (cached.cost - direct.cost).abs() < 1e-6 * direct.cost.max(1.0),
+                    (cached.cost - direct.cost).abs() < 1e-3,
                     "{} vs {}",
                     cached.cost,
                     direct.cost
