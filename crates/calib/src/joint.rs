@@ -792,7 +792,7 @@ fn calibrate_joint_in(
 }
 
 /// The room's unknowns of a solution with their σ from `cov`.
-fn room_estimate(
+pub(crate) fn room_estimate(
     terms: &room::RoomTerms,
     state: &room::RoomState,
     cov: &room::RoomCovariance,

@@ -79,6 +79,10 @@
 //! ([`SelfCalOptions::tachymeter`]) the anchors' prisms also enter the fit
 //! as observations, as in [`crate::joint`], and see their roll.
 //!
+//! In a room that model.md's point dipole does not describe (room.md), the
+//! room-aware self-calibration ([`room`]) starts from this loop's state and
+//! estimates the room's unknowns with G and the poses.
+//!
 //! Where the sensors carry ADC floors (`SensorStart::adc`) every field
 //! residual, in the localizations and in the joint solves, is whitened by
 //! `σ²I + G·diag(s²)·Gᴴ` (`localize::noise`), as in the joint calibration.
@@ -234,6 +238,15 @@ pub enum SelfCalError {
     TooFewPoints {
         address: SensorAddress,
         points: usize,
+    },
+    #[error(
+        "the room's terms: {rotations} sensor rotations for {sensors} sensors, survey σ {survey_sigma_m} m, coil-offset σ {offset_sigma_m} m (both must be positive)"
+    )]
+    BadRoom {
+        rotations: usize,
+        sensors: usize,
+        survey_sigma_m: f64,
+        offset_sigma_m: f64,
     },
     #[error("joint solve in round {round}")]
     Solve { round: u32, source: SolveError },
@@ -404,6 +417,7 @@ fn calibrate_self_once(
     verdict::conclude(begun, rounds, sensors, options)
 }
 
+pub mod room;
 mod rounds;
 mod start;
 mod verdict;
