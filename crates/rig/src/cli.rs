@@ -208,10 +208,11 @@ pub struct CalibrateArgs {
     /// enter the fit).
     #[arg(long)]
     pub anchors: bool,
-    /// The forward model of `--method joint`: `room` estimates every
-    /// sensor's position, its coils' centres and each conductor's depth
-    /// with G (the default where rig.toml names a loop or a conductor);
-    /// `dipole` is model.md's point dipole.
+    /// The forward model of `--method joint` and `self`: `room` estimates
+    /// every sensor's position, its coils' centres and each conductor's
+    /// depth with G (the default where rig.toml names a loop or a
+    /// conductor; `self` with `--anchors` keeps the point dipole); `dipole`
+    /// is model.md's point dipole.
     #[arg(long, value_enum)]
     pub model: Option<ModelArg>,
 }

@@ -235,9 +235,14 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
     resolve_labels(&config, &mut capture)?;
     pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
     let method = match a.method {
-        crate::cli::MethodArg::SelfCal => {
-            pipeline::CalibrationMethod::SelfCal { anchors: a.anchors }
-        }
+        crate::cli::MethodArg::SelfCal => match a.model {
+            Some(crate::cli::ModelArg::Room) if a.anchors => anyhow::bail!(
+                "--anchors applies to the point-dipole self-calibration only (--model dipole): the room-aware self-calibration uses no reference"
+            ),
+            Some(crate::cli::ModelArg::Room) => pipeline::CalibrationMethod::SelfCalRoom,
+            None if config.names_a_room() && !a.anchors => pipeline::CalibrationMethod::SelfCalRoom,
+            _ => pipeline::CalibrationMethod::SelfCal { anchors: a.anchors },
+        },
         crate::cli::MethodArg::Paper => pipeline::CalibrationMethod::Paper,
         crate::cli::MethodArg::Joint => match a.model {
             Some(crate::cli::ModelArg::Room) => pipeline::CalibrationMethod::JointRoom,
@@ -246,9 +251,9 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
             None => pipeline::CalibrationMethod::Joint,
         },
     };
-    if a.model == Some(crate::cli::ModelArg::Room) && a.method != crate::cli::MethodArg::Joint {
+    if a.model == Some(crate::cli::ModelArg::Room) && a.method == crate::cli::MethodArg::Paper {
         anyhow::bail!(
-            "--model room applies to --method joint only (the paper's and the self-calibration fit the point dipole)"
+            "--model room applies to --method joint and self only (the paper's calibration fits the point dipole)"
         );
     }
     let report = pipeline::calibrate_with(&config, &capture, method)?;
@@ -589,7 +594,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     };
     if room {
         table.note(
-            "rig.toml names a room (finite loops, conductors): the uncalibrated, paper's, joint and self-calibration cases are model.md's point-dipole host, as the paper's; the room-aware joint calibration and the oracle (the lab's truth) fit the room model.".into(),
+            "rig.toml names a room (finite loops, conductors): the uncalibrated, paper's, joint and self-calibration cases are model.md's point-dipole host, as the paper's; the room-aware joint and self-calibration and the oracle (the lab's truth) fit the room model.".into(),
         );
     }
     // The same field data with every reference ignored: the self-calibration.
@@ -696,9 +701,31 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
             "poses.room.reference.csv",
             None,
         )?;
-        table.note(
-            "the room-aware self-calibration (no references) is not built: the self-calibration fits the point dipole.".into(),
-        );
+        // The same field data with every reference ignored, with the room's
+        // unknowns: the room-aware self-calibration, on the room host.
+        const ROOM_SELF: &str = "room-aware self-calibration (no references), recursive";
+        match pipeline::calibrate_with(
+            &config,
+            &cal_capture,
+            pipeline::CalibrationMethod::SelfCalRoom,
+        ) {
+            Ok(report) => {
+                report.file.write(&out.join("calibration.self.room.toml"))?;
+                table.localized(
+                    ROOM_SELF,
+                    &config,
+                    Some(&report.file),
+                    rec,
+                    "poses.self.room.recursive.csv",
+                    None,
+                )?;
+            }
+            Err(pipeline::PipelineError::SelfCal(e)) => {
+                table.without_figures(ROOM_SELF, "refused: its χ² test failed (below)");
+                table.note(format!("room-aware self-calibration refused: {e}"));
+            }
+            Err(e) => return Err(e.into()),
+        }
         let oracle = CalibrationFile::read(&files.true_calibration)?;
         let poses = table.localized(
             "oracle (the lab's truth, room model), from reference",

@@ -97,6 +97,10 @@ pub enum CalibrationMethod {
     /// seen by every sensor start G, and with a `[tachymeter]` in rig.toml
     /// their prisms enter the fit.
     SelfCal { anchors: bool },
+    /// As `SelfCal` without anchors, with the room's field model as rig.toml
+    /// describes it and the room's unknowns estimated as `JointRoom` does
+    /// (calib::selfcal::room): every reference stripped.
+    SelfCalRoom,
 }
 
 /// What a calibration found besides the file: for reports.
@@ -255,17 +259,7 @@ pub fn calibrate_with(
             })
         }
         CalibrationMethod::SelfCal { anchors } => {
-            let options = calib::selfcal::SelfCalOptions {
-                search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
-                anchors,
-                tachymeter: config.tachymeter.as_ref().filter(|_| anchors).map(|t| {
-                    calib::selfcal::PrismGeometry {
-                        prism_offsets_m: t.prisms_m,
-                        sigma_m: t.sigma_m,
-                    }
-                }),
-                ..Default::default()
-            };
+            let options = selfcal_options(config, anchors);
             let cal = calib::selfcal::calibrate_self(
                 capture,
                 &starts,
@@ -289,6 +283,43 @@ pub fn calibrate_with(
                 diagnosis: None,
             })
         }
+        CalibrationMethod::SelfCalRoom => {
+            let cal = calib::selfcal::room::calibrate_self_room(
+                capture,
+                &starts,
+                config.moment_am2,
+                config.sigma_a_per_m(),
+                &room_terms(config),
+                &selfcal_options(config, false),
+            )?;
+            let c = cal.calibration.consistency;
+            Ok(CalibrationReport {
+                file: cal.to_file(),
+                flagged: Vec::new(),
+                consistency: Some((c.statistic, c.dof, c.p_value)),
+                self_calibration: Some(SelfCalSummary {
+                    rounds: cal.dipole_rounds + cal.history.len() as u32,
+                    anchors_used: 0,
+                    started_from_anchors: false,
+                }),
+                diagnosis: None,
+            })
+        }
+    }
+}
+
+/// The self-calibration's options for `config`: its room's box searched.
+fn selfcal_options(config: &RigConfig, anchors: bool) -> calib::selfcal::SelfCalOptions {
+    calib::selfcal::SelfCalOptions {
+        search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
+        anchors,
+        tachymeter: config.tachymeter.as_ref().filter(|_| anchors).map(|t| {
+            calib::selfcal::PrismGeometry {
+                prism_offsets_m: t.prisms_m,
+                sigma_m: t.sigma_m,
+            }
+        }),
+        ..Default::default()
     }
 }
 

@@ -1,0 +1,343 @@
+//! The room-aware self-calibration (`rig calibrate --method self` where
+//! rig.toml names a room) on office-real, every reference stripped, against
+//! the oracle (`true-calibration.toml`, the lab's own truth) and the
+//! room-aware joint calibration (with the tachymeter's prisms) on the same
+//! capture.
+//!
+//! Every figure is the trajectory's position and angle RMSE against the
+//! lab's truth, localized recursively with the room model. One seed runs in
+//! CI; the sweep is `#[ignore]`d (TESTING.md has the command).
+
+use calib::joint::JointCalibration;
+use fixtures::scenario::Scenario;
+use fixtures::simulate::simulate;
+use localize::capture::Capture;
+use localize::localizer::StartMode;
+use rig::config::RigConfig;
+use rig::pipeline;
+use std::path::Path;
+
+fn office_real() -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office-real.toml");
+    Scenario::load(&path).expect("office-real loads")
+}
+
+/// Position (m), angle (°) RMSE of the trajectory with `cal`, poses that
+/// passed χ², poses.
+fn errors(
+    config: &RigConfig,
+    traj: &Capture,
+    truth: &localize::truth::Truth,
+    cal: &calib::CalibrationFile,
+) -> (f64, f64, usize, usize) {
+    let poses =
+        pipeline::localize(config, traj, Some(cal), StartMode::Recursive).expect("localizes");
+    let e = pipeline::evaluate(traj, &poses, Some(truth)).expect("evaluates");
+    (e.rmse_position_m, e.rmse_angle_deg, e.converged, e.points)
+}
+
+/// The trajectory's position RMSE once the best similarity (rotation,
+/// translation, scale) from its estimates to the truth is taken out, and
+/// that similarity's translation (m), rotation (rad) and scale − 1: how
+/// much of the error is the frame, which without references only the
+/// sensors' survey fixes.
+fn frame_part(
+    config: &RigConfig,
+    traj: &Capture,
+    truth: &localize::truth::Truth,
+    cal: &calib::CalibrationFile,
+) -> (f64, f64, f64, f64) {
+    use nalgebra::{Matrix3, Vector3};
+    let poses =
+        pipeline::localize(config, traj, Some(cal), StartMode::Recursive).expect("localizes");
+    let est: Vec<Vector3<f64>> = poses.iter().map(|r| r.pose.position_m).collect();
+    let tru: Vec<Vector3<f64>> = truth
+        .points
+        .iter()
+        .map(|p| Vector3::from(p.position_m))
+        .collect();
+    let n = est.len() as f64;
+    let ce = est.iter().sum::<Vector3<f64>>() / n;
+    let ct = tru.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (e, t) in est.iter().zip(&tru) {
+        h += (e - ce) * (t - ct).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let mut d = Matrix3::identity();
+    if (v_t.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = v_t.transpose() * d * u.transpose();
+    let var_e: f64 = est.iter().map(|e| (e - ce).norm_squared()).sum();
+    let scale = (svd.singular_values.component_mul(&d.diagonal())).sum() / var_e;
+    let residual = (est
+        .iter()
+        .zip(&tru)
+        .map(|(e, t)| (scale * r * (e - ce) + ct - t).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let angle = nalgebra::Rotation3::from_matrix_unchecked(r).angle();
+    (
+        residual,
+        (ct - r * ce * scale).norm().min((ct - ce).norm()),
+        angle,
+        scale - 1.0,
+    )
+}
+
+/// The RMS over the trajectory's true poses of the room-aware bound with
+/// the calibration's uncertainty and the ADC floors of the paths read
+/// (position m, angle °).
+fn bound(
+    config: &RigConfig,
+    traj: &Capture,
+    truth: &localize::truth::Truth,
+    cal: &JointCalibration,
+) -> (f64, f64) {
+    let g = cal.g();
+    let dft_error_v = pipeline::dft_error_v(config);
+    let (mut p, mut a, mut n) = (0.0, 0.0, 0.0);
+    for (record, point) in traj.records.iter().zip(&truth.points) {
+        assert_eq!(record.k, point.k);
+        let used: Vec<(usize, Option<localize::CMatrix3>)> = record
+            .sensors
+            .iter()
+            .filter(|r| !r.any_saturated())
+            .filter_map(|r| {
+                let i = config
+                    .sensors
+                    .iter()
+                    .position(|s| s.address == r.address.0)?;
+                let w = dft_error_v.map(|e| {
+                    localize::noise::whitening(
+                        &g[i],
+                        config.sigma_a_per_m(),
+                        &pipeline::coil_floors(&config.sensors[i], e).floor_v(&r.path),
+                    )
+                });
+                Some((i, w))
+            })
+            .collect();
+        let pose = localize::Pose::from_angles(
+            point.position_m.into(),
+            point.elevation_rad,
+            point.azimuth_rad,
+        );
+        if let Some(b) =
+            cal.room_bound_with(&pose, &used, config.moment_am2, config.sigma_a_per_m())
+        {
+            let total = b.known + b.calibration;
+            p += total[(0, 0)] + total[(1, 1)] + total[(2, 2)];
+            a += total[(3, 3)] + total[(4, 4)];
+            n += 1.0;
+        }
+    }
+    ((p / n).sqrt(), (a / n).sqrt().to_degrees())
+}
+
+/// What one seed measured.
+#[derive(Debug)]
+struct Run {
+    selfcal: (f64, f64, usize, usize),
+    joint: (f64, f64, usize, usize),
+    oracle: (f64, f64, usize, usize),
+    /// The self-calibration's χ² test: statistic, dof, p.
+    chi2: (f64, f64, f64),
+    bound: (f64, f64),
+    /// [`frame_part`] of the self-calibration's trajectory.
+    frame: (f64, f64, f64, f64),
+    calibration: calib::selfcal::room::RoomSelfCalibration,
+}
+
+fn run(scenario: &Scenario, seed: u64) -> Run {
+    let config = RigConfig::from_host_view(&scenario.host_view());
+    assert!(config.names_a_room());
+    let sim = simulate(scenario, seed, false).expect("simulates");
+    let (cal_capture, traj, truth) = (
+        &sim.calibration.capture,
+        &sim.trajectory.capture,
+        &sim.trajectory.truth,
+    );
+    // Every reference stripped: the capture the self-calibration sees has
+    // no tachymeter pose at all.
+    let mut stripped = cal_capture.clone();
+    for r in &mut stripped.records {
+        r.reference = None;
+    }
+    let starts = pipeline::sensor_starts(&config);
+    let t0 = std::time::Instant::now();
+    let calibration = calib::selfcal::room::calibrate_self_room(
+        &stripped,
+        &starts,
+        config.moment_am2,
+        config.sigma_a_per_m(),
+        &pipeline::room_terms(&config),
+        &calib::selfcal::SelfCalOptions {
+            search_box_m: Some((
+                nalgebra::Vector3::zeros(),
+                nalgebra::Vector3::from(config.room.size_m),
+            )),
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("seed {seed}: the room-aware self-calibration: {e}"));
+    let seconds = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let joint =
+        pipeline::calibrate_with(&config, cal_capture, pipeline::CalibrationMethod::JointRoom)
+            .expect("the room-aware joint")
+            .file;
+    let joint_seconds = t1.elapsed().as_secs_f64();
+    let selfcal = errors(&config, traj, truth, &calibration.to_file());
+    let joint = errors(&config, traj, truth, &joint);
+    let oracle = errors(
+        &config,
+        traj,
+        truth,
+        &rig::oracle::true_calibration(scenario),
+    );
+    let bound = bound(&config, traj, truth, &calibration.calibration);
+    let frame = frame_part(&config, traj, truth, &calibration.to_file());
+    eprintln!(
+        "office-real seed {seed}: the self-calibration's trajectory with its best similarity to the truth taken out: {:.4} cm (the similarity: centroids {:.3} mm apart, turned {:.3} mrad, scale − 1 = {:.2e})",
+        frame.0 * 100.0,
+        frame.1 * 1e3,
+        frame.2 * 1e3,
+        frame.3
+    );
+    let c = calibration.calibration.consistency;
+    let d = calibration.dipole_start;
+    eprintln!(
+        "office-real seed {seed}: self (room) {:.4} cm {:.4}° ({}/{} pass) | joint (room) {:.4} cm {:.4}° ({}/{}) | oracle {:.4} cm {:.4}° ({}/{}) | self/oracle {:.3}× {:.3}× | self/joint {:.3}× {:.3}× | bound with calibration {:.4} cm {:.4}° | χ² {:.1} / {:.0} dof, p = {:.3} | dipole start χ² {:.0} / {:.0} after {} rounds, attempt {} | room rounds {:?} | {:.1} s (joint {:.1} s)",
+        selfcal.0 * 100.0,
+        selfcal.1,
+        selfcal.2,
+        selfcal.3,
+        joint.0 * 100.0,
+        joint.1,
+        joint.2,
+        joint.3,
+        oracle.0 * 100.0,
+        oracle.1,
+        oracle.2,
+        oracle.3,
+        selfcal.0 / oracle.0,
+        selfcal.1 / oracle.1,
+        selfcal.0 / joint.0,
+        selfcal.1 / joint.1,
+        bound.0 * 100.0,
+        bound.1,
+        c.statistic,
+        c.dof,
+        c.p_value,
+        d.statistic,
+        d.dof,
+        calibration.dipole_rounds,
+        calibration.attempt,
+        calibration
+            .history
+            .iter()
+            .map(|h| (h.relocalized_max_m, h.restarted, h.consistency.statistic))
+            .collect::<Vec<_>>(),
+        seconds,
+        joint_seconds,
+    );
+    Run {
+        selfcal,
+        joint,
+        oracle,
+        chi2: (c.statistic, c.dof, c.p_value),
+        bound,
+        frame,
+        calibration,
+    }
+}
+
+/// What holds of the room-aware self-calibration: its χ² passes; the
+/// trajectory's poses pass theirs (the oracle itself fails up to two of 100
+/// at the test's false-alarm rate, so three are allowed); its error is
+/// within 1.3× its bound with the calibration's uncertainty (what the
+/// capture and the priors allow); its angle within `of_joint`× the
+/// room-aware joint's; its position within `of_oracle`× the oracle's, and
+/// with the frame taken out (the similarity the field cannot see,
+/// [`frame_part`]) within `frame_of_oracle`× (regression guards at the
+/// figures measured, TESTING.md).
+fn assert_holds(r: &Run, what: &str, of_joint: f64, of_oracle: f64, frame_of_oracle: f64) {
+    assert!(
+        r.chi2.2 > 1e-3 && r.chi2.2 < 1.0 - 1e-3,
+        "{what}: the calibration fails χ², {:?}",
+        r.chi2
+    );
+    assert!(
+        r.selfcal.2 + 3 >= r.selfcal.3,
+        "{what}: {} of {} poses pass χ²",
+        r.selfcal.2,
+        r.selfcal.3
+    );
+    let (s, b, j, o) = (r.selfcal, r.bound, r.joint, r.oracle);
+    assert!(
+        s.0 <= 1.3 * b.0 && s.1 <= 1.3 * b.1,
+        "{what}: {s:?} vs the bound with the calibration {b:?}"
+    );
+    assert!(
+        s.1 <= of_joint * j.1,
+        "{what}: {s:?} vs the room-aware joint {j:?}"
+    );
+    assert!(
+        s.0 <= of_oracle * o.0 && s.1 <= of_oracle * o.1,
+        "{what}: {s:?} vs the oracle {o:?}"
+    );
+    assert!(
+        r.frame.0 <= frame_of_oracle * o.0,
+        "{what}: {:?} with the frame taken out vs the oracle {o:?}",
+        r.frame
+    );
+}
+
+#[test]
+fn office_real_room_self_calibration_without_references() {
+    let scenario = office_real();
+    let r = run(&scenario, 2019);
+    assert_holds(&r, "office-real seed 2019", 2.3, 25.0, 1.6);
+    // The file `rig calibrate --method self` writes carries every estimate
+    // with its σ, as the room-aware joint's does, and reads back.
+    let file = r.calibration.to_file();
+    assert_eq!(file.method.as_deref(), Some("self"));
+    let dir = std::env::temp_dir().join(format!("room-selfcal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("calibration.toml");
+    file.write(&path).expect("writes");
+    let read = calib::CalibrationFile::read(&path).expect("reads");
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(read, file);
+    assert!(
+        read.sensors
+            .iter()
+            .all(|s| s.position_sigma_m.is_some() && s.coil_offsets_sigma_m.is_some())
+    );
+    assert!(read.conductors.iter().all(|c| c.p_sigma_m.is_some()));
+    assert!(read.poses.iter().all(|p| !p.prisms_used));
+    // The floor's depth against the lab's, within 4σ.
+    let est = &r.calibration.calibration.room.as_ref().unwrap().conductors[0];
+    let truth = scenario.room_model().conductors[0].p_m;
+    assert!(
+        (est.p_m.re - truth.re).abs() < 4.0 * est.p_sigma_m[0]
+            && (est.p_m.im - truth.im).abs() < 4.0 * est.p_sigma_m[1],
+        "p = {} ± {:?}, the lab's {truth}",
+        est.p_m,
+        est.p_sigma_m
+    );
+}
+
+#[test]
+#[ignore = "a sweep of seeds, minutes in the test profile; see TESTING.md"]
+fn office_real_room_self_calibration_over_seeds() {
+    let scenario = office_real();
+    for seed in [2019u64, 7, 11, 3, 4] {
+        let r = run(&scenario, seed);
+        assert_holds(&r, &format!("office-real seed {seed}"), 2.3, 25.0, 1.6);
+    }
+}
