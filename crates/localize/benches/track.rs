@@ -1,10 +1,13 @@
 //! One filter update from eight sensors, the step the tracker takes every
-//! epoch (the walk's prior: 1 mm and 0.1° from the pose, rates known).
+//! epoch (the walk's prior: 1 mm and 0.1° from the pose, rates known),
+//! under the constant-velocity model (the acceleration held at zero) and
+//! under the turn model (the acceleration correlated with the pose, which
+//! the update carries along).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use localize::Pose;
 use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
-use localize::track::{TimedObservation, TrackState};
+use localize::track::{ProcessNoise, TimedObservation, TrackState};
 use nalgebra::{Matrix5, Vector3};
 use std::hint::black_box;
 
@@ -28,6 +31,18 @@ fn bench(c: &mut Criterion) {
     let prior = TrackState::new(0.0, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1);
     c.bench_function("filter_update_8_sensors", |b| {
         b.iter(|| black_box(&prior).update(black_box(&timed), office_moment_am2(), office_sigma()))
+    });
+    let turn = ProcessNoise {
+        turn_jerk_m2_per_s5: Some(1.0),
+        ..ProcessNoise::QUIET
+    };
+    let turning = TrackState::new(-0.16, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1)
+        .predict(0.0, &turn)
+        .0;
+    c.bench_function("filter_update_8_sensors_turning", |b| {
+        b.iter(|| {
+            black_box(&turning).update(black_box(&timed), office_moment_am2(), office_sigma())
+        })
     });
 }
 

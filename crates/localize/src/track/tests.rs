@@ -534,3 +534,103 @@ fn the_smoother_of_one_step_is_the_filter() {
     let e = tracker.epoch(0.0, &m);
     assert_eq!(tracker.smoothed(), vec![e.state]);
 }
+
+#[test]
+fn the_turn_model_follows_a_circle_and_holds_nothing_still() {
+    // On a circle of radius r at speed v in a tilted plane: the prediction
+    // over a second (a turn of 45°) lands on the circle, its velocity and
+    // acceleration turned with it.
+    let (r, v) = (0.64, 0.5);
+    let w = v / r;
+    let (e1, e2) = (
+        Vector3::new(1.0, 0.0, 0.2).normalize(),
+        Vector3::new(0.0, 1.0, 0.0),
+    );
+    let centre = Vector3::new(3.0, 2.0, 1.0);
+    let on_circle = |t: f64| {
+        let (s, c) = (w * t).sin_cos();
+        (
+            centre + (e1 * c + e2 * s) * r,
+            (e2 * c - e1 * s) * v,
+            -(e1 * c + e2 * s) * (v * w),
+        )
+    };
+    let (p0, v0, a0) = on_circle(0.0);
+    let mut state = TrackState::new(
+        0.0,
+        Pose::from_angles(p0, 1.0, 0.5),
+        &(nalgebra::Matrix5::identity() * 1e-6),
+        0.01,
+        0.01,
+    );
+    state.velocity_m_s = v0;
+    state.acceleration_m_s2 = a0;
+    let turn = ProcessNoise {
+        turn_jerk_m2_per_s5: Some(1e-6),
+        ..ProcessNoise::QUIET
+    };
+    let mut s = state;
+    for k in 1..=10 {
+        s = s.predict(0.1 * f64::from(k), &turn).0;
+    }
+    let (p1, v1, a1) = on_circle(1.0);
+    assert!(
+        (s.pose.position_m - p1).norm() < 1e-9,
+        "{}",
+        s.pose.position_m - p1
+    );
+    assert!((s.velocity_m_s - v1).norm() < 1e-9);
+    assert!((s.acceleration_m_s2 - a1).norm() < 1e-9);
+    // The constant-velocity model holds the acceleration at zero and keeps
+    // it out of the pose's covariance.
+    let (cv, f) = state.predict(0.16, &ProcessNoise::QUIET);
+    assert_eq!(cv.acceleration_m_s2, Vector3::zeros());
+    assert!((cv.pose.position_m - (p0 + v0 * 0.16)).norm() < 1e-12);
+    assert_eq!(f.fixed_view::<3, 3>(10, 10).norm(), 0.0);
+    assert_eq!(cv.covariance.fixed_view::<10, 3>(0, 10).norm(), 0.0);
+}
+
+#[test]
+fn an_update_moves_the_acceleration_through_its_correlation_only() {
+    let sensors = office_sensor_positions();
+    let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let m: Vec<_> = sensors
+        .iter()
+        .map(|s| TimedObservation {
+            t_s: 1.0,
+            observation: observe(s, &truth, office_moment_am2(), &mut rng),
+        })
+        .collect();
+    let start = TrackState::new(
+        0.84,
+        Pose::new(
+            truth.position_m - Vector3::new(0.003, 0.0, 0.0),
+            truth.normal.into_inner(),
+        ),
+        &(nalgebra::Matrix5::identity() * 1e-6),
+        0.05,
+        0.05,
+    );
+    let turn = ProcessNoise {
+        turn_jerk_m2_per_s5: Some(1.0),
+        ..ProcessNoise::QUIET
+    };
+    for (noise, moves) in [(ProcessNoise::QUIET, false), (turn, true)] {
+        let (prior, _) = start.predict(1.0, &noise);
+        let (post, o) = prior
+            .update(&m, office_moment_am2(), office_sigma())
+            .expect("updates");
+        assert!(o.chi2.is_finite() && o.log_det_ratio > 0.0);
+        let da = post.acceleration_m_s2 - prior.acceleration_m_s2;
+        assert_eq!(da.norm() > 1e-6, moves, "{da}");
+        let c = post.covariance;
+        assert!((c - c.transpose()).norm() < 1e-15 * c.norm());
+        assert!(c.cholesky().is_some(), "positive definite");
+        // The acceleration is seen only through the pose: the update
+        // narrows it no more than its prior.
+        for i in 10..13 {
+            assert!(c[(i, i)] <= prior.covariance[(i, i)] * (1.0 + 1e-12));
+        }
+    }
+}

@@ -27,6 +27,13 @@ pub struct TrackerSettings {
     /// Levels above the quiet one, the last [`Self::process_noise`]; every
     /// epoch takes the level under which its innovations are most likely.
     pub noise_levels: u32,
+    /// The turn model's jerk, m²/s⁵: its quietest level (a TX on an arc
+    /// at constant speed and turn rate, which the model follows exactly)
+    /// and its highest (an acceleration that steps, at a corner's entry).
+    pub turn_jerk_quiet_m2_per_s5: f64,
+    pub turn_jerk_m2_per_s5: f64,
+    /// Levels of the turn model's ladder above its quietest.
+    pub turn_levels: u32,
     /// How much more likely (in `−2 ln L`) a level above the quiet one must
     /// make the innovations to be taken: a single epoch's innovations are
     /// a noisy estimate of the process noise, and without this margin a
@@ -70,6 +77,9 @@ impl TrackerSettings {
             process_noise: ProcessNoise::HAND_CARRIED,
             quiet_process_noise: ProcessNoise::QUIET,
             noise_levels: 16,
+            turn_jerk_quiet_m2_per_s5: 1e-6,
+            turn_jerk_m2_per_s5: 10.0,
+            turn_levels: 14,
             switch_cost: 10.0,
             moment_am2,
             sigma_a_per_m,
@@ -104,6 +114,21 @@ impl TrackerSettings {
                 self.quiet_process_noise.normal_rad2_per_s3,
                 self.process_noise.normal_rad2_per_s3,
             ),
+            turn_jerk_m2_per_s5: None,
+        }
+    }
+
+    /// Level `k` of the turn model's ladder, geometric from its quietest
+    /// jerk (0) to its highest (`turn_levels`), the position's white
+    /// acceleration quiet, the normal's at level `normal` of
+    /// [`Self::noise_level`].
+    pub fn turn_level(&self, k: u32, normal: u32) -> ProcessNoise {
+        let f = f64::from(k) / f64::from(self.turn_levels.max(1));
+        let (lo, hi) = (self.turn_jerk_quiet_m2_per_s5, self.turn_jerk_m2_per_s5);
+        ProcessNoise {
+            position_m2_per_s3: self.quiet_process_noise.position_m2_per_s3,
+            normal_rad2_per_s3: self.noise_level(normal).normal_rad2_per_s3,
+            turn_jerk_m2_per_s5: Some(lo * (hi / lo).powf(f)),
         }
     }
 }
@@ -171,6 +196,8 @@ pub struct Tracker {
     lost_at_s: Option<f64>,
     searches: u32,
     run: usize,
+    /// The last accepted update was under the turn model.
+    turning: bool,
     reacquisitions: Vec<Reacquisition>,
     history: Vec<Option<HistoryEntry>>,
 }
@@ -195,6 +222,7 @@ impl Tracker {
             lost_at_s: None,
             searches: 0,
             run: 0,
+            turning: false,
             reacquisitions: Vec::new(),
             history: Vec::new(),
         }
@@ -255,38 +283,78 @@ impl Tracker {
                 };
                 (predicted, transition, updated)
             };
-            let cost_of = |a: &(TrackState, _, Option<(TrackState, UpdateOutcome)>), margin| {
-                a.2.map_or(f64::INFINITY, |(_, o)| o.chi2 + o.log_det_ratio + margin)
+            let cost_of = |a: &(TrackState, _, Option<(TrackState, UpdateOutcome)>)| {
+                a.2.map_or(f64::INFINITY, |(_, o)| o.chi2 + o.log_det_ratio)
             };
             let mut attempt = if measurements.is_empty() {
                 try_with(&s.process_noise)
             } else {
                 try_with(&s.quiet_process_noise)
             };
+            let mut chosen = if measurements.is_empty() {
+                s.process_noise
+            } else {
+                s.quiet_process_noise
+            };
             if !measurements.is_empty() {
+                let mut best = cost_of(&attempt);
                 // `−2 ln L` of one innovation is `ν²/s + ln s`, unimodal in
-                // the level: the climb stops once it has risen at two levels
-                // in a row, so a steady TX costs three updates, not all.
-                let mut best = cost_of(&attempt, 0.0);
-                let (mut previous, mut rises) = (best, 0);
-                for level in 1..=s.noise_levels {
-                    let next = try_with(&s.noise_level(level));
-                    let raw = cost_of(&next, 0.0);
-                    if raw + s.switch_cost < best {
-                        (attempt, best) = (next, raw + s.switch_cost);
+                // the level: a climb stops once it has risen at two levels
+                // in a row, so a steady TX costs a few updates, not all.
+                // Every raised level, and a turn begun, costs `switch_cost`.
+                let mut climb = |levels: u32,
+                                 noise_at: &dyn Fn(u32) -> ProcessNoise,
+                                 margin_at: &dyn Fn(u32) -> f64,
+                                 from: u32| {
+                    // The ladder's own best level, whether or not it wins.
+                    let (mut own, mut own_best) = (from, f64::INFINITY);
+                    let mut previous = f64::INFINITY;
+                    let mut rises = 0;
+                    for level in from..=levels {
+                        let noise = noise_at(level);
+                        let next = try_with(&noise);
+                        let raw = cost_of(&next);
+                        if raw + margin_at(level) < own_best {
+                            (own, own_best) = (level, raw + margin_at(level));
+                        }
+                        if raw + margin_at(level) < best {
+                            best = raw + margin_at(level);
+                            (attempt, chosen) = (next, noise);
+                        }
+                        rises = if raw > previous { rises + 1 } else { 0 };
+                        previous = raw;
+                        if rises >= 2 {
+                            break;
+                        }
                     }
-                    rises = if raw > previous { rises + 1 } else { 0 };
-                    previous = raw;
-                    if rises >= 2 {
-                        break;
-                    }
-                }
+                    own
+                };
+                // The constant-velocity ladder, position and normal together.
+                climb(s.noise_levels, &|k| s.noise_level(k), &|_| s.switch_cost, 1);
+                // The turn model, the normal quiet: continuing a turn is
+                // free, beginning one is a switch.
+                let begin = if self.turning { 0.0 } else { s.switch_cost };
+                let turn = climb(
+                    s.turn_levels,
+                    &|k| s.turn_level(k, 0),
+                    &|k| if k == 0 { begin } else { s.switch_cost },
+                    0,
+                );
+                // And the normal's own ladder under the turn's best level.
+                let base = if turn == 0 { begin } else { s.switch_cost };
+                climb(
+                    s.noise_levels,
+                    &|j| s.turn_level(turn, j),
+                    &|_| base + s.switch_cost,
+                    1,
+                );
             }
             let (predicted, transition, updated) = attempt;
             let accepted = updated.filter(|(_, o)| o.p_value >= s.gate_p);
             let (filtered, status, chi2_p, sensors_used) = match (accepted, updated) {
                 (Some((post, o)), _) => {
                     self.failures = 0;
+                    self.turning = chosen.turn_jerk_m2_per_s5.is_some();
                     (post, self.status_for(o.sensors), o.p_value, o.sensors)
                 }
                 (None, refused) => {
@@ -400,6 +468,7 @@ impl Tracker {
         }
         self.state = Some(state);
         self.failures = 0;
+        self.turning = false;
         self.push_history(FilterStep {
             predicted: state,
             transition: super::filter::StateMatrix::identity(),
