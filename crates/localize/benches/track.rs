@@ -39,6 +39,16 @@ fn bench(c: &mut Criterion) {
     let turning = TrackState::new(-0.16, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1)
         .predict(0.0, &turn)
         .0;
+    // The same prediction under the constant-velocity model, to tell the
+    // prediction's wider prior from the turn model's own cost.
+    let predicted = TrackState::new(-0.16, start, &(Matrix5::identity() * 1e-6), 0.05, 0.1)
+        .predict(0.0, &ProcessNoise::QUIET)
+        .0;
+    c.bench_function("filter_update_8_sensors_predicted", |b| {
+        b.iter(|| {
+            black_box(&predicted).update(black_box(&timed), office_moment_am2(), office_sigma())
+        })
+    });
     c.bench_function("filter_update_8_sensors_turning", |b| {
         b.iter(|| {
             black_box(&turning).update(black_box(&timed), office_moment_am2(), office_sigma())
