@@ -258,7 +258,10 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
     }
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     report.file.write(&a.out)?;
-    let bound = pipeline::calibration_bound(&config, &capture, &report.file);
+    let bound = report
+        .room_bound
+        .clone()
+        .or_else(|| pipeline::calibration_bound(&config, &capture, &report.file));
     print!("{}", calibration_summary(&report, bound.as_ref()));
     println!("wrote {}", a.out.display());
     // The file is the lab's to judge: it is written, and the verdict (also
@@ -370,6 +373,14 @@ fn bound(a: &BoundArgs) -> Result<()> {
         .map(CalibrationFile::read)
         .transpose()?;
     let b = pipeline::bound(&config, &capture, truth.as_ref(), calibration.as_ref())?;
+    if let (Some(c), Some(path)) = (&calibration, &a.calibration) {
+        if !c.conductors.is_empty() || c.sensors.iter().any(|s| s.position_m.is_some()) {
+            eprintln!(
+                "note: {} is a room-aware calibration; these bounds are the point dipole's at the surveyed positions with its G covariance alone: the file keeps each room estimate's σ, not their covariance, so the bound with the room's field and every estimate's uncertainty is the one `rig calibrate` printed",
+                path.display()
+            );
+        }
+    }
     if a.json {
         println!("{}", serde_json::to_string(&b)?);
     } else {

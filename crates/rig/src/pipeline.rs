@@ -118,6 +118,10 @@ pub struct CalibrationReport {
     /// Where the joint calibration's χ² sits and what a failed test
     /// suggests (joint only).
     pub diagnosis: Option<calib::joint::diagnosis::Diagnosis>,
+    /// The room-aware calibrations' bound at their refined poses, with the
+    /// room's field and the uncertainty of every estimate (G, positions,
+    /// coil centres, depths), which the file keeps only as σ.
+    pub room_bound: Option<BoundSummary>,
 }
 
 /// How a self-calibration went, for the operator.
@@ -181,6 +185,7 @@ pub fn calibrate_with(
                 consistency: None,
                 self_calibration: None,
                 diagnosis: None,
+                room_bound: None,
             })
         }
         CalibrationMethod::Joint => {
@@ -227,6 +232,7 @@ pub fn calibrate_with(
                 )),
                 self_calibration: None,
                 diagnosis: Some(diagnosis),
+                room_bound: None,
             })
         }
         CalibrationMethod::JointRoom => {
@@ -256,6 +262,7 @@ pub fn calibrate_with(
                 // The diagnosis reads a point-dipole residual; the room
                 // model's own χ² verdict is in the file.
                 diagnosis: None,
+                room_bound: room_calibration_bound(config, capture, &joint),
             })
         }
         CalibrationMethod::SelfCal { anchors } => {
@@ -281,6 +288,7 @@ pub fn calibrate_with(
                     started_from_anchors: cal.started_from_anchors,
                 }),
                 diagnosis: None,
+                room_bound: None,
             })
         }
         CalibrationMethod::SelfCalRoom => {
@@ -303,6 +311,7 @@ pub fn calibrate_with(
                     started_from_anchors: false,
                 }),
                 diagnosis: None,
+                room_bound: room_calibration_bound(config, capture, &cal.calibration),
             })
         }
     }
@@ -661,6 +670,93 @@ pub fn calibration_bound(
             Some(calibration),
             "refined calibration",
         )
+    })
+}
+
+/// The bound at a room-aware calibration's refined poses with the room's
+/// field as it estimated it: σ alone, with the ADC floors of the paths each
+/// reading took, and with those and the uncertainty of every estimate.
+/// `None` for a point-dipole calibration.
+pub fn room_calibration_bound(
+    config: &RigConfig,
+    capture: &Capture,
+    calibration: &calib::joint::JointCalibration,
+) -> Option<BoundSummary> {
+    calibration.room.as_ref()?;
+    let g = calibration.g();
+    let adc_error_v = dft_error_v(config);
+    let records: std::collections::BTreeMap<u32, &CaptureRecord> =
+        capture.records.iter().map(|r| (r.k, r)).collect();
+    let (mut pos, mut ang, mut adc_pos, mut adc_ang, mut cal_pos, mut cal_ang) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let trace = |m: &nalgebra::Matrix5<f64>| {
+        (
+            (m[(0, 0)] + m[(1, 1)] + m[(2, 2)]).max(0.0).sqrt(),
+            (m[(3, 3)] + m[(4, 4)]).max(0.0).sqrt().to_degrees(),
+        )
+    };
+    for refined in &calibration.poses {
+        let Some(record) = records.get(&refined.k) else {
+            continue;
+        };
+        let mut plain = Vec::new();
+        let mut floored = Vec::new();
+        for r in record.sensors.iter().filter(|r| !r.any_saturated()) {
+            let Some(i) = calibration
+                .sensors
+                .iter()
+                .position(|s| s.address == r.address)
+            else {
+                continue;
+            };
+            let Some(sensor) = config.sensor(r.address) else {
+                continue;
+            };
+            plain.push((i, None));
+            floored.push((
+                i,
+                adc_error_v.map(|e| {
+                    localize::noise::whitening(
+                        &g[i],
+                        config.sigma_a_per_m(),
+                        &coil_floors(sensor, e).floor_v(&r.path),
+                    )
+                }),
+            ));
+        }
+        let bound = |used: &[(usize, Option<localize::CMatrix3>)]| {
+            calibration.room_bound_with(
+                &refined.pose,
+                used,
+                config.moment_am2,
+                config.sigma_a_per_m(),
+            )
+        };
+        let (Some(b), Some(f)) = (bound(&plain), bound(&floored)) else {
+            continue;
+        };
+        let (p, a) = trace(&b.known);
+        pos.push(p);
+        ang.push(a);
+        if adc_error_v.is_some() {
+            let (p, a) = trace(&f.known);
+            adc_pos.push(p);
+            adc_ang.push(a);
+        }
+        let (p, a) = trace(&(f.known + f.calibration));
+        cal_pos.push(p);
+        cal_ang.push(a);
+    }
+    let has = |v: &Vec<f64>| (!v.is_empty()).then(|| rms(v));
+    (!pos.is_empty()).then(|| BoundSummary {
+        rmse_position_m: rms(&pos),
+        rmse_angle_deg: rms(&ang),
+        adc_rmse_position_m: has(&adc_pos),
+        adc_rmse_angle_deg: has(&adc_ang),
+        calibrated_rmse_position_m: has(&cal_pos),
+        calibrated_rmse_angle_deg: has(&cal_ang),
+        points: pos.len(),
+        at: "refined calibration (room model)",
     })
 }
 

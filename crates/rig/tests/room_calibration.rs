@@ -282,8 +282,27 @@ fn office_real_room_calibration_explains_the_room() {
         est.p_m,
         est.p_sigma_m
     );
+    // What `rig calibrate` prints: the room's bound at the refined poses,
+    // each uncertainty adding to the last.
+    let sim = simulate(&scenario, 2019, false).expect("simulates");
+    let b = pipeline::room_calibration_bound(&config, &sim.calibration.capture, &r.calibration)
+        .expect("a room bound");
+    assert_eq!(b.points, 40);
+    let (adc, cal) = (
+        b.adc_rmse_position_m.expect("the ADC's floor"),
+        b.calibrated_rmse_position_m.expect("the calibration's"),
+    );
+    assert!(
+        b.rmse_position_m < adc && adc < cal,
+        "{} < {adc} < {cal}",
+        b.rmse_position_m
+    );
     // The point-dipole joint calibration of the same capture fails χ².
     let dipole = run(&scenario, &config, 2019, false);
+    assert!(
+        pipeline::room_calibration_bound(&config, &sim.calibration.capture, &dipole.calibration)
+            .is_none()
+    );
     assert!(dipole.chi2.2 < 1e-6, "{:?}", dipole.chi2);
     assert_eq!(dipole.room.2, 0, "every dipole pose fails χ²");
 }
