@@ -1,8 +1,9 @@
-//! A whole capture localized on every core. [`CaptureFile`] reads the file
-//! and its header; [`CaptureFile::localize`] then cuts the body into chunks
-//! of lines, and each thread takes chunk after chunk and parses, fits
-//! (eq. 38) and formats its lines in one pass, so that no step waits for
-//! another and no record is kept once its pose is made. The older steps
+//! A whole capture localized on every core. [`CaptureFile`] reads the
+//! file's header; [`CaptureFile::localize`] then cuts the body into chunks
+//! of bytes, and each thread takes chunk after chunk, reads from the file
+//! the lines that start in it, and parses, fits (eq. 38) and formats them in
+//! one pass, so that no step waits for another (not even for the file to be
+//! read) and no record is kept once its pose is made. The older steps
 //! ([`read_capture`], [`locate_capture`], [`poses_csv`]) serve the callers
 //! that need the whole capture in memory (the tracking filter).
 //!
@@ -19,7 +20,7 @@ use crate::capture::{
 };
 use crate::localizer::{LocalizeError, Localizer, StartMode};
 use crate::poses_csv::{POSES_HEADER, PoseRow, push_rows, to_csv};
-use std::io::Read;
+use std::io::{BufRead, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -202,14 +203,17 @@ pub enum BatchError {
     Localize(#[from] LocalizeError),
 }
 
-/// A capture file in memory with its header read and checked, its records
-/// not parsed yet.
+/// A capture file with its header read and checked, its records not read
+/// yet: each thread reads its own chunks of the body from the file, so no
+/// thread waits for the whole file to be in memory.
 #[derive(Debug)]
 pub struct CaptureFile {
     path: PathBuf,
-    text: Vec<u8>,
+    file: std::fs::File,
+    /// The file's length when it was opened.
+    len: usize,
     header: CaptureHeader,
-    /// Where line 2 starts (`text.len()` when there is none).
+    /// Where line 2 starts (`len` when there is none).
     body: usize,
 }
 
@@ -222,30 +226,38 @@ pub struct Localized {
     pub warnings: Vec<CaptureWarning>,
 }
 
-/// Bytes per chunk (about 1000 office records): enough that a chunk's own
+/// Bytes per chunk (about 500 office records): enough that a chunk's own
 /// start (a reference, or a search where there is none) is a small share of
 /// its work, few enough that a core slowed by other work leaves chunks to
-/// the other one.
-const CHUNK_BYTES: usize = 2 << 20;
+/// the other one, and that the last chunks end together.
+const CHUNK_BYTES: usize = 1 << 20;
+
+/// How much more is read at a time past a chunk's end, to finish its last
+/// line.
+const TAIL_BYTES: usize = 16 << 10;
 
 impl CaptureFile {
-    /// Reads `path` and its header line, checked as [`Capture::read`]
+    /// Opens `path` and reads its header line, checked as [`Capture::read`]
     /// checks it.
     pub fn open(path: &Path) -> Result<Self, CaptureError> {
-        let text = std::fs::read(path).map_err(|source| CaptureError::Io {
+        let io = |source| CaptureError::Io {
             file: path.to_owned(),
             source,
-        })?;
-        let body = text
-            .iter()
-            .position(|&b| b == b'\n')
-            .map_or(text.len(), |i| i + 1);
-        let (capture, _) = Capture::from_reader(&text[..body], path)?;
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let len = usize::try_from(file.metadata().map_err(io)?.len())
+            .map_err(|_| io(std::io::Error::other("the file does not fit in memory")))?;
+        let mut head = Vec::new();
+        std::io::BufReader::new(&file)
+            .read_until(b'\n', &mut head)
+            .map_err(io)?;
+        let (capture, _) = Capture::from_reader(&head[..], path)?;
         Ok(CaptureFile {
             path: path.to_owned(),
-            text,
+            body: head.len().min(len),
+            file,
+            len,
             header: capture.header,
-            body,
         })
     }
 
@@ -270,18 +282,26 @@ impl CaptureFile {
         threads: usize,
         chunk_bytes: usize,
     ) -> Result<Localized, BatchError> {
-        let body = &self.text[self.body..];
-        let cuts = cut_lines(body, chunk_bytes);
+        let chunk_bytes = chunk_bytes.max(1);
+        let count = (self.len - self.body).div_ceil(chunk_bytes).max(1);
         let next = AtomicUsize::new(0);
-        let done: Vec<Mutex<Option<Chunk>>> = cuts.iter().map(|_| Mutex::new(None)).collect();
-        let last_chunk = cuts.len().saturating_sub(1);
+        let done: Vec<Mutex<Option<Chunk>>> = (0..count).map(|_| Mutex::new(None)).collect();
         std::thread::scope(|s| {
-            for _ in 0..threads.clamp(1, cuts.len().max(1)) {
+            for _ in 0..threads.clamp(1, count) {
                 s.spawn(|| {
+                    let mut buf = Vec::with_capacity(chunk_bytes + TAIL_BYTES);
                     loop {
                         let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(r) = cuts.get(i) else { break };
-                        let out = self.chunk(&body[r.clone()], i == last_chunk, localizer, mode);
+                        if i >= count {
+                            break;
+                        }
+                        let out = match self.read_chunk(i, chunk_bytes, &mut buf) {
+                            Ok((lines, at_end)) => self.chunk(&buf[lines], at_end, localizer, mode),
+                            Err(e) => Chunk {
+                                io: Some(e),
+                                ..Chunk::default()
+                            },
+                        };
                         if let Ok(mut slot) = done[i].lock() {
                             *slot = Some(out);
                         }
@@ -303,6 +323,13 @@ impl CaptureFile {
         let mut line = 2;
         let mut warnings = Vec::new();
         for c in &chunks {
+            if let Some(e) = &c.io {
+                return Err(CaptureError::Io {
+                    file: self.path.clone(),
+                    source: std::io::Error::new(e.kind(), e.to_string()),
+                }
+                .into());
+            }
             if let Some((at, message)) = &c.damage {
                 return Err(CaptureError::Line {
                     file: self.path.clone(),
@@ -339,15 +366,50 @@ impl CaptureFile {
         })
     }
 
+    /// Reads into `buf` the lines of chunk `i`: those that start in its
+    /// `bytes` of the body, the last one read to its end past the chunk's.
+    /// Gives where they are in `buf` and whether they end the file.
+    fn read_chunk(
+        &self,
+        i: usize,
+        bytes: usize,
+        buf: &mut Vec<u8>,
+    ) -> std::io::Result<(std::ops::Range<usize>, bool)> {
+        let from = self.body + i * bytes;
+        let to = (from + bytes).min(self.len);
+        // From the byte before: a line starts here if that byte ends one.
+        let read_from = if i == 0 { from } else { from - 1 };
+        buf.resize(to - read_from, 0);
+        read_at(&self.file, &self.path, buf, read_from)?;
+        let first = if i == 0 {
+            0
+        } else {
+            match memchr::memchr(b'\n', buf) {
+                Some(q) => q + 1,
+                None => buf.len(),
+            }
+        };
+        if first == buf.len() {
+            return Ok((0..0, false));
+        }
+        let mut end = buf.len();
+        let mut at = to;
+        while at < self.len && buf.last() != Some(&b'\n') {
+            let more = TAIL_BYTES.min(self.len - at);
+            buf.resize(end + more, 0);
+            read_at(&self.file, &self.path, &mut buf[end..], at)?;
+            if let Some(q) = memchr::memchr(b'\n', &buf[end..]) {
+                buf.truncate(end + q + 1);
+            }
+            end = buf.len();
+            at = read_from + end;
+        }
+        Ok((first..end, at == self.len))
+    }
+
     /// One chunk of lines: every line parsed (a damaged one ends the
     /// chunk), each record fitted until one cannot be.
-    fn chunk(
-        &self,
-        text: &[u8],
-        last_chunk: bool,
-        localizer: &Localizer,
-        mode: StartMode,
-    ) -> Chunk {
+    fn chunk(&self, text: &[u8], at_end: bool, localizer: &Localizer, mode: StartMode) -> Chunk {
         let mut out = Chunk::default();
         let mut pos = 0;
         while pos < text.len() {
@@ -356,7 +418,7 @@ impl CaptureFile {
                 None => (&text[pos..], false, text.len()),
             };
             pos = next;
-            let file_last = last_chunk && next == text.len();
+            let file_last = at_end && next == text.len();
             let at = out.lines;
             out.lines += 1;
             let line = if terminated {
@@ -433,25 +495,35 @@ struct Chunk {
     damage: Option<(usize, String)>,
     /// The first point that could not be fitted.
     error: Option<LocalizeError>,
+    /// The chunk could not be read.
+    io: Option<std::io::Error>,
 }
 
-/// Ranges of `text` of about `bytes` bytes each, each cut after a line
-/// end (found from the cut on, so the text is not scanned here).
-fn cut_lines(text: &[u8], bytes: usize) -> Vec<std::ops::Range<usize>> {
-    let mut cuts = Vec::new();
-    let mut from = 0;
-    while text.len() - from > bytes {
-        match memchr::memchr(b'\n', &text[from + bytes..]) {
-            Some(i) if from + bytes + i + 1 < text.len() => {
-                let to = from + bytes + i + 1;
-                cuts.push(from..to);
-                from = to;
-            }
-            _ => break,
-        }
-    }
-    cuts.push(from..text.len());
-    cuts
+/// Fills `buf` from `offset` of `file` (opened from `path`).
+#[cfg(unix)]
+fn read_at(
+    file: &std::fs::File,
+    _path: &Path,
+    buf: &mut [u8],
+    offset: usize,
+) -> std::io::Result<()> {
+    use std::os::unix::fs::FileExt;
+    file.read_exact_at(buf, offset as u64)
+}
+
+/// Fills `buf` from `offset` of `file` (opened from `path`): a handle of
+/// its own, so that threads do not share a position.
+#[cfg(not(unix))]
+fn read_at(
+    _file: &std::fs::File,
+    path: &Path,
+    buf: &mut [u8],
+    offset: usize,
+) -> std::io::Result<()> {
+    use std::io::{Seek, SeekFrom};
+    let mut f = std::fs::File::open(path)?;
+    f.seek(SeekFrom::Start(offset as u64))?;
+    f.read_exact(buf)
 }
 
 /// The pose of `record`, started as [`Localizer::locate_capture`] starts it
@@ -661,13 +733,39 @@ mod tests {
     }
 
     #[test]
-    fn lines_are_cut_after_line_ends() {
-        let text = b"a\nb\nc\nd";
-        assert_eq!(cut_lines(text, 2), vec![0..4, 4..7]);
-        assert_eq!(cut_lines(text, 1), vec![0..2, 2..4, 4..6, 6..7]);
-        assert_eq!(cut_lines(text, 3), vec![0..4, 4..7]);
-        assert_eq!(cut_lines(b"a\nb\n", 2), vec![0..4]);
-        assert_eq!(cut_lines(b"", 2), vec![0..0]);
+    fn each_chunk_reads_the_lines_that_start_in_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lines.jsonl");
+        write_capture(&path, &walk(0).0).unwrap();
+        let header = std::fs::read(&path).unwrap();
+        for body in [
+            &b"a\nbb\n\nccccccccccc\nd"[..],
+            b"a\nbb\n\nccccccccccc\nd\n",
+            b"\n\n\n",
+            b"x",
+            b"",
+        ] {
+            std::fs::write(&path, [&header[..], body].concat()).unwrap();
+            let file = CaptureFile::open(&path).unwrap();
+            for bytes in 1..=12 {
+                let count = body.len().div_ceil(bytes).max(1);
+                let mut all = Vec::new();
+                let mut ends = 0;
+                for i in 0..count {
+                    let mut buf = Vec::new();
+                    let (lines, at_end) = file.read_chunk(i, bytes, &mut buf).unwrap();
+                    let piece = &buf[lines];
+                    // Whole lines: from a line start, to a line end or the
+                    // file's end.
+                    assert!(all.is_empty() || all.ends_with(b"\n") || piece.is_empty());
+                    assert!(piece.is_empty() || piece.ends_with(b"\n") || at_end);
+                    ends += usize::from(at_end);
+                    all.extend_from_slice(piece);
+                }
+                assert_eq!(all, body, "{bytes} bytes");
+                assert_eq!(ends, usize::from(!body.is_empty()), "{bytes} bytes");
+            }
+        }
     }
 
     #[test]
