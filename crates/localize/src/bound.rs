@@ -7,7 +7,7 @@
 //! `(2/σ²)·Σ_η J_ηᵀ J_η` with `J_η = ∂H_η/∂(x, y, z, a, b)` (model.md).
 
 use crate::Pose;
-use crate::dipole::field_with_jacobian;
+use crate::dipole::{field_with_jacobian, field_with_pose_columns};
 use crate::pose::tangent_basis;
 use nalgebra::{Matrix5, SMatrix, Vector3};
 
@@ -74,25 +74,19 @@ pub fn fisher_information_whitened(
     pose: &Pose,
     moment_am2: f64,
 ) -> Matrix5<f64> {
-    use crate::Complex64;
     let (u, v) = tangent_basis(&pose.normal);
     let mut info = Matrix5::zeros();
     for (s, w) in sensors {
-        let fj = field_with_jacobian(s, pose, moment_am2);
-        let to_c = |x: Vector3<f64>| w * x.map(|r| Complex64::new(r, 0.0));
-        let wh = to_c(fj.h);
-        let cols = [
-            to_c(fj.d_position.column(0).into_owned()),
-            to_c(fj.d_position.column(1).into_owned()),
-            to_c(fj.d_position.column(2).into_owned()),
-            to_c(fj.d_normal * u),
-            to_c(fj.d_normal * v),
-        ];
+        // The five pose columns of ∂H as the fit has them: no 3×3 Jacobians.
+        let (h, cols) = field_with_pose_columns(s, pose, moment_am2, &u, &v);
+        let wh = crate::solver::apply(w, &h);
+        let wcols = cols.map(|c| crate::solver::apply(w, &c));
         let f_aa = 2.0 * wh.norm_squared();
-        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * cols[i].dotc(&wh).im);
+        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * wcols[i].dotc(&wh).im);
+        // The upper triangle only: the information is symmetric.
         for i in 0..5 {
-            for j in 0..5 {
-                let f_pp = 2.0 * cols[i].dotc(&cols[j]).re;
+            for j in i..5 {
+                let f_pp = 2.0 * wcols[i].dotc(&wcols[j]).re;
                 info[(i, j)] += f_pp
                     - if f_aa > 0.0 {
                         f_pa[i] * f_pa[j] / f_aa
@@ -100,6 +94,11 @@ pub fn fisher_information_whitened(
                         0.0
                     };
             }
+        }
+    }
+    for i in 0..5 {
+        for j in 0..i {
+            info[(i, j)] = info[(j, i)];
         }
     }
     info
