@@ -110,9 +110,27 @@ pub struct LmOutcome<S> {
 pub fn minimize_with<S, L, D, E>(
     state: &mut S,
     damping: &Damping,
+    linearize: impl FnMut(&S) -> (f64, L),
+    damped_step: impl FnMut(&S, &L, f64) -> Result<Option<(S, D)>, E>,
+    mut done: impl FnMut(&S, &D, f64, f64) -> bool,
+) -> Result<LmReport, E> {
+    minimize_with_seeing(
+        state,
+        damping,
+        linearize,
+        damped_step,
+        |s, step, before, after, _| done(s, step, before, after),
+    )
+}
+
+/// [`minimize_with`] whose `done(state, step, cost_before, cost_after,
+/// linearization)` also sees the linearization at the new state.
+pub fn minimize_with_seeing<S, L, D, E>(
+    state: &mut S,
+    damping: &Damping,
     mut linearize: impl FnMut(&S) -> (f64, L),
     mut damped_step: impl FnMut(&S, &L, f64) -> Result<Option<(S, D)>, E>,
-    mut done: impl FnMut(&S, &D, f64, f64) -> bool,
+    mut done: impl FnMut(&S, &D, f64, f64, &L) -> bool,
 ) -> Result<LmReport, E> {
     let (mut cost, mut lin) = linearize(state);
     let mut lambda = damping.initial_lambda;
@@ -133,7 +151,7 @@ pub fn minimize_with<S, L, D, E>(
         };
         let (c_new, lin_new) = linearize(&candidate);
         if c_new.is_finite() && c_new <= cost {
-            let stop = done(state, &step, cost, c_new);
+            let stop = done(state, &step, cost, c_new, &lin_new);
             *state = candidate;
             cost = c_new;
             lin = lin_new;
@@ -166,13 +184,32 @@ pub fn minimize_with<S, L, D, E>(
 /// cost_before, cost_after)` says, after an accepted step, whether to stop.
 /// The damping adds `λ·max(JᵀJ_ii, diagonal_floor)` to each diagonal entry.
 pub fn minimize<const N: usize, S: Clone>(
-    mut state: S,
+    state: S,
     settings: &LmSettings,
     eval: impl Fn(&S) -> (f64, SMatrix<f64, N, N>, SVector<f64, N>),
     retract: impl Fn(&S, &SVector<f64, N>) -> S,
     done: impl Fn(&SVector<f64, N>, f64, f64) -> bool,
 ) -> LmOutcome<S> {
-    let report = minimize_with(
+    minimize_seeing(
+        state,
+        settings,
+        eval,
+        retract,
+        |step, before, after, _, _| done(step, before, after),
+    )
+}
+
+/// [`minimize`] whose `done(step, cost_before, cost_after, JᵀJ, Jᵀr)` also
+/// sees the normal equations at the new state, for a rule on the step that
+/// would come next.
+pub fn minimize_seeing<const N: usize, S: Clone>(
+    mut state: S,
+    settings: &LmSettings,
+    eval: impl Fn(&S) -> (f64, SMatrix<f64, N, N>, SVector<f64, N>),
+    retract: impl Fn(&S, &SVector<f64, N>) -> S,
+    done: impl Fn(&SVector<f64, N>, f64, f64, &SMatrix<f64, N, N>, &SVector<f64, N>) -> bool,
+) -> LmOutcome<S> {
+    let report = minimize_with_seeing(
         &mut state,
         &Damping::from(settings),
         |s| {
@@ -189,7 +226,7 @@ pub fn minimize<const N: usize, S: Clone>(
                 (retract(s, &step), step)
             }))
         },
-        |_, step, before, after| done(step, before, after),
+        |_, step, before, after, (jtj, jtr)| done(step, before, after, jtj, jtr),
     );
     let report = match report {
         Ok(r) => r,

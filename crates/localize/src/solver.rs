@@ -52,6 +52,12 @@ pub struct SolverOptions {
     pub step_tolerance_rad: f64,
     /// Stop when the cost falls by less than this fraction.
     pub cost_tolerance: f64,
+    /// Stop when the Gauss-Newton step from the new pose would lower χ²
+    /// (twice the cost) by less than this. That decrease is the step's
+    /// squared length in units of its own σ (the Fisher information is
+    /// twice `JᵀJ`), so 1e-6 stops a thousandth of a standard deviation
+    /// from the minimum; 0 turns the rule off.
+    pub decrease_tolerance: f64,
 }
 
 impl Default for SolverOptions {
@@ -61,6 +67,20 @@ impl Default for SolverOptions {
             step_tolerance_m: 1e-9,
             step_tolerance_rad: 1e-9,
             cost_tolerance: 1e-12,
+            decrease_tolerance: 0.0,
+        }
+    }
+}
+
+impl SolverOptions {
+    /// The default's rules and the Gauss-Newton rule at 1e-6 in χ²: a fit
+    /// stops within a thousandth of a standard deviation of the minimum,
+    /// far below what its bound resolves, in about half the default's
+    /// iterations from a start a few σ away.
+    pub fn statistical() -> Self {
+        Self {
+            decrease_tolerance: 1e-6,
+            ..Self::default()
         }
     }
 }
@@ -78,7 +98,7 @@ pub struct Fit {
 
 /// `W·x` for a real `x`.
 #[inline]
-fn apply(w: &CMatrix3, x: &Vector3<f64>) -> CVector3 {
+pub(crate) fn apply(w: &CMatrix3, x: &Vector3<f64>) -> CVector3 {
     CVector3::new(
         w[(0, 0)] * x[0] + w[(0, 1)] * x[1] + w[(0, 2)] * x[2],
         w[(1, 0)] * x[0] + w[(1, 1)] * x[1] + w[(1, 2)] * x[2],
@@ -156,11 +176,19 @@ fn whitened_terms(
     let wz = w * z;
     let wh = apply(w, h);
     let c = wh.dotc(&wz);
-    let c_abs = c.norm();
+    // |c| as √|c|², not hypot: no overflow is possible at these magnitudes.
+    let c2 = c.norm_sqr();
+    let c_abs = c2.sqrt();
     let e = if c_abs > 0.0 {
         c.conj() / c_abs
     } else {
         Complex64::new(1.0, 0.0)
+    };
+    // 1/c as c̄/|c|²: one division for the five columns.
+    let c_inv = if c2 > 0.0 {
+        c.conj() / c2
+    } else {
+        Complex64::new(0.0, 0.0)
     };
     let wze = wz * e;
     let mut res = Vector6::zeros();
@@ -173,11 +201,7 @@ fn whitened_terms(
     for (k, dh) in cols.iter().enumerate() {
         let wdh = apply(w, dh);
         // dα/dθ = Im((W∂h)ᴴ(Wz) / c): the phase follows the model.
-        let d_alpha = if c_abs > 0.0 {
-            (wdh.dotc(&wz) / c).im
-        } else {
-            0.0
-        };
+        let d_alpha = (wdh.dotc(&wz) * c_inv).im;
         for i in 0..3 {
             // ∂r/∂θ = −j·Wz·e·dα/dθ − W∂h/∂θ
             let dr = Complex64::new(0.0, -d_alpha) * wze[i] - wdh[i];
@@ -195,7 +219,7 @@ pub fn observation_cost(obs: &Observation, h: &Vector3<f64>, inv_sigma: f64) -> 
         Some(w) => {
             let wz = w * obs.field;
             let wh = apply(w, h);
-            (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm()).max(0.0)
+            (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm_sqr().sqrt()).max(0.0)
         }
     }
 }
@@ -273,12 +297,17 @@ fn normal_equations(problem: &FitProblem<'_>, pose: &Pose) -> (f64, Matrix5<f64>
 
 /// Levenberg-Marquardt from `start`.
 pub fn fit_pose(problem: &FitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
-    let out = crate::lm::minimize(
+    let rule = stopping_rule(options);
+    let out = crate::lm::minimize_seeing(
         *start,
         &lm_settings(options),
         |p| normal_equations(problem, p),
         retract,
-        stopping_rule(options),
+        |step, before, after, jtj, jtr| {
+            rule(step, before, after)
+                || (options.decrease_tolerance > 0.0
+                    && gauss_newton_decrease(jtj, jtr) <= options.decrease_tolerance)
+        },
     );
     Fit {
         pose: out.state,
@@ -286,6 +315,14 @@ pub fn fit_pose(problem: &FitProblem<'_>, start: &Pose, options: &SolverOptions)
         iterations: out.iterations,
         converged: out.converged,
     }
+}
+
+/// The χ² decrease `2·gᵀ(JᵀJ)⁻¹g` (`g = Jᵀr`) of the undamped
+/// Gauss-Newton step from where `jtj`, `jtr` were taken; infinite where
+/// `JᵀJ` is not positive definite.
+fn gauss_newton_decrease(jtj: &Matrix5<f64>, jtr: &Vector5<f64>) -> f64 {
+    jtj.cholesky()
+        .map_or(f64::INFINITY, |ch| 2.0 * jtr.dot(&ch.solve(jtr)))
 }
 
 /// The damping of every pose fit.

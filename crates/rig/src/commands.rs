@@ -313,7 +313,11 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
             file.map_err(|_| anyhow::anyhow!("reading {} failed", a.capture.display()))??;
         pipeline::check_header_sensors(&config, file.header(), &config_name)?;
         let (config, calibration) = with_model(config, calibration?);
-        let localizer = pipeline::localizer(&config, calibration.as_ref())?;
+        let mut localizer = pipeline::localizer(&config, calibration.as_ref())?;
+        // Each fit stops within a thousandth of its σ of the minimum, not at
+        // the arithmetic's precision: the same poses to well below their
+        // bound, in about half the iterations.
+        localizer.options = localize::solver::SolverOptions::statistical();
         let done = file.localize(&localizer, start_mode(a.start), threads)?;
         for w in &done.warnings {
             eprintln!("warning: {w}");
