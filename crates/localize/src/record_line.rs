@@ -17,6 +17,32 @@ use crate::capture::{CaptureRecord, Reference, SensorReading, SignalPath};
 /// The record of `line` (without its line end) if it is in the written
 /// form, else `None`.
 pub(crate) fn parse(line: &[u8]) -> Option<CaptureRecord> {
+    parse_with(line, false).map(|(record, _)| record)
+}
+
+/// [`parse`] that leaves the reference's numbers as text (checked against
+/// JSON's grammar and known finite all the same, so the line is read or
+/// left to the general parser exactly as by [`parse`]): the record without
+/// its reference, and where that is in `line`, for [`reference`]. A
+/// recursive fit needs the reference of a few points only.
+pub(crate) fn parse_deferred(
+    line: &[u8],
+) -> Option<(CaptureRecord, Option<std::ops::Range<usize>>)> {
+    parse_with(line, true)
+}
+
+/// The reference at `text`, a range [`parse_deferred`] gave of its line.
+pub(crate) fn reference(text: &[u8]) -> Option<Reference> {
+    let mut c = Cursor {
+        b: text,
+        s: std::str::from_utf8(text).ok()?,
+        i: 0,
+    };
+    let r = c.reference(Cursor::num)?;
+    (c.i == text.len()).then_some(r)
+}
+
+fn parse_with(line: &[u8], defer: bool) -> Option<(CaptureRecord, Option<std::ops::Range<usize>>)> {
     // Once per line: each number is then a slice of text.
     let text = std::str::from_utf8(line).ok()?;
     let mut c = Cursor {
@@ -27,10 +53,16 @@ pub(crate) fn parse(line: &[u8]) -> Option<CaptureRecord> {
     c.lit(b"{\"k\":")?;
     let k = u32::try_from(c.uint()?).ok()?;
     c.lit(b",\"reference\":")?;
+    let mut deferred = None;
     let reference = if c.lit(b"null").is_some() {
         None
+    } else if defer {
+        let from = c.i;
+        c.reference(Cursor::finite)?;
+        deferred = Some(from..c.i);
+        None
     } else {
-        Some(c.reference()?)
+        Some(c.reference(Cursor::num)?)
     };
     c.lit(b",\"sensors\":[")?;
     let mut sensors = Vec::with_capacity(8);
@@ -44,11 +76,16 @@ pub(crate) fn parse(line: &[u8]) -> Option<CaptureRecord> {
         }
     }
     c.lit(b"}")?;
-    (c.i == line.len()).then(|| CaptureRecord {
-        k,
-        reference,
-        sensors,
-        extra: serde_json::Map::new(),
+    (c.i == line.len()).then(|| {
+        (
+            CaptureRecord {
+                k,
+                reference,
+                sensors,
+                extra: serde_json::Map::new(),
+            },
+            deferred,
+        )
     })
 }
 
@@ -59,8 +96,12 @@ struct Cursor<'a> {
 }
 
 impl Cursor<'_> {
+    #[inline]
     fn lit(&mut self, s: &[u8]) -> Option<()> {
-        if self.b[self.i..].starts_with(s) {
+        // Byte by byte: the literals are short, and a call of `memcmp` for
+        // each one costs more than comparing them.
+        let here = self.b.get(self.i..self.i + s.len())?;
+        if here.iter().zip(s).all(|(a, b)| a == b) {
             self.i += s.len();
             Some(())
         } else {
@@ -93,6 +134,26 @@ impl Cursor<'_> {
     /// A JSON number as a finite `f64`.
     fn num(&mut self) -> Option<f64> {
         let from = self.i;
+        self.scan()?;
+        let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
+        v.is_finite().then_some(v)
+    }
+
+    /// A JSON number that is a finite `f64`, not converted where its form
+    /// shows that (no exponent, at most 308 integer digits): 0 then.
+    fn finite(&mut self) -> Option<f64> {
+        let from = self.i;
+        if self.scan()? {
+            self.i = from;
+            self.num()
+        } else {
+            Some(0.0)
+        }
+    }
+
+    /// Past a JSON number; whether it may not be a finite `f64` (an
+    /// exponent, or more than 308 integer digits).
+    fn scan(&mut self) -> Option<bool> {
         if self.peek() == Some(b'-') {
             self.i += 1;
         }
@@ -115,37 +176,42 @@ impl Cursor<'_> {
             if self.digits() == 0 {
                 return None;
             }
+            return Some(true);
         }
-        let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
-        v.is_finite().then_some(v)
+        Some(n > 308)
     }
 
     fn nums<const N: usize>(&mut self) -> Option<[f64; N]> {
+        self.nums_with(Cursor::num)
+    }
+
+    fn nums_with<const N: usize>(&mut self, num: fn(&mut Self) -> Option<f64>) -> Option<[f64; N]> {
         self.lit(b"[")?;
         let mut out = [0.0; N];
         for (j, v) in out.iter_mut().enumerate() {
             if j > 0 {
                 self.lit(b",")?;
             }
-            *v = self.num()?;
+            *v = num(self)?;
         }
         self.lit(b"]")?;
         Some(out)
     }
 
-    fn reference(&mut self) -> Option<Reference> {
+    /// The reference, its numbers read by `num`.
+    fn reference(&mut self, num: fn(&mut Self) -> Option<f64>) -> Option<Reference> {
         self.lit(b"{\"position_m\":")?;
-        let position_m = self.nums::<3>()?;
+        let position_m = self.nums_with::<3>(num)?;
         self.lit(b",\"elevation_rad\":")?;
-        let elevation_rad = self.num()?;
+        let elevation_rad = num(self)?;
         self.lit(b",\"azimuth_rad\":")?;
-        let azimuth_rad = self.num()?;
+        let azimuth_rad = num(self)?;
         self.lit(b",\"prisms_m\":[")?;
-        let a = self.nums::<3>()?;
+        let a = self.nums_with::<3>(num)?;
         self.lit(b",")?;
-        let b = self.nums::<3>()?;
+        let b = self.nums_with::<3>(num)?;
         self.lit(b",")?;
-        let c = self.nums::<3>()?;
+        let c = self.nums_with::<3>(num)?;
         self.lit(b"]}")?;
         Some(Reference {
             position_m,
@@ -277,6 +343,17 @@ mod tests {
             }
         }
 
+        /// A deferred reference is the reference, and a line is deferred
+        /// exactly where it is read.
+        #[test]
+        fn a_deferred_reference_reads_as_the_reference(r in record()) {
+            let line = serde_json::to_string(&r).unwrap();
+            let (mut quick, at) = parse_deferred(line.as_bytes()).unwrap();
+            prop_assert_eq!(at.is_some(), r.reference.is_some());
+            quick.reference = at.map(|at| reference(&line.as_bytes()[at]).unwrap());
+            prop_assert_eq!(Some(quick), parse(line.as_bytes()));
+        }
+
         /// A changed line is read as the general parser reads it, or left
         /// to it: never read differently.
         #[test]
@@ -298,6 +375,7 @@ mod tests {
             if let Some(quick) = parse(&line) {
                 prop_assert_eq!(Some(quick), general(&line));
             }
+            prop_assert_eq!(parse_deferred(&line).is_some(), parse(&line).is_some());
         }
     }
 
@@ -317,5 +395,12 @@ mod tests {
         }
         let big = br#"{"k":1,"reference":{"position_m":[1e400,0,0],"elevation_rad":0,"azimuth_rad":0,"prisms_m":[[0,0,0],[0,0,0],[0,0,0]]},"sensors":[]}"#;
         assert!(parse(big).is_none());
+        assert!(parse_deferred(big).is_none());
+        let long = format!(
+            r#"{{"k":1,"reference":{{"position_m":[{},0,0],"elevation_rad":0,"azimuth_rad":0,"prisms_m":[[0,0,0],[0,0,0],[0,0,0]]}},"sensors":[]}}"#,
+            "9".repeat(400)
+        );
+        assert!(parse(long.as_bytes()).is_none());
+        assert!(parse_deferred(long.as_bytes()).is_none());
     }
 }
