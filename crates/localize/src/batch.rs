@@ -18,7 +18,7 @@ use crate::capture::{
     Capture, CaptureError, CaptureHeader, CaptureRecord, CaptureWarning, parse_record,
     validate_record,
 };
-use crate::localizer::{LocalizeError, Localizer, StartMode};
+use crate::localizer::{LocalizeError, Localizer, StartMode, WhiteningCache};
 use crate::poses_csv::{POSES_HEADER, PoseRow, push_rows, to_csv};
 use std::io::{BufRead, Read};
 use std::path::{Path, PathBuf};
@@ -156,6 +156,7 @@ fn locate_records(
     mode: StartMode,
 ) -> Result<Vec<PoseRow>, LocalizeError> {
     let mut rows: Vec<PoseRow> = Vec::with_capacity(records.len());
+    let mut cache = WhiteningCache::default();
     for record in records {
         let reference = record.reference.as_ref().map(|r| r.pose());
         let start = match mode {
@@ -164,7 +165,7 @@ fn locate_records(
             }
             StartMode::Recursive => rows.last().map(|r| r.pose).or(reference),
         };
-        rows.push(localizer.locate(record, start.as_ref())?);
+        rows.push(localizer.locate_with(record, start.as_ref(), &mut cache)?);
     }
     Ok(rows)
 }
@@ -411,6 +412,7 @@ impl CaptureFile {
     /// chunk), each record fitted until one cannot be.
     fn chunk(&self, text: &[u8], at_end: bool, localizer: &Localizer, mode: StartMode) -> Chunk {
         let mut out = Chunk::default();
+        let mut cache = WhiteningCache::default();
         let mut pos = 0;
         while pos < text.len() {
             let (piece, terminated, next) = match memchr::memchr(b'\n', &text[pos..]) {
@@ -427,9 +429,15 @@ impl CaptureFile {
                 piece
             };
             match self.record(line, file_last, terminated) {
-                Ok(Some(record)) => {
+                Ok(Some((mut record, deferred))) => {
                     if out.error.is_none() {
-                        match locate_next(localizer, &record, out.rows.last(), mode) {
+                        // The reference where the start is taken from it.
+                        if let Some(at) = deferred {
+                            if mode == StartMode::Reference || out.rows.is_empty() {
+                                record.reference = crate::record_line::reference(&line[at]);
+                            }
+                        }
+                        match locate_next(localizer, &record, out.rows.last(), mode, &mut cache) {
                             Ok(row) => out.rows.push(row),
                             Err(e) => out.error = Some(e),
                         }
@@ -450,18 +458,19 @@ impl CaptureFile {
         out
     }
 
-    /// One line as [`Capture::from_reader`] takes it: a record, `None` for
-    /// the file's empty last line, `Err(None)` for a torn last line and
+    /// One line as [`Capture::from_reader`] takes it: a record (where its
+    /// reference was left as text, where that is), `None` for the file's
+    /// empty last line, `Err(None)` for a torn last line and
     /// `Err(Some(why))` for damage.
     fn record(
         &self,
         line: &[u8],
         file_last: bool,
         terminated: bool,
-    ) -> Result<Option<CaptureRecord>, Option<String>> {
-        if let Some(record) = crate::record_line::parse(line) {
+    ) -> Result<Option<ReadRecord>, Option<String>> {
+        if let Some((record, deferred)) = crate::record_line::parse_deferred(line) {
             validate_record(&record, &self.header).map_err(Some)?;
-            return Ok(Some(record));
+            return Ok(Some((record, deferred)));
         }
         let text = std::str::from_utf8(line).map_err(|_| Some("not valid UTF-8".to_owned()))?;
         if text.trim().is_empty() {
@@ -474,13 +483,16 @@ impl CaptureFile {
         match parse_record(line) {
             Ok(record) => {
                 validate_record(&record, &self.header).map_err(Some)?;
-                Ok(Some(record))
+                Ok(Some((record, None)))
             }
             Err(_) if file_last && !terminated => Err(None),
             Err(e) => Err(Some(format!("bad record: {e}"))),
         }
     }
 }
+
+/// A record of a line, with where in it its reference was left as text.
+type ReadRecord = (CaptureRecord, Option<std::ops::Range<usize>>);
 
 /// What one chunk gave.
 #[derive(Debug, Default)]
@@ -533,13 +545,14 @@ fn locate_next(
     record: &CaptureRecord,
     previous: Option<&PoseRow>,
     mode: StartMode,
+    cache: &mut WhiteningCache,
 ) -> Result<PoseRow, LocalizeError> {
     let reference = record.reference.as_ref().map(|r| r.pose());
     let start = match mode {
         StartMode::Reference => Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?),
         StartMode::Recursive => previous.map(|r| r.pose).or(reference),
     };
-    localizer.locate(record, start.as_ref())
+    localizer.locate_with(record, start.as_ref(), cache)
 }
 
 #[cfg(test)]

@@ -56,6 +56,32 @@ pub fn consistency_p_value(cost: f64, sensors_used: usize) -> f64 {
     crate::chi2::survival(2.0 * cost, dof)
 }
 
+/// The whitening of each sensor for each of the eight ways its three coils
+/// can have been read (amplifier or divider each), made on first use: for
+/// the many points of a capture, one Cholesky factor and inverse per sensor
+/// and way instead of per sensor and point. It holds for the localizer it
+/// was used with, unchanged.
+#[derive(Debug, Clone, Default)]
+pub struct WhiteningCache(Vec<Option<crate::CMatrix3>>);
+
+impl WhiteningCache {
+    fn get(
+        &mut self,
+        sensor: usize,
+        paths: &[crate::capture::SignalPath; 3],
+        make: impl FnOnce() -> crate::CMatrix3,
+    ) -> crate::CMatrix3 {
+        let way = paths.iter().enumerate().fold(0, |acc, (i, p)| {
+            acc | usize::from(*p == crate::capture::SignalPath::At) << i
+        });
+        let at = sensor * 8 + way;
+        if self.0.len() <= at {
+            self.0.resize(at + 1, None);
+        }
+        *self.0[at].get_or_insert_with(make)
+    }
+}
+
 /// The field estimates of one point.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PointObservations {
@@ -66,26 +92,30 @@ pub struct PointObservations {
 impl Localizer {
     /// `G·V_RX` of every sensor of `record` that has no saturated coil.
     pub fn observations(&self, record: &CaptureRecord) -> Result<PointObservations, LocalizeError> {
-        Ok(self.observations_of_sensors(record)?.0)
+        Ok(self
+            .observations_of_sensors(record, &mut WhiteningCache::default())?
+            .0)
     }
 
     /// [`Self::observations`] with the sensor of each observation.
     fn observations_of_sensors(
         &self,
         record: &CaptureRecord,
+        cache: &mut WhiteningCache,
     ) -> Result<(PointObservations, Vec<&Sensor>), LocalizeError> {
         let mut observations = Vec::with_capacity(record.sensors.len());
         let mut used = Vec::with_capacity(record.sensors.len());
         let mut dropped = 0;
         for reading in &record.sensors {
-            let sensor = self
+            let index = self
                 .sensors
                 .iter()
-                .find(|s| s.address == reading.address)
+                .position(|s| s.address == reading.address)
                 .ok_or(LocalizeError::UnknownSensor {
                     k: record.k,
                     address: reading.address,
                 })?;
+            let sensor = &self.sensors[index];
             // G mixes all three coils, so one saturated coil spoils the
             // sensor's whole field estimate.
             if reading.any_saturated() {
@@ -93,7 +123,13 @@ impl Localizer {
                 continue;
             }
             let whitening = sensor.adc.map(|adc| {
-                crate::noise::whitening(&sensor.g, self.sigma_a_per_m, &adc.floor_v(&reading.path))
+                cache.get(index, &reading.path, || {
+                    crate::noise::whitening(
+                        &sensor.g,
+                        self.sigma_a_per_m,
+                        &adc.floor_v(&reading.path),
+                    )
+                })
             });
             observations.push(Observation {
                 position_m: sensor.position_m,
@@ -125,7 +161,18 @@ impl Localizer {
         record: &CaptureRecord,
         start: Option<&Pose>,
     ) -> Result<PoseRow, LocalizeError> {
-        let (po, used) = self.observations_of_sensors(record)?;
+        self.locate_with(record, start, &mut WhiteningCache::default())
+    }
+
+    /// [`Self::locate`] with the whitenings of `cache`, which the points of
+    /// one capture share.
+    pub fn locate_with(
+        &self,
+        record: &CaptureRecord,
+        start: Option<&Pose>,
+        cache: &mut WhiteningCache,
+    ) -> Result<PoseRow, LocalizeError> {
+        let (po, used) = self.observations_of_sensors(record, cache)?;
         let problem = self.problem(&po.observations);
         let room = self.room.as_ref().filter(|r| !r.is_point_dipole());
         let geometry: Vec<_> = room.map_or_else(Vec::new, |r| {
@@ -220,6 +267,7 @@ impl Localizer {
         mode: StartMode,
     ) -> Result<Vec<PoseRow>, LocalizeError> {
         let mut rows: Vec<PoseRow> = Vec::with_capacity(capture.records.len());
+        let mut cache = WhiteningCache::default();
         for record in &capture.records {
             let reference = record.reference.as_ref().map(|r| r.pose());
             let start = match mode {
@@ -228,7 +276,7 @@ impl Localizer {
                 }
                 StartMode::Recursive => rows.last().map(|r| r.pose).or(reference),
             };
-            rows.push(self.locate(record, start.as_ref())?);
+            rows.push(self.locate_with(record, start.as_ref(), &mut cache)?);
         }
         Ok(rows)
     }
