@@ -80,7 +80,14 @@ pub fn fisher_information_whitened(
         // The five pose columns of ∂H as the fit has them: no 3×3 Jacobians.
         let (h, cols) = field_with_pose_columns(s, pose, moment_am2, &u, &v);
         let wh = crate::solver::apply(w, &h);
-        let wcols = cols.map(|c| crate::solver::apply(w, &c));
+        // Written out: `array::map` here costs as much as the products.
+        let wcols = [
+            crate::solver::apply(w, &cols[0]),
+            crate::solver::apply(w, &cols[1]),
+            crate::solver::apply(w, &cols[2]),
+            crate::solver::apply(w, &cols[3]),
+            crate::solver::apply(w, &cols[4]),
+        ];
         let f_aa = 2.0 * wh.norm_squared();
         let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * wcols[i].dotc(&wh).im);
         // The upper triangle only: the information is symmetric.
