@@ -398,7 +398,6 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
     const MAX_ANCHORS: u32 = 12;
     const PREDICTED_DECREASE: f64 = 0.01;
     let settings = crate::solver::lm_settings(options);
-    let done = crate::solver::stopping_rule(options);
     // The first anchor's surrogate is itself a few micrometres off the
     // room's minimum, and the Gauss-Newton step after it converges
     // quadratically: a run on it to 1e-9 only chases the cost's rounding
@@ -409,7 +408,11 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
         step_tolerance_rad: options.step_tolerance_rad.max(1e-7),
         ..*options
     };
+    // Both rules on locals declared before either, so that they are one
+    // type.
+    let base = *options;
     let first_done = crate::solver::stopping_rule(&first);
+    let done = crate::solver::stopping_rule(&base);
     // The anchors stop when the surrogate's minimum is the anchor itself to
     // well below any error the noise allows (the bound is 1e-4 m and above).
     let (tol_m, tol_rad) = (
@@ -472,23 +475,18 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
                 }
             }
         }
-        let out = if previous.is_none() {
-            crate::lm::minimize(
-                anchor,
-                &settings,
-                |p| correction.normal_equations(problem, p),
-                retract,
-                &first_done,
-            )
+        let rule = if previous.is_none() {
+            &first_done
         } else {
-            crate::lm::minimize(
-                anchor,
-                &settings,
-                |p| correction.normal_equations(problem, p),
-                retract,
-                &done,
-            )
+            &done
         };
+        let out = crate::lm::minimize(
+            anchor,
+            &settings,
+            |p| correction.normal_equations(problem, p),
+            retract,
+            rule,
+        );
         iterations += out.iterations;
         let (dm, da) = moved(&anchor, &out.state);
         if !out.state.position_m.iter().all(|x| x.is_finite()) {

@@ -674,19 +674,41 @@ pub fn calibration_bound(
 }
 
 /// The bound at a room-aware calibration's refined poses with the room's
-/// field as it estimated it: σ alone, with the ADC floors of the paths each
-/// reading took, and with those and the uncertainty of every estimate.
-/// `None` for a point-dipole calibration.
+/// field as it estimated it ([`room_bound_at`]). `None` for a point-dipole
+/// calibration.
 pub fn room_calibration_bound(
     config: &RigConfig,
     capture: &Capture,
     calibration: &calib::joint::JointCalibration,
 ) -> Option<BoundSummary> {
+    let records: std::collections::BTreeMap<u32, &CaptureRecord> =
+        capture.records.iter().map(|r| (r.k, r)).collect();
+    let points: Vec<(&CaptureRecord, Pose)> = calibration
+        .poses
+        .iter()
+        .filter_map(|p| records.get(&p.k).map(|r| (*r, p.pose)))
+        .collect();
+    room_bound_at(
+        config,
+        &points,
+        calibration,
+        "refined calibration (room model)",
+    )
+}
+
+/// The bound at each record's pose with a room-aware calibration's field:
+/// σ alone, with the ADC floors of the paths each reading took, and with
+/// those and the uncertainty of every estimate (G, positions, coil centres,
+/// depths). `None` for a point-dipole calibration or where no pose has one.
+pub fn room_bound_at(
+    config: &RigConfig,
+    points: &[(&CaptureRecord, Pose)],
+    calibration: &calib::joint::JointCalibration,
+    at: &'static str,
+) -> Option<BoundSummary> {
     calibration.room.as_ref()?;
     let g = calibration.g();
     let adc_error_v = dft_error_v(config);
-    let records: std::collections::BTreeMap<u32, &CaptureRecord> =
-        capture.records.iter().map(|r| (r.k, r)).collect();
     let (mut pos, mut ang, mut adc_pos, mut adc_ang, mut cal_pos, mut cal_ang) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     let trace = |m: &nalgebra::Matrix5<f64>| {
@@ -695,10 +717,7 @@ pub fn room_calibration_bound(
             (m[(3, 3)] + m[(4, 4)]).max(0.0).sqrt().to_degrees(),
         )
     };
-    for refined in &calibration.poses {
-        let Some(record) = records.get(&refined.k) else {
-            continue;
-        };
+    for (record, pose) in points {
         let mut plain = Vec::new();
         let mut floored = Vec::new();
         for r in record.sensors.iter().filter(|r| !r.any_saturated()) {
@@ -725,12 +744,7 @@ pub fn room_calibration_bound(
             ));
         }
         let bound = |used: &[(usize, Option<localize::CMatrix3>)]| {
-            calibration.room_bound_with(
-                &refined.pose,
-                used,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-            )
+            calibration.room_bound_with(pose, used, config.moment_am2, config.sigma_a_per_m())
         };
         let (Some(b), Some(f)) = (bound(&plain), bound(&floored)) else {
             continue;
@@ -756,7 +770,7 @@ pub fn room_calibration_bound(
         calibrated_rmse_position_m: has(&cal_pos),
         calibrated_rmse_angle_deg: has(&cal_ang),
         points: pos.len(),
-        at: "refined calibration (room model)",
+        at,
     })
 }
 

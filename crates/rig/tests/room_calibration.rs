@@ -103,46 +103,20 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
     let c = calibration.consistency;
     // The bound at the true poses with the ADC floors of the paths each
     // trajectory reading took, as `rig bound` weighs them.
-    let bound = calibration.room.as_ref().map(|_| {
-        let g = calibration.g();
-        let dft_error_v = pipeline::dft_error_v(config);
-        let (mut p, mut a, mut n) = (0.0, 0.0, 0.0);
-        for (record, point) in traj.records.iter().zip(&truth.points) {
+    let points: Vec<_> = traj
+        .records
+        .iter()
+        .zip(&truth.points)
+        .map(|(record, point)| {
             assert_eq!(record.k, point.k);
-            let used: Vec<(usize, Option<localize::CMatrix3>)> = record
-                .sensors
-                .iter()
-                .filter(|r| !r.any_saturated())
-                .filter_map(|r| {
-                    let i = config
-                        .sensors
-                        .iter()
-                        .position(|s| s.address == r.address.0)?;
-                    let w = dft_error_v.map(|e| {
-                        localize::noise::whitening(
-                            &g[i],
-                            config.sigma_a_per_m(),
-                            &pipeline::coil_floors(&config.sensors[i], e).floor_v(&r.path),
-                        )
-                    });
-                    Some((i, w))
-                })
-                .collect();
-            let pose = localize::Pose::from_angles(
-                point.position_m.into(),
-                point.elevation_rad,
-                point.azimuth_rad,
-            );
-            if let Some(b) =
-                calibration.room_bound_with(&pose, &used, config.moment_am2, config.sigma_a_per_m())
-            {
-                let total = b.known + b.calibration;
-                p += total[(0, 0)] + total[(1, 1)] + total[(2, 2)];
-                a += total[(3, 3)] + total[(4, 4)];
-                n += 1.0;
-            }
-        }
-        ((p / n).sqrt(), (a / n).sqrt().to_degrees())
+            (record, point.pose())
+        })
+        .collect();
+    let bound = pipeline::room_bound_at(config, &points, &calibration, "truth").map(|b| {
+        (
+            b.calibrated_rmse_position_m.expect("position"),
+            b.calibrated_rmse_angle_deg.expect("angle"),
+        )
     });
     eprintln!(
         "{} seed {seed}: calibrated {:.4} cm {:.4}° ({}/{} pass) | oracle {:.4} cm {:.4}° ({}/{}) | ratio {:.3}× {:.3}× | χ² {:.1} / {:.0} dof, p = {:.3} | bound incl. calibration and ADC floor {} | {:.1} s",

@@ -97,45 +97,27 @@ fn bound(
     truth: &localize::truth::Truth,
     cal: &JointCalibration,
 ) -> (f64, f64) {
-    let g = cal.g();
-    let dft_error_v = pipeline::dft_error_v(config);
-    let (mut p, mut a, mut n) = (0.0, 0.0, 0.0);
-    for (record, point) in traj.records.iter().zip(&truth.points) {
-        assert_eq!(record.k, point.k);
-        let used: Vec<(usize, Option<localize::CMatrix3>)> = record
-            .sensors
-            .iter()
-            .filter(|r| !r.any_saturated())
-            .filter_map(|r| {
-                let i = config
-                    .sensors
-                    .iter()
-                    .position(|s| s.address == r.address.0)?;
-                let w = dft_error_v.map(|e| {
-                    localize::noise::whitening(
-                        &g[i],
-                        config.sigma_a_per_m(),
-                        &pipeline::coil_floors(&config.sensors[i], e).floor_v(&r.path),
-                    )
-                });
-                Some((i, w))
-            })
-            .collect();
-        let pose = localize::Pose::from_angles(
-            point.position_m.into(),
-            point.elevation_rad,
-            point.azimuth_rad,
-        );
-        if let Some(b) =
-            cal.room_bound_with(&pose, &used, config.moment_am2, config.sigma_a_per_m())
-        {
-            let total = b.known + b.calibration;
-            p += total[(0, 0)] + total[(1, 1)] + total[(2, 2)];
-            a += total[(3, 3)] + total[(4, 4)];
-            n += 1.0;
-        }
-    }
-    ((p / n).sqrt(), (a / n).sqrt().to_degrees())
+    let b = pipeline::room_bound_at(config, &true_poses(traj, truth), cal, "truth")
+        .expect("a room bound");
+    (
+        b.calibrated_rmse_position_m.expect("position"),
+        b.calibrated_rmse_angle_deg.expect("angle"),
+    )
+}
+
+/// Each trajectory record with its true pose.
+fn true_poses<'a>(
+    traj: &'a Capture,
+    truth: &localize::truth::Truth,
+) -> Vec<(&'a localize::capture::CaptureRecord, localize::Pose)> {
+    traj.records
+        .iter()
+        .zip(&truth.points)
+        .map(|(record, point)| {
+            assert_eq!(record.k, point.k);
+            (record, point.pose())
+        })
+        .collect()
 }
 
 /// What one seed measured.
