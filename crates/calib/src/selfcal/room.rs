@@ -69,7 +69,7 @@
 use super::rounds::pose_state;
 use super::start::{Begun, begin};
 use super::verdict::passes;
-use super::{ATTEMPTS, SelfCalError, SelfCalOptions, rounds};
+use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, rounds};
 use crate::file::{CalibrationFile, ConsistencyRecord};
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
 use crate::joint::room::{RoomState, RoomTerms};
@@ -93,19 +93,6 @@ pub const ROOM_ROUNDS: u32 = 4;
 /// A re-localization that moves no point by more than this ends the rounds, m.
 const SETTLED_M: f64 = 1e-3;
 
-/// One round with the room, for the record.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RoomRoundReport {
-    pub round: u32,
-    /// The largest distance a point moved in the round's re-localization, m.
-    pub relocalized_max_m: f64,
-    /// Points whose global search beat their local fit.
-    pub restarted: usize,
-    /// The χ² test after the round's solve.
-    pub consistency: ConsistencyTest,
-    pub iterations: u32,
-}
-
 /// The result of [`calibrate_self_room`]: it passed the χ² test.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoomSelfCalibration {
@@ -119,7 +106,7 @@ pub struct RoomSelfCalibration {
     pub dipole_start: ConsistencyTest,
     /// Rounds of the dipole start, and with the room.
     pub dipole_rounds: u32,
-    pub history: Vec<RoomRoundReport>,
+    pub history: Vec<RoundReport>,
     /// Which of the dipole starts ([`super::ATTEMPTS`]) led here (0 is the first).
     pub attempt: usize,
     /// Points left out: fewer than two sensors without a saturated coil.
@@ -255,7 +242,7 @@ fn with_room(
         iterations += it;
         converged = conv;
         test = residuals::consistency(&problem, &block_residuals(&problem, &state));
-        history.push(RoomRoundReport {
+        history.push(RoundReport {
             round,
             relocalized_max_m: moved,
             restarted,
