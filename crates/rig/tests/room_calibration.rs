@@ -11,11 +11,12 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
-use localize::capture::Capture;
-use localize::localizer::StartMode;
 use rig::config::RigConfig;
 use rig::pipeline;
 use std::path::Path;
+
+mod room_common;
+use room_common::{errors, true_poses, written_and_read_back};
 
 fn scenario_text(name: &str) -> String {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -26,20 +27,6 @@ fn scenario_text(name: &str) -> String {
 
 fn scenario(text: &str, name: &str) -> Scenario {
     Scenario::from_toml_str(text, Path::new(name)).expect("scenario")
-}
-
-/// Position (m) and angle (°) RMSE of the trajectory with `cal`, and how
-/// many poses converged and passed χ².
-fn errors(
-    config: &RigConfig,
-    traj: &Capture,
-    truth: &localize::truth::Truth,
-    cal: &calib::CalibrationFile,
-) -> (f64, f64, usize, usize) {
-    let poses =
-        pipeline::localize(config, traj, Some(cal), StartMode::Recursive).expect("localizes");
-    let e = pipeline::evaluate(traj, &poses, Some(truth)).expect("evaluates");
-    (e.rmse_position_m, e.rmse_angle_deg, e.converged, e.points)
 }
 
 /// What one run measured.
@@ -103,15 +90,7 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
     let c = calibration.consistency;
     // The bound at the true poses with the ADC floors of the paths each
     // trajectory reading took, as `rig bound` weighs them.
-    let points: Vec<_> = traj
-        .records
-        .iter()
-        .zip(&truth.points)
-        .map(|(record, point)| {
-            assert_eq!(record.k, point.k);
-            (record, point.pose())
-        })
-        .collect();
+    let points = true_poses(traj, truth);
     let bound = pipeline::room_bound_at(config, &points, &calibration, "truth").map(|b| {
         (
             b.calibrated_rmse_position_m.expect("position"),
@@ -233,19 +212,7 @@ fn office_real_room_calibration_explains_the_room() {
     // The file `rig calibrate` writes reads back as `rig localize` reads it,
     // with every estimate and its σ.
     let file = r.calibration.to_file();
-    let dir = std::env::temp_dir().join(format!("room-calibration-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let path = dir.join("calibration.toml");
-    file.write(&path).expect("writes");
-    let read = calib::CalibrationFile::read(&path).expect("reads");
-    std::fs::remove_dir_all(&dir).ok();
-    assert_eq!(read, file);
-    assert!(
-        read.sensors
-            .iter()
-            .all(|s| s.position_sigma_m.is_some() && s.coil_offsets_sigma_m.is_some())
-    );
-    assert!(read.conductors.iter().all(|c| c.p_sigma_m.is_some()));
+    written_and_read_back(&file, "room-calibration");
     // The floor's depth, against the lab's (σ from the calibration).
     let est = &r.calibration.room.as_ref().unwrap().conductors[0];
     let truth = scenario.room_model().conductors[0].p_m;

@@ -17,23 +17,12 @@ use rig::config::RigConfig;
 use rig::pipeline;
 use std::path::Path;
 
+mod room_common;
+use room_common::{errors, true_poses, written_and_read_back};
+
 fn office_real() -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office-real.toml");
     Scenario::load(&path).expect("office-real loads")
-}
-
-/// Position (m), angle (°) RMSE of the trajectory with `cal`, poses that
-/// passed χ², poses.
-fn errors(
-    config: &RigConfig,
-    traj: &Capture,
-    truth: &localize::truth::Truth,
-    cal: &calib::CalibrationFile,
-) -> (f64, f64, usize, usize) {
-    let poses =
-        pipeline::localize(config, traj, Some(cal), StartMode::Recursive).expect("localizes");
-    let e = pipeline::evaluate(traj, &poses, Some(truth)).expect("evaluates");
-    (e.rmse_position_m, e.rmse_angle_deg, e.converged, e.points)
 }
 
 /// The trajectory's position RMSE once the best similarity (rotation,
@@ -103,21 +92,6 @@ fn bound(
         b.calibrated_rmse_position_m.expect("position"),
         b.calibrated_rmse_angle_deg.expect("angle"),
     )
-}
-
-/// Each trajectory record with its true pose.
-fn true_poses<'a>(
-    traj: &'a Capture,
-    truth: &localize::truth::Truth,
-) -> Vec<(&'a localize::capture::CaptureRecord, localize::Pose)> {
-    traj.records
-        .iter()
-        .zip(&truth.points)
-        .map(|(record, point)| {
-            assert_eq!(record.k, point.k);
-            (record, point.pose())
-        })
-        .collect()
 }
 
 /// What one seed measured.
@@ -288,19 +262,7 @@ fn office_real_room_self_calibration_without_references() {
     // with its σ, as the room-aware joint's does, and reads back.
     let file = r.calibration.to_file();
     assert_eq!(file.method.as_deref(), Some("self"));
-    let dir = std::env::temp_dir().join(format!("room-selfcal-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let path = dir.join("calibration.toml");
-    file.write(&path).expect("writes");
-    let read = calib::CalibrationFile::read(&path).expect("reads");
-    std::fs::remove_dir_all(&dir).ok();
-    assert_eq!(read, file);
-    assert!(
-        read.sensors
-            .iter()
-            .all(|s| s.position_sigma_m.is_some() && s.coil_offsets_sigma_m.is_some())
-    );
-    assert!(read.conductors.iter().all(|c| c.p_sigma_m.is_some()));
+    let read = written_and_read_back(&file, "room-selfcal");
     assert!(read.poses.iter().all(|p| !p.prisms_used));
     // The floor's depth against the lab's, within 4σ.
     let est = &r.calibration.calibration.room.as_ref().unwrap().conductors[0];
