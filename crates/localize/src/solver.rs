@@ -55,8 +55,8 @@ pub struct SolverOptions {
     /// Stop when the Gauss-Newton step from the new pose would lower χ²
     /// (twice the cost) by less than this. That decrease is the step's
     /// squared length in units of its own σ (the Fisher information is
-    /// twice `JᵀJ`), so 1e-6 stops a thousandth of a standard deviation
-    /// from the minimum; 0 turns the rule off.
+    /// twice `JᵀJ`), so 1e-3 stops within a thirtieth of a standard
+    /// deviation of the minimum; 0 turns the rule off.
     pub decrease_tolerance: f64,
 }
 
@@ -73,13 +73,13 @@ impl Default for SolverOptions {
 }
 
 impl SolverOptions {
-    /// The default's rules and the Gauss-Newton rule at 1e-6 in χ²: a fit
-    /// stops within a thousandth of a standard deviation of the minimum,
-    /// far below what its bound resolves, in about half the default's
-    /// iterations from a start a few σ away.
+    /// The default's rules and the Gauss-Newton rule at 1e-3 in χ²: a fit
+    /// stops within a thirtieth of a standard deviation of the minimum,
+    /// which adds a thousandth to the estimate's variance, after one step
+    /// from a start a few σ away where the default takes five.
     pub fn statistical() -> Self {
         Self {
-            decrease_tolerance: 1e-6,
+            decrease_tolerance: 1e-3,
             ..Self::default()
         }
     }

@@ -182,3 +182,53 @@ proptest! {
         prop_assert!((cost(&problem, &pose) - ss).abs() <= 1e-9 * ss.max(1.0));
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The statistical stop lands within its stated distance of the
+    /// minimum: the step left to the fully converged fit, measured by the
+    /// Fisher information `2JᵀJ` there, is at most the tolerance in χ²
+    /// (twice it, for the quadratic model's error), from noisy fields and
+    /// a start a few σ away.
+    #[test]
+    fn the_statistical_stop_is_within_its_tolerance_of_the_minimum(truth in office_pose(), ph in phases(), noise in proptest::collection::vec(-1.0..1.0f64, 48), dir in proptest::array::uniform5(-1.0..1.0f64)) {
+        let sensors = office_sensor_positions();
+        let sigma = office_sigma();
+        // Uniform on ±√3σ per component: variance σ², as the model's noise.
+        let w: Vec<CVector3> = noise
+            .chunks(6)
+            .map(|c| {
+                let s = 3f64.sqrt() * sigma;
+                CVector3::new(
+                    Complex64::new(c[0] * s, c[1] * s),
+                    Complex64::new(c[2] * s, c[3] * s),
+                    Complex64::new(c[4] * s, c[5] * s),
+                )
+            })
+            .collect();
+        let obs = observations(&sensors, &truth, office_moment_am2(), &ph, &w);
+        let problem = FitProblem { observations: &obs, moment_am2: office_moment_am2(), sigma_a_per_m: sigma };
+        // A few millimetres and milliradians: the previous point of a walk.
+        let start = retract(&truth, &Vector5::new(3e-3 * dir[0], 3e-3 * dir[1], 3e-3 * dir[2], 3e-3 * dir[3], 3e-3 * dir[4]));
+        let full = fit_pose(&problem, &start, &SolverOptions::default());
+        let options = SolverOptions::statistical();
+        let quick = fit_pose(&problem, &start, &options);
+        prop_assert!(full.converged && quick.converged);
+        prop_assert!(quick.iterations <= full.iterations);
+        let (u, v) = localize::pose::tangent_basis(&full.pose.normal);
+        let q = quick.pose.in_hemisphere_of(&full.pose.normal);
+        let dn = q.normal.into_inner() - full.pose.normal.into_inner();
+        let d = q.position_m - full.pose.position_m;
+        let delta = Vector5::new(d.x, d.y, d.z, dn.dot(&u), dn.dot(&v));
+        let (_, jac) = residuals_and_jacobian(&problem, &full.pose);
+        let mut info = nalgebra::Matrix5::<f64>::zeros();
+        for row in &jac {
+            let r = Vector5::from_row_slice(row);
+            info += 2.0 * r * r.transpose();
+        }
+        let left = (delta.transpose() * info * delta)[0];
+        prop_assert!(left <= 2.0 * options.decrease_tolerance, "{left:.3e} of χ² left, tolerance {:.0e}", options.decrease_tolerance);
+        prop_assert!(2.0 * (quick.cost - full.cost) <= 2.0 * options.decrease_tolerance);
+    }
+}
