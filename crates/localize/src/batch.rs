@@ -22,8 +22,8 @@ use crate::localizer::{LocalizeError, Localizer, StartMode, WhiteningCache};
 use crate::poses_csv::{POSES_HEADER, PoseRow, push_rows, to_csv};
 use std::io::{BufRead, Read};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex, OnceLock};
 
 /// The threads to use: the machine's cores.
 pub fn threads() -> usize {
@@ -273,44 +273,93 @@ impl CaptureFile {
         mode: StartMode,
         threads: usize,
     ) -> Result<Localized, BatchError> {
-        self.localize_in(localizer, mode, threads, CHUNK_BYTES)
+        self.localize_chunked(localizer, mode, threads, CHUNK_BYTES)
     }
 
-    fn localize_in(
+    fn localize_chunked(
         &self,
         localizer: &Localizer,
         mode: StartMode,
         threads: usize,
         chunk_bytes: usize,
     ) -> Result<Localized, BatchError> {
+        let given = Gate::given(localizer);
+        match self.localize_in(
+            given,
+            || Ok::<_, std::convert::Infallible>(None),
+            mode,
+            threads,
+            chunk_bytes,
+        ) {
+            Ok(done) => done,
+            Err(never) => match never {},
+        }
+    }
+
+    /// [`CaptureFile::localize`] with the localizer made by `make` on the
+    /// calling thread while the other threads read and parse the first
+    /// chunks (the calibration file takes as long to read as some
+    /// thousands of records): `make`'s error, else the localization's.
+    pub fn localize_with<E>(
+        &self,
+        make: impl FnOnce() -> Result<Localizer, E>,
+        mode: StartMode,
+        threads: usize,
+    ) -> Result<Result<Localized, BatchError>, E> {
+        self.localize_with_chunks(make, mode, threads, CHUNK_BYTES)
+    }
+
+    fn localize_with_chunks<E>(
+        &self,
+        make: impl FnOnce() -> Result<Localizer, E>,
+        mode: StartMode,
+        threads: usize,
+        chunk_bytes: usize,
+    ) -> Result<Result<Localized, BatchError>, E> {
+        let pending = Gate::pending();
+        self.localize_in(pending, || make().map(Some), mode, threads, chunk_bytes)
+    }
+
+    /// The pool of both: `gate` holds the localizer or waits for `make`'s
+    /// (`Ok(None)` where it was given).
+    fn localize_in<E>(
+        &self,
+        gate: Gate<'_>,
+        make: impl FnOnce() -> Result<Option<Localizer>, E>,
+        mode: StartMode,
+        threads: usize,
+        chunk_bytes: usize,
+    ) -> Result<Result<Localized, BatchError>, E> {
         let chunk_bytes = chunk_bytes.max(1);
         let count = (self.len - self.body).div_ceil(chunk_bytes).max(1);
-        let next = AtomicUsize::new(0);
-        let done: Vec<Mutex<Option<Chunk>>> = (0..count).map(|_| Mutex::new(None)).collect();
-        std::thread::scope(|s| {
-            for _ in 0..threads.clamp(1, count) {
-                s.spawn(|| {
-                    let mut buf = Vec::with_capacity(chunk_bytes + TAIL_BYTES);
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= count {
-                            break;
-                        }
-                        let out = match self.read_chunk(i, chunk_bytes, &mut buf) {
-                            Ok((lines, at_end)) => self.chunk(&buf[lines], at_end, localizer, mode),
-                            Err(e) => Chunk {
-                                io: Some(e),
-                                ..Chunk::default()
-                            },
-                        };
-                        if let Ok(mut slot) = done[i].lock() {
-                            *slot = Some(out);
-                        }
-                    }
-                });
+        let pool = Pool {
+            file: self,
+            gate,
+            next: AtomicUsize::new(0),
+            count,
+            chunk_bytes,
+            mode,
+            done: (0..count).map(|_| Mutex::new(None)).collect(),
+        };
+        let made = std::thread::scope(|s| {
+            for _ in 1..threads.clamp(1, count) {
+                s.spawn(|| pool.work());
             }
+            let made = make();
+            match &made {
+                Ok(_) => {}
+                Err(_) => pool.gate.close(),
+            }
+            made.map(|m| {
+                if let Some(localizer) = m {
+                    pool.gate.open(localizer);
+                }
+                pool.work();
+            })
         });
-        let chunks: Vec<Chunk> = done
+        made?;
+        let chunks: Vec<Chunk> = pool
+            .done
             .into_iter()
             .map(|m| {
                 m.into_inner()
@@ -319,6 +368,12 @@ impl CaptureFile {
                     .expect("every chunk was localized")
             })
             .collect();
+        Ok(self.collect(chunks))
+    }
+
+    /// The chunks' rows and poses file in order, or the first error a read
+    /// followed by a fit would have met.
+    fn collect(&self, chunks: Vec<Chunk>) -> Result<Localized, BatchError> {
         // The file's first damaged line, then the first point that could
         // not be fitted: the order of a read followed by a fit.
         let mut line = 2;
@@ -408,11 +463,36 @@ impl CaptureFile {
         Ok((first..end, at == self.len))
     }
 
-    /// One chunk of lines: every line parsed (a damaged one ends the
-    /// chunk), each record fitted until one cannot be.
+    /// One chunk of lines, each record fitted as it is read until one
+    /// cannot be.
     fn chunk(&self, text: &[u8], at_end: bool, localizer: &Localizer, mode: StartMode) -> Chunk {
+        let mut fits = Fits::new(localizer, mode);
+        let mut out = self.scan(text, at_end, mode, |record| fits.push(&record));
+        fits.finish(&mut out);
+        out
+    }
+
+    /// One chunk of lines read and parsed, its records kept for a
+    /// localizer not made yet.
+    fn parse(&self, text: &[u8], at_end: bool, mode: StartMode) -> Parsed {
+        let mut records = Vec::new();
+        let lines = self.scan(text, at_end, mode, |record| records.push(record));
+        Parsed { lines, records }
+    }
+
+    /// Every line of a chunk parsed (a damaged one ends it) and each record
+    /// handed to `each`, its reference read where a start is taken from it:
+    /// every record's to start from references, the chunk's first one's
+    /// otherwise.
+    fn scan(
+        &self,
+        text: &[u8],
+        at_end: bool,
+        mode: StartMode,
+        mut each: impl FnMut(CaptureRecord),
+    ) -> Chunk {
         let mut out = Chunk::default();
-        let mut cache = WhiteningCache::default();
+        let mut first = true;
         let mut pos = 0;
         while pos < text.len() {
             let (piece, terminated, next) = match memchr::memchr(b'\n', &text[pos..]) {
@@ -430,18 +510,13 @@ impl CaptureFile {
             };
             match self.record(line, file_last, terminated) {
                 Ok(Some((mut record, deferred))) => {
-                    if out.error.is_none() {
-                        // The reference where the start is taken from it.
-                        if let Some(at) = deferred {
-                            if mode == StartMode::Reference || out.rows.is_empty() {
-                                record.reference = crate::record_line::reference(&line[at]);
-                            }
-                        }
-                        match locate_next(localizer, &record, out.rows.last(), mode, &mut cache) {
-                            Ok(row) => out.rows.push(row),
-                            Err(e) => out.error = Some(e),
+                    if let Some(at) = deferred {
+                        if mode == StartMode::Reference || first {
+                            record.reference = crate::record_line::reference(&line[at]);
                         }
                     }
+                    first = false;
+                    each(record);
                 }
                 Ok(None) => {}
                 Err(Some(message)) => {
@@ -450,10 +525,6 @@ impl CaptureFile {
                 }
                 Err(None) => out.torn = Some(at),
             }
-        }
-        if !out.rows.is_empty() {
-            out.csv.reserve(out.rows.len() * 200);
-            push_rows(&mut out.csv, &out.rows);
         }
         out
     }
@@ -509,6 +580,205 @@ struct Chunk {
     error: Option<LocalizeError>,
     /// The chunk could not be read.
     io: Option<std::io::Error>,
+}
+
+/// A chunk read ahead of its fits: its lines' outcome and its records.
+#[derive(Debug)]
+struct Parsed {
+    lines: Chunk,
+    records: Vec<CaptureRecord>,
+}
+
+/// A chunk's fits, each point started after the one before.
+struct Fits<'a> {
+    localizer: &'a Localizer,
+    mode: StartMode,
+    cache: WhiteningCache,
+    rows: Vec<PoseRow>,
+    error: Option<LocalizeError>,
+}
+
+impl<'a> Fits<'a> {
+    fn new(localizer: &'a Localizer, mode: StartMode) -> Self {
+        Self {
+            localizer,
+            mode,
+            cache: WhiteningCache::default(),
+            rows: Vec::new(),
+            error: None,
+        }
+    }
+
+    /// Fits `record` unless a point before it could not be.
+    fn push(&mut self, record: &CaptureRecord) {
+        if self.error.is_none() {
+            match locate_next(
+                self.localizer,
+                record,
+                self.rows.last(),
+                self.mode,
+                &mut self.cache,
+            ) {
+                Ok(row) => self.rows.push(row),
+                Err(e) => self.error = Some(e),
+            }
+        }
+    }
+
+    /// The rows, their lines of the poses file and the error into `out`.
+    fn finish(self, out: &mut Chunk) {
+        if !self.rows.is_empty() {
+            out.csv.reserve(self.rows.len() * 200);
+            push_rows(&mut out.csv, &self.rows);
+        }
+        out.rows = self.rows;
+        out.error = self.error;
+    }
+}
+
+/// Chunks read ahead, at most, while the localizer is being made (some
+/// 16 000 office records): the calibration's read is covered without
+/// holding a large capture in memory.
+const READ_AHEAD_CHUNKS: usize = 32;
+
+/// The localizer every fit waits for: given, or made by the calling thread
+/// while the others read ahead.
+struct Gate<'a> {
+    given: Option<&'a Localizer>,
+    made: OnceLock<Localizer>,
+    /// `None` while it is being made, then whether it was.
+    state: Mutex<Option<bool>>,
+    changed: Condvar,
+}
+
+impl<'a> Gate<'a> {
+    fn given(localizer: &'a Localizer) -> Self {
+        Self {
+            given: Some(localizer),
+            made: OnceLock::new(),
+            state: Mutex::new(Some(true)),
+            changed: Condvar::new(),
+        }
+    }
+
+    fn pending() -> Self {
+        Self {
+            given: None,
+            made: OnceLock::new(),
+            state: Mutex::new(None),
+            changed: Condvar::new(),
+        }
+    }
+
+    /// The localizer, if it is there yet.
+    fn now(&self) -> Option<&Localizer> {
+        self.given.or_else(|| self.made.get())
+    }
+
+    fn open(&self, localizer: Localizer) {
+        let _ = self.made.set(localizer);
+        self.settle(true);
+    }
+
+    fn close(&self) {
+        self.settle(false);
+    }
+
+    fn settle(&self, made: bool) {
+        let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        *state = Some(made);
+        self.changed.notify_all();
+    }
+
+    /// Waits until the localizer is made; `None` where it could not be.
+    fn wait(&self) -> Option<&Localizer> {
+        let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        while state.is_none() {
+            state = self.changed.wait(state).unwrap_or_else(|e| e.into_inner());
+        }
+        drop(state);
+        self.now()
+    }
+}
+
+/// The chunks of one localization and the threads' shared state.
+struct Pool<'a> {
+    file: &'a CaptureFile,
+    gate: Gate<'a>,
+    next: AtomicUsize,
+    count: usize,
+    chunk_bytes: usize,
+    mode: StartMode,
+    done: Vec<Mutex<Option<Chunk>>>,
+}
+
+impl Pool<'_> {
+    /// One thread's share: chunk after chunk read, parsed, fitted and
+    /// formatted in one pass; before the localizer is there, read and
+    /// parsed only, and fitted once it is.
+    fn work(&self) {
+        let mut buf = Vec::with_capacity(self.chunk_bytes + TAIL_BYTES);
+        let mut ahead: Vec<(usize, Parsed)> = Vec::new();
+        let take = || {
+            let i = self.next.fetch_add(1, Ordering::Relaxed);
+            (i < self.count).then_some(i)
+        };
+        loop {
+            let Some(localizer) = self.gate.now() else {
+                if ahead.len() >= READ_AHEAD_CHUNKS {
+                    if self.gate.wait().is_none() {
+                        return;
+                    }
+                    continue;
+                }
+                let Some(i) = take() else { break };
+                let parsed = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
+                    Ok((lines, at_end)) => self.file.parse(&buf[lines], at_end, self.mode),
+                    Err(e) => Parsed {
+                        lines: Chunk {
+                            io: Some(e),
+                            ..Chunk::default()
+                        },
+                        records: Vec::new(),
+                    },
+                };
+                ahead.push((i, parsed));
+                continue;
+            };
+            self.fit_ahead(&mut ahead, localizer);
+            let Some(i) = take() else { return };
+            let out = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
+                Ok((lines, at_end)) => self.file.chunk(&buf[lines], at_end, localizer, self.mode),
+                Err(e) => Chunk {
+                    io: Some(e),
+                    ..Chunk::default()
+                },
+            };
+            self.put(i, out);
+        }
+        // Every chunk was taken while the localizer was being made.
+        if let Some(localizer) = self.gate.wait() {
+            self.fit_ahead(&mut ahead, localizer);
+        }
+    }
+
+    fn fit_ahead(&self, ahead: &mut Vec<(usize, Parsed)>, localizer: &Localizer) {
+        for (i, parsed) in ahead.drain(..) {
+            let mut out = parsed.lines;
+            let mut fits = Fits::new(localizer, self.mode);
+            for record in &parsed.records {
+                fits.push(record);
+            }
+            fits.finish(&mut out);
+            self.put(i, out);
+        }
+    }
+
+    fn put(&self, i: usize, chunk: Chunk) {
+        if let Ok(mut slot) = self.done[i].lock() {
+            *slot = Some(chunk);
+        }
+    }
 }
 
 /// Fills `buf` from `offset` of `file` (opened from `path`).
@@ -668,6 +938,71 @@ mod tests {
         assert_eq!(poses_csv(&one, 3), to_csv(&one));
     }
 
+    /// A localizer made while the other threads read ahead gives the poses
+    /// file of one given at the start, whether it comes before the first
+    /// chunk is read or after the read-ahead is full; its error is its own.
+    #[test]
+    fn a_localizer_made_while_the_file_is_read_ahead_gives_the_same_poses() {
+        // Chunks of 4 kB: some 200, more than the read-ahead holds.
+        const CHUNK: usize = 4 << 10;
+        let (capture, localizer) = walk(400);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("walk.jsonl");
+        write_capture(&path, &capture).unwrap();
+        let file = CaptureFile::open(&path).unwrap();
+        assert!(file.len - file.body > 2 * READ_AHEAD_CHUNKS * CHUNK);
+        for mode in [StartMode::Recursive, StartMode::Reference] {
+            // Without references the reference start is an error: the same.
+            let given = file
+                .localize_chunked(&localizer, mode, 2, CHUNK)
+                .map(|d| d.csv)
+                .map_err(|e| e.to_string());
+            for (threads, wait_ms) in [(1, 0), (2, 0), (2, 30), (3, 30)] {
+                let made = file
+                    .localize_with_chunks(
+                        || {
+                            std::thread::sleep(std::time::Duration::from_millis(wait_ms));
+                            Ok::<_, String>(localizer.clone())
+                        },
+                        mode,
+                        threads,
+                        CHUNK,
+                    )
+                    .unwrap()
+                    .map(|d| d.csv)
+                    .map_err(|e| e.to_string());
+                assert_eq!(made, given, "{threads} threads, {wait_ms} ms");
+            }
+        }
+        let failed = file.localize_with_chunks(
+            || Err::<Localizer, _>("no calibration".to_owned()),
+            StartMode::Recursive,
+            2,
+            CHUNK,
+        );
+        assert_eq!(failed.unwrap_err(), "no calibration");
+        // A damaged line read ahead is still named by its line.
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut lines: Vec<&str> = text.lines().collect();
+        lines[300] = "{\"k\": oops";
+        std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+        let e = CaptureFile::open(&path)
+            .unwrap()
+            .localize_with_chunks(
+                || {
+                    std::thread::sleep(std::time::Duration::from_millis(30));
+                    Ok::<_, String>(localizer.clone())
+                },
+                StartMode::Recursive,
+                2,
+                CHUNK,
+            )
+            .unwrap()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(":301:"), "{e}");
+    }
+
     /// The one-pass localization of a file gives the sequential fit's poses
     /// and poses file, and reads a damaged file as the reader does.
     #[test]
@@ -690,7 +1025,7 @@ mod tests {
             for threads in [1, 2, 3] {
                 let many = CaptureFile::open(&path)
                     .unwrap()
-                    .localize_in(&localizer, mode, threads, CHUNK);
+                    .localize_chunked(&localizer, mode, threads, CHUNK);
                 match (&one, many) {
                     (Ok(one), Ok(many)) => {
                         assert!(many.warnings.is_empty());
@@ -721,7 +1056,7 @@ mod tests {
             std::fs::write(&path, damaged.join("\n") + "\n").unwrap();
             let e = CaptureFile::open(&path)
                 .unwrap()
-                .localize_in(&localizer, StartMode::Recursive, 2, CHUNK)
+                .localize_chunked(&localizer, StartMode::Recursive, 2, CHUNK)
                 .unwrap_err()
                 .to_string();
             assert_eq!(e, Capture::read(&path).unwrap_err().to_string());
@@ -731,7 +1066,7 @@ mod tests {
         std::fs::write(&path, torn).unwrap();
         let done = CaptureFile::open(&path)
             .unwrap()
-            .localize_in(&localizer, StartMode::Recursive, 2, CHUNK)
+            .localize_chunked(&localizer, StartMode::Recursive, 2, CHUNK)
             .unwrap();
         let (c, w) = Capture::read(&path).unwrap();
         assert_eq!(done.rows.len(), c.records.len());

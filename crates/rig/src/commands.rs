@@ -310,23 +310,21 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
         (rows, csv)
     } else {
         // Each record is parsed, fitted and formatted by one thread in one
-        // pass. The file is read while the calibration is; the capture's
-        // errors come first, as when one followed the other.
-        let (file, calibration) = std::thread::scope(|s| {
-            let file = s.spawn(|| localize::batch::CaptureFile::open(&a.capture));
-            let calibration = calibration();
-            (file.join(), calibration)
-        });
-        let file =
-            file.map_err(|_| anyhow::anyhow!("reading {} failed", a.capture.display()))??;
+        // pass. The header is checked first; the calibration is read while
+        // the other threads read the first chunks, and its errors come
+        // before the capture body's, as when one followed the other.
+        let file = localize::batch::CaptureFile::open(&a.capture)?;
         pipeline::check_header_sensors(&config, file.header(), &config_name)?;
-        let (config, calibration) = with_model(config, calibration?);
-        let mut localizer = pipeline::localizer(&config, calibration.as_ref())?;
-        // Each fit stops within a thousandth of its σ of the minimum, not at
-        // the arithmetic's precision: the same poses to well below their
-        // bound, in about half the iterations.
-        localizer.options = localize::solver::SolverOptions::statistical();
-        let done = file.localize(&localizer, start_mode(a.start), threads)?;
+        let make = || -> Result<localize::localizer::Localizer> {
+            let (config, calibration) = with_model(config, calibration()?);
+            let mut localizer = pipeline::localizer(&config, calibration.as_ref())?;
+            // Each fit stops within a thirtieth of its σ of the minimum,
+            // not at the arithmetic's precision: the same poses to well
+            // below their bound, in a third of the iterations.
+            localizer.options = localize::solver::SolverOptions::statistical();
+            Ok(localizer)
+        };
+        let done = file.localize_with(make, start_mode(a.start), threads)??;
         for w in &done.warnings {
             eprintln!("warning: {w}");
         }
