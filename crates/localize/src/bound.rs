@@ -9,7 +9,7 @@
 use crate::Pose;
 use crate::dipole::{field_with_jacobian, field_with_pose_columns};
 use crate::pose::tangent_basis;
-use nalgebra::{Matrix5, SMatrix, Vector3};
+use nalgebra::{Matrix3, Matrix5, SMatrix, Vector3};
 
 /// The bound of one pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,21 +79,25 @@ pub fn fisher_information_whitened(
     for (s, w) in sensors {
         // The five pose columns of ∂H as the fit has them: no 3×3 Jacobians.
         let (h, cols) = field_with_pose_columns(s, pose, moment_am2, &u, &v);
-        let wh = crate::solver::apply(w, &h);
-        // Written out: `array::map` here costs as much as the products.
-        let wcols = [
-            crate::solver::apply(w, &cols[0]),
-            crate::solver::apply(w, &cols[1]),
-            crate::solver::apply(w, &cols[2]),
-            crate::solver::apply(w, &cols[3]),
-            crate::solver::apply(w, &cols[4]),
+        // Every term is `(Wa)ᴴ(Wb) = aᵀ·WᴴW·b` of real vectors: with
+        // `WᴴW = M + jN` (M symmetric, N antisymmetric) the information
+        // takes real 3×3 products only, half the complex ones' work.
+        let (m, n) = gram(w);
+        let mh = m * h;
+        let nh = n * h;
+        let f_aa = 2.0 * h.dot(&mh);
+        let mcols = [
+            m * cols[0],
+            m * cols[1],
+            m * cols[2],
+            m * cols[3],
+            m * cols[4],
         ];
-        let f_aa = 2.0 * wh.norm_squared();
-        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * wcols[i].dotc(&wh).im);
+        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * cols[i].dot(&nh));
         // The upper triangle only: the information is symmetric.
         for i in 0..5 {
             for j in i..5 {
-                let f_pp = 2.0 * wcols[i].dotc(&wcols[j]).re;
+                let f_pp = 2.0 * cols[i].dot(&mcols[j]);
                 info[(i, j)] += f_pp
                     - if f_aa > 0.0 {
                         f_pa[i] * f_pa[j] / f_aa
@@ -109,6 +113,27 @@ pub fn fisher_information_whitened(
         }
     }
     info
+}
+
+/// `WᴴW` as its real part (symmetric) and imaginary part (antisymmetric).
+fn gram(w: &crate::CMatrix3) -> (Matrix3<f64>, Matrix3<f64>) {
+    let mut m = Matrix3::zeros();
+    let mut n = Matrix3::zeros();
+    for k in 0..3 {
+        for l in k..3 {
+            let (mut re, mut im) = (0.0, 0.0);
+            for r in 0..3 {
+                let (a, b) = (w[(r, k)], w[(r, l)]);
+                re += a.re * b.re + a.im * b.im;
+                im += a.re * b.im - a.im * b.re;
+            }
+            m[(k, l)] = re;
+            m[(l, k)] = re;
+            n[(k, l)] = im;
+            n[(l, k)] = -im;
+        }
+    }
+    (m, n)
 }
 
 /// [`pose_bound`] for whitened sensors.
@@ -132,6 +157,69 @@ mod tests {
     use super::*;
     use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
     use crate::{CMatrix3, Complex64};
+
+    /// The real Gram form of the information against the complex products
+    /// it stands for, `F_pp = 2 Re((WJ)ᴴWJ)` and the rest, on random
+    /// whitenings.
+    #[test]
+    fn the_gram_form_is_the_complex_products() {
+        let pose = Pose::from_angles(Vector3::new(2.1, 1.7, 1.2), 1.1, 0.4);
+        let (u, v) = tangent_basis(&pose.normal);
+        let mut x = 0.37f64;
+        let mut next = || {
+            x = (x * 997.0 + 0.123).fract();
+            x - 0.5
+        };
+        let sensors: Vec<(Vector3<f64>, CMatrix3)> = office_sensor_positions()
+            .into_iter()
+            .map(|s| {
+                (
+                    s,
+                    CMatrix3::from_fn(|_, _| Complex64::new(next(), next()) * 1e7),
+                )
+            })
+            .collect();
+        let mut expect = Matrix5::<f64>::zeros();
+        for (s, w) in &sensors {
+            let (h, cols) = field_with_pose_columns(s, &pose, office_moment_am2(), &u, &v);
+            let wh = w * h.map(|x| Complex64::new(x, 0.0));
+            let wc: Vec<_> = cols
+                .iter()
+                .map(|c| w * c.map(|x| Complex64::new(x, 0.0)))
+                .collect();
+            let f_aa = 2.0 * wh.norm_squared();
+            for i in 0..5 {
+                for j in 0..5 {
+                    let f_pa_i = -2.0 * wc[i].dotc(&wh).im;
+                    let f_pa_j = -2.0 * wc[j].dotc(&wh).im;
+                    expect[(i, j)] += 2.0 * wc[i].dotc(&wc[j]).re - f_pa_i * f_pa_j / f_aa;
+                }
+            }
+        }
+        let got = fisher_information_whitened(&sensors, &pose, office_moment_am2());
+        assert!(
+            (got - expect).norm() <= 1e-12 * expect.norm(),
+            "{got} against {expect}"
+        );
+        // The whitenings couple phase and pose: the test means something.
+        let plain: Matrix5<f64> = {
+            let mut f = Matrix5::zeros();
+            for (s, w) in &sensors {
+                let (_, cols) = field_with_pose_columns(s, &pose, office_moment_am2(), &u, &v);
+                let wc: Vec<_> = cols
+                    .iter()
+                    .map(|c| w * c.map(|x| Complex64::new(x, 0.0)))
+                    .collect();
+                for i in 0..5 {
+                    for j in 0..5 {
+                        f[(i, j)] += 2.0 * wc[i].dotc(&wc[j]).re;
+                    }
+                }
+            }
+            f
+        };
+        assert!((plain - expect).norm() > 1e-6 * expect.norm());
+    }
 
     #[test]
     fn whitened_bound_with_isotropic_weights_is_the_plain_bound() {

@@ -58,27 +58,148 @@ pub fn push_rows(s: &mut String, rows: &[PoseRow]) {
     for r in rows {
         let n = r.pose.normal;
         let p = r.pose.position_m;
-        let _ = writeln!(
+        let _ = write!(s, "{},", r.k);
+        for v in [p.x, p.y, p.z] {
+            push_fixed(s, v, 9);
+            s.push(',');
+        }
+        for v in [r.pose.elevation_rad(), r.pose.azimuth_rad(), n.x, n.y, n.z] {
+            push_fixed(s, v, 12);
+            s.push(',');
+        }
+        push_fixed(s, r.cost, 6);
+        let _ = write!(
             s,
-            "{},{:.9},{:.9},{:.9},{:.12},{:.12},{:.12},{:.12},{:.12},{:.6},{},{},{},{},{:.4e},{:.4e},{:.3e}",
-            r.k,
-            p.x,
-            p.y,
-            p.z,
-            r.pose.elevation_rad(),
-            r.pose.azimuth_rad(),
-            n.x,
-            n.y,
-            n.z,
-            r.cost,
-            r.converged,
-            r.iterations,
-            r.sensors_used,
-            r.sensors_dropped,
-            r.bound_position_m,
-            r.bound_angle_rad,
-            r.chi2_p
+            ",{},{},{},{},",
+            r.converged, r.iterations, r.sensors_used, r.sensors_dropped,
         );
+        push_scientific(s, r.bound_position_m, 4);
+        s.push(',');
+        push_scientific(s, r.bound_angle_rad, 4);
+        s.push(',');
+        push_scientific(s, r.chi2_p, 3);
+        s.push('\n');
+    }
+}
+
+/// `10^k` for `k ≤ 22`: every power a `u128` product with a mantissa
+/// holds exactly (`2^53·10^22 < 2^127`).
+const POW10_U128: [u128; 23] = {
+    let mut p = [1u128; 23];
+    let mut k = 1;
+    while k < 23 {
+        p[k] = p[k - 1] * 10;
+        k += 1;
+    }
+    p
+};
+
+/// `|x|·10^k` rounded half to even, exactly, for finite `x` and
+/// `0 ≤ k ≤ 22`; `None` where the product's integer does not fit.
+fn scaled_round(x: f64, k: usize) -> Option<u128> {
+    let bits = x.to_bits();
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = bits & ((1u64 << 52) - 1);
+    let (m, e) = if biased == 0 {
+        (fraction, -1074)
+    } else {
+        (fraction | (1u64 << 52), biased - 1075)
+    };
+    let product = u128::from(m) * POW10_U128.get(k)?;
+    if e >= 0 {
+        // 2^52 and above: not a pose file's magnitude.
+        return None;
+    }
+    let shift = (-e) as u32;
+    if shift >= 128 {
+        // product < 2^127 ≤ 2^(shift − 1): below one half.
+        return Some(0);
+    }
+    let q = product >> shift;
+    let rest = product & ((1u128 << shift) - 1);
+    let half = 1u128 << (shift - 1);
+    Some(if rest > half || (rest == half && q & 1 == 1) {
+        q + 1
+    } else {
+        q
+    })
+}
+
+/// Appends `x` as `format!("{x:.precision$e}")` writes it, for a finite
+/// non-zero `x` whose digits come from [`scaled_round`] (about 1e-18 to
+/// 1e4 here: the bounds and probabilities of a pose), the standard
+/// formatter otherwise.
+fn push_scientific(s: &mut String, x: f64, precision: usize) {
+    let standard = |s: &mut String| {
+        let _ = write!(s, "{x:.precision$e}");
+    };
+    if !x.is_finite() || x == 0.0 || precision > 12 {
+        return standard(s);
+    }
+    // The decimal exponent from the binary one, then corrected: the digits
+    // must be `precision + 1` after rounding.
+    let mut exponent = x.abs().log10().floor() as i32;
+    let lower = POW10_U128[precision];
+    for _ in 0..3 {
+        let k = precision as i32 - exponent;
+        let Some(q) = usize::try_from(k).ok().and_then(|k| scaled_round(x, k)) else {
+            return standard(s);
+        };
+        if q >= lower * 10 {
+            exponent += 1;
+        } else if q < lower {
+            exponent -= 1;
+        } else {
+            if x.is_sign_negative() {
+                s.push('-');
+            }
+            let mut digits = [b'0'; 13];
+            let mut f = q;
+            for d in digits[..=precision].iter_mut().rev() {
+                *d = b'0' + (f % 10) as u8;
+                f /= 10;
+            }
+            s.push(char::from(digits[0]));
+            if precision > 0 {
+                s.push('.');
+                // ASCII digits.
+                s.push_str(std::str::from_utf8(&digits[1..=precision]).unwrap_or_default());
+            }
+            let _ = write!(s, "e{exponent}");
+            return;
+        }
+    }
+    standard(s)
+}
+
+/// Appends `x` as `format!("{x:.decimals$}")` writes it, for up to 12
+/// decimals: the exact binary value times `10^decimals`, rounded half to
+/// even, in 128-bit integers where that fits (a pose file's magnitudes),
+/// the standard formatter otherwise, whose exact mode was most of a batch
+/// localization's formatting time.
+fn push_fixed(s: &mut String, x: f64, decimals: u32) {
+    // Below 2^40 (a trillion metres or units of χ²) the integer part fits
+    // a `u64`; infinities and NaN are above.
+    let fits = decimals <= 12 && x.abs() < (1u64 << 40) as f64;
+    let Some(q) = fits.then(|| scaled_round(x, decimals as usize)).flatten() else {
+        let _ = write!(s, "{x:.*}", decimals as usize);
+        return;
+    };
+    let scale = POW10_U128[decimals as usize];
+    if x.is_sign_negative() {
+        s.push('-');
+    }
+    let _ = write!(s, "{}", (q / scale) as u64);
+    if decimals > 0 {
+        s.push('.');
+        let mut digits = [b'0'; 12];
+        let mut f = (q % scale) as u64;
+        for d in digits[..decimals as usize].iter_mut().rev() {
+            *d = b'0' + (f % 10) as u8;
+            f /= 10;
+        }
+        // ASCII digits.
+        s.push_str(std::str::from_utf8(&digits[..decimals as usize]).unwrap_or_default());
     }
 }
 
@@ -212,6 +333,83 @@ pub fn parse(text: &str, name: &Path) -> Result<Vec<PoseRow>, PosesError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn fixed(x: f64, decimals: u32) -> String {
+        let mut s = String::new();
+        push_fixed(&mut s, x, decimals);
+        s
+    }
+
+    fn scientific(x: f64, precision: usize) -> String {
+        let mut s = String::new();
+        push_scientific(&mut s, x, precision);
+        s
+    }
+
+    #[test]
+    fn fixed_decimals_are_the_standard_formatters_at_the_edges() {
+        for x in [
+            0.0,
+            -0.0,
+            0.25,
+            1.125,
+            1.375,
+            2.5,
+            0.5e-9,
+            1.5e-9,
+            -1e-12,
+            5e-324,
+            f64::MIN_POSITIVE,
+            1e-300,
+            0.1,
+            7.0,
+            9.999_95e-5,
+            9.999_5e-5,
+            1e-4,
+            0.999_95,
+            1e22,
+            1e-18,
+            -3.999_999_999_5,
+            999_999.999_999_999_5,
+            1_099_511_627_775.9,
+            1_099_511_627_776.0,
+            1e20,
+            f64::MAX,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ] {
+            for d in [0, 1, 6, 9, 12, 13] {
+                assert_eq!(fixed(x, d), format!("{x:.*}", d as usize), "{x:e} to {d}");
+            }
+            for p in [0, 3, 4, 12, 13] {
+                assert_eq!(scientific(x, p), format!("{x:.p$e}"), "{x:e} to {p}");
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(2000))]
+
+        /// Any value, at every precision the file uses, as the standard
+        /// formatter writes it.
+        #[test]
+        fn fixed_decimals_are_the_standard_formatters(bits in proptest::prelude::any::<u64>(), small in -10.0..10.0f64, d in 0u32..13) {
+            let x = f64::from_bits(bits);
+            proptest::prop_assert_eq!(fixed(x, d), format!("{x:.*}", d as usize));
+            proptest::prop_assert_eq!(fixed(small, d), format!("{small:.*}", d as usize));
+            // Exact ties of the last decimal: a multiple of 2^-k.
+            let tie = (small * 1024.0).round() / 1024.0;
+            proptest::prop_assert_eq!(fixed(tie, d), format!("{tie:.*}", d as usize));
+            let p = d as usize;
+            proptest::prop_assert_eq!(scientific(x, p), format!("{x:.p$e}"));
+            proptest::prop_assert_eq!(scientific(small, p), format!("{small:.p$e}"));
+            proptest::prop_assert_eq!(scientific(tie, p), format!("{tie:.p$e}"));
+            // A bound's or a probability's magnitude.
+            let bound = small.abs() * 10f64.powi((bits % 20) as i32 - 18);
+            proptest::prop_assert_eq!(scientific(bound, p), format!("{bound:.p$e}"));
+        }
+    }
 
     #[test]
     fn round_trip_and_model_md_columns_first() {

@@ -114,11 +114,12 @@ impl Cursor<'_> {
     }
 
     fn digits(&mut self) -> usize {
-        let from = self.i;
-        while self.peek().is_some_and(|b| b.is_ascii_digit()) {
-            self.i += 1;
-        }
-        self.i - from
+        // Over the slice, not byte by byte through `peek`: a number's
+        // digits are most of a line.
+        let rest = self.b.get(self.i..).unwrap_or_default();
+        let n = rest.iter().take_while(|b| b.is_ascii_digit()).count();
+        self.i += n;
+        n
     }
 
     /// A JSON integer without sign, fraction or exponent.
