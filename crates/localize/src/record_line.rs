@@ -89,6 +89,16 @@ fn parse_with(line: &[u8], defer: bool) -> Option<(CaptureRecord, Option<std::op
     })
 }
 
+/// What [`Cursor::plain`] read.
+enum Plain {
+    /// The number's value, exactly converted.
+    Exact(f64),
+    /// A number without exponent, the cursor at its end, to be converted.
+    Digits,
+    /// Anything else (an exponent, damage), the cursor unmoved.
+    Other,
+}
+
 struct Cursor<'a> {
     b: &'a [u8],
     s: &'a str,
@@ -135,9 +145,70 @@ impl Cursor<'_> {
     /// A JSON number as a finite `f64`.
     fn num(&mut self) -> Option<f64> {
         let from = self.i;
+        match self.plain() {
+            Plain::Exact(v) => return Some(v),
+            Plain::Digits => {
+                let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
+                return v.is_finite().then_some(v);
+            }
+            Plain::Other => {}
+        }
         self.scan()?;
         let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
         v.is_finite().then_some(v)
+    }
+
+    /// A number without exponent in one pass: its value where its digits,
+    /// read as an integer `m`, are at most 2^53 with at most 22 of them
+    /// decimals (`m / 10^decimals` is then one division of two exact
+    /// `f64`, correctly rounded: Clinger's fast path, the value the full
+    /// conversion gives; about half of a capture's numbers), else where it
+    /// ends, its grammar checked.
+    fn plain(&mut self) -> Plain {
+        const POW10: [f64; 23] = [
+            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+            1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+        ];
+        let b = self.b;
+        let mut i = self.i;
+        let negative = b.get(i) == Some(&b'-');
+        if negative {
+            i += 1;
+        }
+        // Past 19 digits `m` wraps: it is then not used.
+        let mut m: u64 = 0;
+        let mut digits = |i: &mut usize| {
+            let from = *i;
+            while let Some(&d) = b.get(*i).filter(|d| d.is_ascii_digit()) {
+                m = m.wrapping_mul(10).wrapping_add(u64::from(d - b'0'));
+                *i += 1;
+            }
+            *i - from
+        };
+        let int = i;
+        let whole = digits(&mut i);
+        if whole == 0 || (whole > 1 && b[int] == b'0') {
+            return Plain::Other;
+        }
+        let mut decimals = 0;
+        if b.get(i) == Some(&b'.') {
+            i += 1;
+            decimals = digits(&mut i);
+            if decimals == 0 {
+                return Plain::Other;
+            }
+        }
+        // An exponent, or more integer digits than a finite `f64` has.
+        if matches!(b.get(i), Some(b'e' | b'E')) || whole > 308 {
+            return Plain::Other;
+        }
+        self.i = i;
+        if whole + decimals <= 19 && m <= 1 << 53 && decimals <= 22 {
+            let v = m as f64 / POW10[decimals];
+            Plain::Exact(if negative { -v } else { v })
+        } else {
+            Plain::Digits
+        }
     }
 
     /// A JSON number that is a finite `f64`, not converted where its form
