@@ -33,23 +33,15 @@ pub(crate) fn parse_deferred(
 
 /// The reference at `text`, a range [`parse_deferred`] gave of its line.
 pub(crate) fn reference(text: &[u8]) -> Option<Reference> {
-    let mut c = Cursor {
-        b: text,
-        s: std::str::from_utf8(text).ok()?,
-        i: 0,
-    };
+    let mut c = Cursor { b: text, i: 0 };
     let r = c.reference(Cursor::num)?;
     (c.i == text.len()).then_some(r)
 }
 
 fn parse_with(line: &[u8], defer: bool) -> Option<(CaptureRecord, Option<std::ops::Range<usize>>)> {
-    // Once per line: each number is then a slice of text.
-    let text = std::str::from_utf8(line).ok()?;
-    let mut c = Cursor {
-        b: line,
-        s: text,
-        i: 0,
-    };
+    // Bytes, not text: every byte the reader takes is ASCII (a literal's
+    // or a number's), and a number is made text where it is converted.
+    let mut c = Cursor { b: line, i: 0 };
     c.lit(b"{\"k\":")?;
     let k = u32::try_from(c.uint()?).ok()?;
     c.lit(b",\"reference\":")?;
@@ -101,7 +93,6 @@ enum Plain {
 
 struct Cursor<'a> {
     b: &'a [u8],
-    s: &'a str,
     i: usize,
 }
 
@@ -117,6 +108,11 @@ impl Cursor<'_> {
         } else {
             None
         }
+    }
+
+    /// The bytes from `from` to the cursor, as text.
+    fn text(&self, from: usize) -> Option<&str> {
+        std::str::from_utf8(self.b.get(from..self.i)?).ok()
     }
 
     fn peek(&self) -> Option<u8> {
@@ -139,7 +135,7 @@ impl Cursor<'_> {
         if n == 0 || (n > 1 && self.b[from] == b'0') {
             return None;
         }
-        self.s.get(from..self.i)?.parse().ok()
+        self.text(from)?.parse().ok()
     }
 
     /// A JSON number as a finite `f64`.
@@ -148,13 +144,13 @@ impl Cursor<'_> {
         match self.plain() {
             Plain::Exact(v) => return Some(v),
             Plain::Digits => {
-                let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
+                let v: f64 = self.text(from)?.parse().ok()?;
                 return v.is_finite().then_some(v);
             }
             Plain::Other => {}
         }
         self.scan()?;
-        let v: f64 = self.s.get(from..self.i)?.parse().ok()?;
+        let v: f64 = self.text(from)?.parse().ok()?;
         v.is_finite().then_some(v)
     }
 
