@@ -10,6 +10,7 @@ use crate::Pose;
 use crate::dipole::{field_with_jacobian, field_with_pose_columns};
 use crate::pose::tangent_basis;
 use nalgebra::{Matrix3, Matrix5, SMatrix, Vector3};
+use std::borrow::Borrow;
 
 /// The bound of one pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,14 +70,15 @@ pub fn pose_bound(
 /// sensor's phase α and the pose are coupled; α is eliminated per sensor by
 /// its Schur complement: `F = Σ_η (F_pp − F_pα F_αp / F_αα)` with
 /// `F_pp = 2 Re((WJ)ᴴWJ)`, `F_pα = −2 Im((WJ)ᴴWh)`, `F_αα = 2‖Wh‖²`.
-pub fn fisher_information_whitened(
-    sensors: &[(Vector3<f64>, crate::CMatrix3)],
+pub fn fisher_information_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
+    sensors: impl IntoIterator<Item = S>,
     pose: &Pose,
     moment_am2: f64,
 ) -> Matrix5<f64> {
     let (u, v) = tangent_basis(&pose.normal);
     let mut info = Matrix5::zeros();
-    for (s, w) in sensors {
+    for sensor in sensors {
+        let (s, w) = sensor.borrow();
         // The five pose columns of ∂H as the fit has them: no 3×3 Jacobians.
         let (h, cols) = field_with_pose_columns(s, pose, moment_am2, &u, &v);
         // Every term is `(Wa)ᴴ(Wb) = aᵀ·WᴴW·b` of real vectors: with
@@ -136,9 +138,10 @@ fn gram(w: &crate::CMatrix3) -> (Matrix3<f64>, Matrix3<f64>) {
     (m, n)
 }
 
-/// [`pose_bound`] for whitened sensors.
-pub fn pose_bound_whitened(
-    sensors: &[(Vector3<f64>, crate::CMatrix3)],
+/// [`pose_bound`] for whitened sensors (a slice of them, or an iterator
+/// that makes them).
+pub fn pose_bound_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
+    sensors: impl IntoIterator<Item = S>,
     pose: &Pose,
     moment_am2: f64,
 ) -> Option<PoseBound> {

@@ -223,27 +223,22 @@ impl Localizer {
         };
         // The bound at the estimate, from the sensors the fit used with their
         // weights: the uncertainty of this pose if the model holds.
-        let weighted: Vec<_> = po
+        let isotropic =
+            crate::CMatrix3::identity() * crate::Complex64::new(self.sigma_a_per_m.recip(), 0.0);
+        let weighted = po
             .observations
             .iter()
-            .map(|o| {
-                let w = o.whitening.unwrap_or_else(|| {
-                    crate::CMatrix3::identity()
-                        * crate::Complex64::new(self.sigma_a_per_m.recip(), 0.0)
-                });
-                (o.position_m, w)
-            })
-            .collect();
+            .map(|o| (o.position_m, o.whitening.unwrap_or(isotropic)));
         let bound = match room {
             Some(r) => {
                 let sensors: Vec<_> = geometry
                     .iter()
-                    .zip(&weighted)
-                    .map(|(g, (_, w))| (*g, *w))
+                    .zip(weighted)
+                    .map(|(g, (_, w))| (*g, w))
                     .collect();
                 crate::room_fit::pose_bound(&r.model, &sensors, &pose, self.moment_am2)
             }
-            None => crate::bound::pose_bound_whitened(&weighted, &pose, self.moment_am2),
+            None => crate::bound::pose_bound_whitened(weighted, &pose, self.moment_am2),
         };
         let chi2_p = consistency_p_value(fit.cost, po.observations.len());
         Ok(PoseRow {
