@@ -81,6 +81,27 @@ fn parse_with(line: &[u8], defer: bool) -> Option<(CaptureRecord, Option<std::op
     })
 }
 
+/// The value of eight ASCII digits, or `None` where any byte is not one:
+/// the bytes as one little-endian word, checked and combined in pairs,
+/// fours and eights (three multiplications instead of eight).
+fn eight_digits(bytes: &[u8]) -> Option<u64> {
+    let word = u64::from_le_bytes(bytes.try_into().ok()?);
+    // Every byte 0x30..=0x39: its high nibble 3, and 6 more does not carry
+    // into the high nibble.
+    let all_digits = (word & 0xF0F0_F0F0_F0F0_F0F0) == 0x3030_3030_3030_3030
+        && (word.wrapping_add(0x0606_0606_0606_0606) & 0xF0F0_F0F0_F0F0_F0F0)
+            == 0x3030_3030_3030_3030;
+    if !all_digits {
+        return None;
+    }
+    let d = word - 0x3030_3030_3030_3030;
+    // Byte k holds digit k (the first in the lowest byte): pairs, then
+    // fours, then the eight.
+    let pairs = (d * 10 + (d >> 8)) & 0x00FF_00FF_00FF_00FF;
+    let fours = (pairs * 100 + (pairs >> 16)) & 0x0000_FFFF_0000_FFFF;
+    Some((fours * 10_000 + (fours >> 32)) & 0xFFFF_FFFF)
+}
+
 /// What [`Cursor::plain`] read.
 enum Plain {
     /// The number's value, exactly converted.
@@ -123,7 +144,11 @@ impl Cursor<'_> {
         // Over the slice, not byte by byte through `peek`: a number's
         // digits are most of a line.
         let rest = self.b.get(self.i..).unwrap_or_default();
-        let n = rest.iter().take_while(|b| b.is_ascii_digit()).count();
+        let mut n = 0;
+        while rest.get(n..n + 8).and_then(eight_digits).is_some() {
+            n += 8;
+        }
+        n += rest[n..].iter().take_while(|b| b.is_ascii_digit()).count();
         self.i += n;
         n
     }
@@ -175,6 +200,12 @@ impl Cursor<'_> {
         let mut m: u64 = 0;
         let mut digits = |i: &mut usize| {
             let from = *i;
+            // Eight digits at a time where eight follow: a decimal part is
+            // mostly sixteen or seventeen digits.
+            while let Some(eight) = b.get(*i..*i + 8).and_then(eight_digits) {
+                m = m.wrapping_mul(100_000_000).wrapping_add(eight);
+                *i += 8;
+            }
             while let Some(&d) = b.get(*i).filter(|d| d.is_ascii_digit()) {
                 m = m.wrapping_mul(10).wrapping_add(u64::from(d - b'0'));
                 *i += 1;
@@ -389,6 +420,18 @@ mod tests {
                 sensors,
                 extra: serde_json::Map::new(),
             })
+    }
+
+    proptest! {
+        /// Eight digits at a time read as one at a time reads them, and
+        /// anything with a byte that is not a digit refused.
+        #[test]
+        fn eight_digits_are_read_as_one_by_one(bytes in proptest::array::uniform8(prop_oneof![b'0'..=b'9', any::<u8>()])) {
+            let naive = bytes
+                .iter()
+                .try_fold(0u64, |m, b| b.is_ascii_digit().then(|| m * 10 + u64::from(b - b'0')));
+            prop_assert_eq!(eight_digits(&bytes), naive);
+        }
     }
 
     fn general(line: &[u8]) -> Option<CaptureRecord> {
