@@ -33,15 +33,25 @@ pub(crate) fn parse_deferred(
 
 /// The reference at `text`, a range [`parse_deferred`] gave of its line.
 pub(crate) fn reference(text: &[u8]) -> Option<Reference> {
-    let mut c = Cursor { b: text, i: 0 };
+    let mut c = Cursor {
+        b: text,
+        s: std::str::from_utf8(text).ok()?,
+        i: 0,
+    };
     let r = c.reference(Cursor::num)?;
     (c.i == text.len()).then_some(r)
 }
 
 fn parse_with(line: &[u8], defer: bool) -> Option<(CaptureRecord, Option<std::ops::Range<usize>>)> {
-    // Bytes, not text: every byte the reader takes is ASCII (a literal's
-    // or a number's), and a number is made text where it is converted.
-    let mut c = Cursor { b: line, i: 0 };
+    // Once per line: a number that needs the standard conversion is then
+    // a slice of text (checking each number's bytes on their own costs
+    // more, in calls).
+    let text = std::str::from_utf8(line).ok()?;
+    let mut c = Cursor {
+        b: line,
+        s: text,
+        i: 0,
+    };
     c.lit(b"{\"k\":")?;
     let k = u32::try_from(c.uint()?).ok()?;
     c.lit(b",\"reference\":")?;
@@ -114,6 +124,7 @@ enum Plain {
 
 struct Cursor<'a> {
     b: &'a [u8],
+    s: &'a str,
     i: usize,
 }
 
@@ -131,9 +142,9 @@ impl Cursor<'_> {
         }
     }
 
-    /// The bytes from `from` to the cursor, as text.
+    /// The line from `from` to the cursor.
     fn text(&self, from: usize) -> Option<&str> {
-        std::str::from_utf8(self.b.get(from..self.i)?).ok()
+        self.s.get(from..self.i)
     }
 
     fn peek(&self) -> Option<u8> {
