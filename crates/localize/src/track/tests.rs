@@ -222,8 +222,17 @@ struct Run {
     filtered_angle_rad: Vec<f64>,
     /// The filtered position error against its own covariance (χ², 3 DoF).
     filtered_chi2: Vec<f64>,
+    /// The smoothed one against the smoother's covariance.
+    smoothed_chi2: Vec<f64>,
     epochs: Vec<TrackEpoch>,
     tracker: Tracker,
+}
+
+/// The position error of `st` against its own covariance: χ² with 3 DoF.
+fn position_chi2(st: &TrackState, truth: &Pose) -> f64 {
+    let e = st.pose.position_m - truth.position_m;
+    let c = st.covariance.fixed_view::<3, 3>(0, 0).into_owned();
+    c.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)))
 }
 
 fn run(
@@ -253,6 +262,7 @@ fn run_at(
         fit_angle_rad: vec![],
         filtered_angle_rad: vec![],
         filtered_chi2: vec![],
+        smoothed_chi2: vec![],
         epochs: vec![],
         tracker: tracker.clone(),
     };
@@ -269,10 +279,7 @@ fn run_at(
                 .push(position_error_m(&st.pose, &true_pose));
             out.filtered_angle_rad
                 .push(angle_error_rad(&st.pose, &true_pose));
-            let e = st.pose.position_m - true_pose.position_m;
-            let c = st.covariance.fixed_view::<3, 3>(0, 0).into_owned();
-            out.filtered_chi2
-                .push(c.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e))));
+            out.filtered_chi2.push(position_chi2(st, &true_pose));
             let obs: Vec<_> = m.iter().map(|o| o.observation).collect();
             let problem = FitProblem {
                 observations: &obs,
@@ -291,8 +298,10 @@ fn run_at(
     }
     for (s, t) in tracker.smoothed().iter().zip(&times) {
         if let Some(s) = s {
+            let true_pose = truth(*t).0;
             out.smoothed_position_m
-                .push(position_error_m(&s.pose, &truth(*t).0));
+                .push(position_error_m(&s.pose, &true_pose));
+            out.smoothed_chi2.push(position_chi2(s, &true_pose));
         }
     }
     out.tracker = tracker;
@@ -315,8 +324,8 @@ fn walked_along(
     seeds: std::ops::Range<u64>,
     settings: TrackerSettings,
 ) -> (f64, f64, f64) {
-    let (mut fit, mut filt, mut smooth, mut fit_a, mut filt_a, mut chi2) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut fit, mut filt, mut smooth, mut fit_a, mut filt_a, mut chi2, mut chi2_s) =
+        (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
     for seed in seeds {
         let r = run_at(epoch_s, truth, epochs, jitter_s, seed, settings);
         assert!(
@@ -331,6 +340,7 @@ fn walked_along(
         fit_a.extend_from_slice(&r.fit_angle_rad[5..]);
         filt_a.extend_from_slice(&r.filtered_angle_rad[5..]);
         chi2.extend_from_slice(&r.filtered_chi2[5..]);
+        chi2_s.extend_from_slice(&r.smoothed_chi2[5..]);
     }
     // The covariance of an ok epoch is honest on average through the
     // turns too: χ² of the position error about 3 (the live track's test
@@ -341,6 +351,14 @@ fn walked_along(
         "{name}: filtered position error against its covariance, mean χ²₃ {mean_chi2:.2} (worst {worst:.1})"
     );
     assert!(mean_chi2 < 3.0 * 2.5, "{mean_chi2}");
+    // So is the smoother's, though it chose its models for the run's
+    // likelihood: a choice of too little process noise would show here.
+    let mean_s = chi2_s.iter().sum::<f64>() / chi2_s.len() as f64;
+    let worst_s = chi2_s.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "{name}: smoothed position error against its covariance, mean χ²₃ {mean_s:.2} (worst {worst_s:.1})"
+    );
+    assert!(mean_s < 3.0 * 2.5, "{mean_s}");
     let (f, k, s) = (rms(&fit), rms(&filt), rms(&smooth));
     eprintln!(
         "{name} at 0.5 m/s, nodes up to {:.0} ms apart: per-epoch fit {:.3} mm, filter {:.3} mm ({:.2}×), smoother {:.3} mm ({:.2}×); angle fit {:.4}°, filter {:.4}°",
@@ -366,12 +384,14 @@ fn a_walked_tx_is_tracked_better_than_each_epoch_alone() {
     // its process noise raised, and there the filter is about the fit:
     // measured 0.70× and 0.59× overall. With nodes apart in time the fit
     // breaks down and the filter does not: 0.08× and 0.07×.
+    // The smoother, which chooses its models again with hindsight:
+    // 0.32× and 0.04× (0.44× and 0.06× with the filter's own choice).
     let (f, k, s) = walked(0.0);
     assert!(k <= 0.8 * f, "filter {k} vs fit {f}");
-    assert!(s <= 0.7 * f, "smoother {s} vs fit {f}");
+    assert!(s <= 0.45 * f, "smoother {s} vs fit {f}");
     let (f, k, s) = walked(0.02);
     assert!(k <= 0.2 * f, "filter {k} vs fit {f}");
-    assert!(s <= 0.2 * f, "smoother {s} vs fit {f}");
+    assert!(s <= 0.1 * f, "smoother {s} vs fit {f}");
 }
 
 #[test]
@@ -381,21 +401,30 @@ fn the_office_walk_is_tracked_better_than_each_epoch_alone() {
     // epochs at the radio's 0.1608 s, every node at the broadcast's time.
     // A quarter of the walk is in the corners, where the filter is about
     // the fit; on the straights it averages the epochs since the corner.
-    // Eight seeds, the first five epochs of each left out.
+    // Eight seeds, the first five epochs of each left out. Measured: filter
+    // 0.49×, smoother 0.32× (0.38× with the filter's own choice of models).
     let w = OfficeWalk::new(0.5, 45.0);
     let epochs = (w.duration_s() / 0.1608) as usize;
     let truth = move |t: f64| (w.pose(t), office_moment_am2());
-    let (f, k, s) = walked_along(
-        "office walk",
-        0.1608,
-        &truth,
-        epochs,
-        0.0,
-        10..18,
-        settings(),
-    );
+    let along =
+        |settings| walked_along("office walk", 0.1608, &truth, epochs, 0.0, 10..18, settings);
+    let (f, k, s) = along(settings());
     assert!(k <= 0.7 * f, "filter {k} vs fit {f}");
-    assert!(s <= 0.5 * f, "smoother {s} vs fit {f}");
+    assert!(s <= 0.4 * f, "smoother {s} vs fit {f}");
+    // The smoother's choice with hindsight is what gains in the corners:
+    // with the filter's choice (a beam of one) the same filter smooths
+    // worse.
+    let greedy = TrackerSettings {
+        smoother_beam: 1,
+        ..settings()
+    };
+    let (f1, k1, s1) = along(greedy);
+    assert_eq!(
+        (f1, k1),
+        (f, k),
+        "the filter does not depend on the smoother"
+    );
+    assert!(s <= 0.9 * s1, "hindsight {s} vs the filter's choice {s1}");
 }
 
 #[test]

@@ -11,7 +11,7 @@
 //! holds. A lost track searches the room every epoch until a fit passes
 //! again; every re-acquisition is counted and timed.
 
-use super::filter::{ProcessNoise, TimedObservation, TrackState, UpdateOutcome};
+use super::filter::{ProcessNoise, StateMatrix, TimedObservation, TrackState, UpdateOutcome};
 use super::smoother::{FilterStep, smooth};
 use crate::solver::{FitProblem, Observation, SolverOptions, fit_pose_global};
 
@@ -63,6 +63,9 @@ pub struct TrackerSettings {
     pub start_normal_rate_sigma_rad_s: f64,
     /// Keep every epoch's filter step, for [`Tracker::smoothed`].
     pub keep_history: bool,
+    /// Sequences of models the smoother keeps while it chooses them again
+    /// with hindsight (1: the filter's own choice).
+    pub smoother_beam: usize,
 }
 
 impl TrackerSettings {
@@ -95,6 +98,7 @@ impl TrackerSettings {
             start_velocity_sigma_m_s: 1.0,
             start_normal_rate_sigma_rad_s: 3.0,
             keep_history: false,
+            smoother_beam: 16,
         }
     }
 }
@@ -181,10 +185,13 @@ pub struct Reacquisition {
     pub searches: u32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 struct HistoryEntry {
     run: usize,
     step: FilterStep,
+    /// The epoch's measurements as the filter took them, for the
+    /// smoother's own choice of models.
+    measurements: Vec<TimedObservation>,
 }
 
 /// The tracker.
@@ -211,6 +218,110 @@ fn has_field(o: &Observation, sigma: f64) -> bool {
         None => o.field.norm_squared() / (sigma * sigma),
     };
     crate::chi2::survival(2.0 * power, 6.0) < 1e-6
+}
+
+/// One way to take an epoch: a motion model and its noise, the prediction
+/// under it and the update from it.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    noise: ProcessNoise,
+    predicted: TrackState,
+    transition: StateMatrix,
+    updated: Option<(TrackState, UpdateOutcome)>,
+    /// `−2 ln L` of the innovations plus the level's margin; infinite
+    /// without an update.
+    cost: f64,
+}
+
+/// The model and level an epoch takes from `state` (the track turning or
+/// not), and each ladder's own best (the quiet constant-velocity model
+/// first), among which the chosen one is.
+///
+/// The process noise adapts, as an adaptive low-pass does: of a geometric
+/// ladder from the quiet level to the hand-carried one, the epoch takes the
+/// level under which its innovations are most likely (`χ² + ln det` of
+/// their covariance, the marginal likelihood). A level is not a test to
+/// pass: a low one that still passes χ² lags behind a turn by a few σ,
+/// which a higher level explains at a smaller cost.
+fn choose(
+    s: &TrackerSettings,
+    state: &TrackState,
+    turning: bool,
+    t_s: f64,
+    measurements: &[TimedObservation],
+) -> (Candidate, Vec<Candidate>) {
+    let try_with = |noise: ProcessNoise, margin: f64| {
+        let (predicted, transition) = state.predict(t_s, &noise);
+        let updated = if measurements.is_empty() {
+            None
+        } else {
+            predicted.update(measurements, s.moment_am2, s.sigma_a_per_m)
+        };
+        let cost = updated.map_or(f64::INFINITY, |(_, o)| o.chi2 + o.log_det_ratio) + margin;
+        Candidate {
+            noise,
+            predicted,
+            transition,
+            updated,
+            cost,
+        }
+    };
+    if measurements.is_empty() {
+        return (try_with(s.process_noise, 0.0), Vec::new());
+    }
+    let quiet = try_with(s.quiet_process_noise, 0.0);
+    let mut best = quiet;
+    let mut own_bests = vec![quiet];
+    // `−2 ln L` of one innovation is `ν²/s + ln s`, unimodal in the level:
+    // a climb stops once it has risen at two levels in a row, so a steady
+    // TX costs a few updates, not all. Every raised level, and a turn
+    // begun, costs `switch_cost`.
+    let mut climb = |levels: u32,
+                     noise_at: &dyn Fn(u32) -> ProcessNoise,
+                     margin_at: &dyn Fn(u32) -> f64,
+                     from: u32| {
+        // The ladder's own best level, whether or not it wins.
+        let (mut own, mut own_best) = (from, None::<Candidate>);
+        let mut previous = f64::INFINITY;
+        let mut rises = 0;
+        for level in from..=levels {
+            let next = try_with(noise_at(level), margin_at(level));
+            if next.cost < own_best.map_or(f64::INFINITY, |c| c.cost) {
+                (own, own_best) = (level, Some(next));
+            }
+            if next.cost < best.cost {
+                best = next;
+            }
+            let raw = next.cost - margin_at(level);
+            rises = if raw > previous { rises + 1 } else { 0 };
+            previous = raw;
+            if rises >= 2 {
+                break;
+            }
+        }
+        own_bests.extend(own_best);
+        own
+    };
+    // The constant-velocity ladder, position and normal together.
+    climb(s.noise_levels, &|k| s.noise_level(k), &|_| s.switch_cost, 1);
+    // The turn model, the normal quiet: continuing a turn is free,
+    // beginning one is a switch.
+    let begin = if turning { 0.0 } else { s.switch_cost };
+    let turn = climb(
+        s.turn_levels,
+        &|k| s.turn_level(k, 0),
+        &|k| if k == 0 { begin } else { s.switch_cost },
+        0,
+    );
+    // And the normal's own ladder under the turn's best level.
+    let base = if turn == 0 { begin } else { s.switch_cost };
+    climb(
+        s.noise_levels,
+        &|j| s.turn_level(turn, j),
+        &|_| base + s.switch_cost,
+        1,
+    );
+    (best, own_bests)
 }
 
 impl Tracker {
@@ -267,89 +378,14 @@ impl Tracker {
             measurements
         };
         if let Some(state) = self.state {
-            // The process noise adapts, as an adaptive low-pass does: of a
-            // geometric ladder from the quiet level to the hand-carried one,
-            // the epoch takes the level under which its innovations are most
-            // likely (`χ² + ln det` of their covariance, the marginal
-            // likelihood). A level is not a test to pass: a low one that
-            // still passes χ² lags behind a turn by a few σ, which a
-            // higher level explains at a smaller cost.
-            let try_with = |noise: &ProcessNoise| {
-                let (predicted, transition) = state.predict(t_s, noise);
-                let updated = if measurements.is_empty() {
-                    None
-                } else {
-                    predicted.update(measurements, s.moment_am2, s.sigma_a_per_m)
-                };
-                (predicted, transition, updated)
-            };
-            let cost_of = |a: &(TrackState, _, Option<(TrackState, UpdateOutcome)>)| {
-                a.2.map_or(f64::INFINITY, |(_, o)| o.chi2 + o.log_det_ratio)
-            };
-            let mut attempt = if measurements.is_empty() {
-                try_with(&s.process_noise)
-            } else {
-                try_with(&s.quiet_process_noise)
-            };
-            let mut chosen = if measurements.is_empty() {
-                s.process_noise
-            } else {
-                s.quiet_process_noise
-            };
-            if !measurements.is_empty() {
-                let mut best = cost_of(&attempt);
-                // `−2 ln L` of one innovation is `ν²/s + ln s`, unimodal in
-                // the level: a climb stops once it has risen at two levels
-                // in a row, so a steady TX costs a few updates, not all.
-                // Every raised level, and a turn begun, costs `switch_cost`.
-                let mut climb = |levels: u32,
-                                 noise_at: &dyn Fn(u32) -> ProcessNoise,
-                                 margin_at: &dyn Fn(u32) -> f64,
-                                 from: u32| {
-                    // The ladder's own best level, whether or not it wins.
-                    let (mut own, mut own_best) = (from, f64::INFINITY);
-                    let mut previous = f64::INFINITY;
-                    let mut rises = 0;
-                    for level in from..=levels {
-                        let noise = noise_at(level);
-                        let next = try_with(&noise);
-                        let raw = cost_of(&next);
-                        if raw + margin_at(level) < own_best {
-                            (own, own_best) = (level, raw + margin_at(level));
-                        }
-                        if raw + margin_at(level) < best {
-                            best = raw + margin_at(level);
-                            (attempt, chosen) = (next, noise);
-                        }
-                        rises = if raw > previous { rises + 1 } else { 0 };
-                        previous = raw;
-                        if rises >= 2 {
-                            break;
-                        }
-                    }
-                    own
-                };
-                // The constant-velocity ladder, position and normal together.
-                climb(s.noise_levels, &|k| s.noise_level(k), &|_| s.switch_cost, 1);
-                // The turn model, the normal quiet: continuing a turn is
-                // free, beginning one is a switch.
-                let begin = if self.turning { 0.0 } else { s.switch_cost };
-                let turn = climb(
-                    s.turn_levels,
-                    &|k| s.turn_level(k, 0),
-                    &|k| if k == 0 { begin } else { s.switch_cost },
-                    0,
-                );
-                // And the normal's own ladder under the turn's best level.
-                let base = if turn == 0 { begin } else { s.switch_cost };
-                climb(
-                    s.noise_levels,
-                    &|j| s.turn_level(turn, j),
-                    &|_| base + s.switch_cost,
-                    1,
-                );
-            }
-            let (predicted, transition, updated) = attempt;
+            let (chosen, _) = choose(&s, &state, self.turning, t_s, measurements);
+            let Candidate {
+                noise: chosen,
+                predicted,
+                transition,
+                updated,
+                ..
+            } = chosen;
             let accepted = updated.filter(|(_, o)| o.p_value >= s.gate_p);
             let (filtered, status, chi2_p, sensors_used) = match (accepted, updated) {
                 (Some((post, o)), _) => {
@@ -367,11 +403,14 @@ impl Tracker {
             };
             if self.failures < s.lost_after && filtered.position_sigma_m() <= s.lost_sigma_m {
                 self.state = Some(filtered);
-                self.push_history(FilterStep {
-                    predicted,
-                    transition,
-                    filtered,
-                });
+                self.push_history(
+                    FilterStep {
+                        predicted,
+                        transition,
+                        filtered,
+                    },
+                    measurements,
+                );
                 return TrackEpoch {
                     t_s,
                     status,
@@ -391,11 +430,12 @@ impl Tracker {
         self.search(t_s, measurements)
     }
 
-    fn push_history(&mut self, step: FilterStep) {
+    fn push_history(&mut self, step: FilterStep, measurements: &[TimedObservation]) {
         if self.settings.keep_history {
             self.history.push(Some(HistoryEntry {
                 run: self.run,
                 step,
+                measurements: measurements.to_vec(),
             }));
         }
     }
@@ -469,11 +509,14 @@ impl Tracker {
         self.state = Some(state);
         self.failures = 0;
         self.turning = false;
-        self.push_history(FilterStep {
-            predicted: state,
-            transition: super::filter::StateMatrix::identity(),
-            filtered: state,
-        });
+        self.push_history(
+            FilterStep {
+                predicted: state,
+                transition: StateMatrix::identity(),
+                filtered: state,
+            },
+            measurements,
+        );
         TrackEpoch {
             t_s,
             status: self.status_for(observations.len()),
@@ -487,23 +530,28 @@ impl Tracker {
     /// The smoothed state of every epoch taken so far (`None` where the
     /// track was lost), each continuous run smoothed on its own. Needs
     /// `keep_history`.
+    ///
+    /// The filter chooses each epoch's model and level from that epoch's
+    /// innovations alone. The smoother may use the whole run, so it
+    /// chooses them again with hindsight ([`choose_in_hindsight`]) and
+    /// runs Rauch-Tung-Striebel over the steps of that choice.
     pub fn smoothed(&self) -> Vec<Option<TrackState>> {
         let mut out = vec![None; self.history.len()];
         let mut i = 0;
         while i < self.history.len() {
-            let Some(first) = self.history[i] else {
+            let Some(first) = &self.history[i] else {
                 i += 1;
                 continue;
             };
-            let mut j = i;
-            let mut steps = Vec::new();
+            let mut j = i + 1;
             while let Some(Some(e)) = self.history.get(j) {
                 if e.run != first.run {
                     break;
                 }
-                steps.push(e.step);
                 j += 1;
             }
+            let run: Vec<&HistoryEntry> = self.history[i..j].iter().flatten().collect();
+            let steps = choose_in_hindsight(&self.settings, &run);
             for (k, st) in smooth(&steps).into_iter().enumerate() {
                 out[i + k] = Some(st);
             }
@@ -511,4 +559,128 @@ impl Tracker {
         }
         out
     }
+}
+
+/// The filter steps of a run under the sequence of models and levels that
+/// makes the whole run's measurements most likely, as far as a beam of
+/// [`TrackerSettings::smoother_beam`] sequences finds it.
+///
+/// The filter's rule, summed over the run: a sequence's cost is the sum of
+/// its epochs' `χ² + ln det(P⁻·P⁺⁻¹)` (the innovations' `−2 ln L`, whose
+/// sum over a run is `−2 ln` of the run's likelihood, the innovations of a
+/// Kalman filter being independent) and of its margins (`switch_cost` per
+/// raised level and turn begun, a prior on changes of motion). The filter
+/// minimises it greedily, epoch by epoch; here every kept sequence is
+/// continued with each ladder's own best level, and the cheapest
+/// sequences, the cheapest turning and the cheapest not turning among
+/// them, are kept. So a level the filter had to take late, once a change
+/// of motion had grown into a lag, can be taken where the change was, and
+/// a model the filter left for one epoch (dropping the turn's learned
+/// acceleration) can be kept through it when the next epochs say so. A
+/// beam of one is the filter's own choice.
+fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<FilterStep> {
+    let Some((first, rest)) = run.split_first() else {
+        return Vec::new();
+    };
+    #[derive(Clone, Copy)]
+    struct Sequence {
+        state: TrackState,
+        turning: bool,
+        cost: f64,
+        /// Its last step in `steps`.
+        node: usize,
+    }
+    // Every sequence's steps as a tree: each step with its parent.
+    let mut steps: Vec<(usize, FilterStep)> = vec![(usize::MAX, first.step)];
+    let mut beam = vec![Sequence {
+        state: first.step.filtered,
+        turning: false,
+        cost: 0.0,
+        node: 0,
+    }];
+    let width = s.smoother_beam.max(1);
+    for e in rest {
+        let t_s = e.step.filtered.t_s;
+        let mut next: Vec<(Sequence, FilterStep)> = Vec::new();
+        for q in &beam {
+            let (best, own_bests) = choose(s, &q.state, q.turning, t_s, &e.measurements);
+            let before = next.len();
+            for c in &own_bests {
+                if let Some((post, _)) = c.updated.filter(|(_, o)| o.p_value >= s.gate_p) {
+                    next.push((
+                        Sequence {
+                            state: post,
+                            turning: c.noise.turn_jerk_m2_per_s5.is_some(),
+                            cost: q.cost + c.cost,
+                            node: q.node,
+                        },
+                        FilterStep {
+                            predicted: c.predicted,
+                            transition: c.transition,
+                            filtered: post,
+                        },
+                    ));
+                }
+            }
+            if next.len() == before {
+                // No update passes: the prediction, as the filter takes it.
+                let cost = if best.cost.is_finite() {
+                    best.cost
+                } else {
+                    0.0
+                };
+                next.push((
+                    Sequence {
+                        cost: q.cost + cost,
+                        state: best.predicted,
+                        ..*q
+                    },
+                    FilterStep {
+                        predicted: best.predicted,
+                        transition: best.transition,
+                        filtered: best.predicted,
+                    },
+                ));
+            }
+        }
+        next.sort_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
+        // The cheapest of each kind first, so a beam never holds only
+        // sequences that turn, or only ones that do not.
+        let mut order: Vec<usize> = [true, false]
+            .iter()
+            .filter_map(|&t| next.iter().position(|(q, _)| q.turning == t))
+            .collect();
+        order.sort_unstable();
+        for k in 0..next.len() {
+            if order.len() >= width {
+                break;
+            }
+            if !order.contains(&k) {
+                order.push(k);
+            }
+        }
+        order.truncate(width);
+        order.sort_unstable();
+        beam = order
+            .into_iter()
+            .map(|k| {
+                let (mut q, step) = next[k];
+                steps.push((q.node, step));
+                q.node = steps.len() - 1;
+                q
+            })
+            .collect();
+    }
+    let best = beam
+        .iter()
+        .min_by(|a, b| a.cost.total_cmp(&b.cost))
+        .expect("a beam is never empty");
+    let mut out = Vec::with_capacity(run.len());
+    let mut node = best.node;
+    while node != usize::MAX {
+        out.push(steps[node].1);
+        node = steps[node].0;
+    }
+    out.reverse();
+    out
 }
