@@ -165,13 +165,14 @@ fn walked_epochs(o: &Office, cal: &calib::CalibrationFile, seeds: &[u64]) -> Wal
 #[test]
 fn a_tx_walked_at_half_a_metre_per_second_is_tracked_better_than_each_point() {
     let o = office();
-    // Measured (seeds 11 and 12): joint G 0.80× and 0.67×, true G 0.68× and
-    // 0.54×. With the true G the filter meets the 0.7× asked; the smoother
-    // does not meet 0.5× with either. The joint G's own error is a bias
+    // Measured (seeds 11 and 12): joint G 0.80× and 0.58×, true G 0.68× and
+    // 0.37× (0.67× and 0.54× with the smoother on the filter's own choice
+    // of models). With the true G the filter meets the 0.7× asked and the
+    // smoother the 0.5×; with the joint G neither: its own error is a bias
     // that moves slowly along the path and does not average out.
     for (cal, name, filter, smoother) in [
-        (&o.calibration, "joint G", 0.85, 0.75),
-        (&o.oracle, "true G", 0.7, 0.6),
+        (&o.calibration, "joint G", 0.85, 0.65),
+        (&o.oracle, "true G", 0.7, 0.45),
     ] {
         let (f, k, s) = walked(&o, cal, name, &[11, 12]);
         assert!(k <= filter * f, "{name}: filter {k} against {f}");
@@ -180,15 +181,27 @@ fn a_tx_walked_at_half_a_metre_per_second_is_tracked_better_than_each_point() {
 }
 
 /// The walk with seeds the settings were not chosen on:
-/// `cargo test -p rig --test tracking -- --ignored --nocapture`.
+/// `cargo test --release -p rig --test tracking -- --ignored --nocapture`.
+/// Measured: true G 0.65×/0.38× (seeds 13-14) and 0.64×/0.36× (15-16),
+/// joint G 0.82×/0.59× and 0.82×/0.59×.
 #[test]
 #[ignore]
 fn the_walk_on_other_seeds() {
     let o = office();
-    for (cal, name) in [(&o.calibration, "joint G"), (&o.oracle, "true G")] {
+    for (cal, name, filter, smoother) in [
+        (&o.calibration, "joint G", 0.85, 0.65),
+        (&o.oracle, "true G", 0.7, 0.45),
+    ] {
         for seeds in [[13u64, 14], [15, 16]] {
             let (f, k, s) = walked(&o, cal, name, &seeds);
-            assert!(k < 0.9 * f && s < 0.9 * f, "{name}, seeds {seeds:?}");
+            assert!(
+                k <= filter * f,
+                "{name}, seeds {seeds:?}: filter {k} against {f}"
+            );
+            assert!(
+                s <= smoother * f,
+                "{name}, seeds {seeds:?}: smoother {s} against {f}"
+            );
         }
     }
 }
@@ -283,10 +296,10 @@ fn a_still_tx_is_averaged_as_its_covariance_says() {
 
 /// The filter's gain on the lab's walk, split into the straight legs and the
 /// corners, with the office's 12-bit ADC and with a 24-bit one. Measured
-/// (true G, seeds 11 and 12): 12 bits 0.68×/0.54× in all, straight legs
-/// 0.47×/0.25×, corners 0.95×/0.85×; 24 bits 0.46×/0.37× in all, corners
-/// 0.86×/0.83× (with the constant-velocity model alone the corners were
-/// 0.98×/0.98× and 0.94×/0.94×). The quantisation makes every point's
+/// (true G, seeds 11 and 12): 12 bits 0.68×/0.37× in all, straight legs
+/// 0.47×/0.20×, corners 0.95×/0.57×; 24 bits 0.46×/0.32× in all, corners
+/// 0.86×/0.71× (with the smoother on the filter's own choice of models the
+/// corners were 0.85× and 0.83×). The quantisation makes every point's
 /// error alike (0.40 mm on the legs and in the corners, where without it
 /// the corners, nearer the sensors, are the better points), so the
 /// corners weigh more in the whole walk's RMSE.
@@ -322,10 +335,12 @@ fn the_corners_not_the_quantisation_hold_the_filter_back() {
             legs.1 <= 0.7 * legs.0 && legs.2 <= 0.5 * legs.0,
             "{bits} bits, legs"
         );
-        if bits == 24 {
-            assert!(all.1 <= 0.7 * all.0 && all.2 <= 0.5 * all.0, "24 bits, all");
-        }
-        // The turn model lets the smoother gain in the corners too.
-        assert!(corners.2 <= 0.9 * corners.0, "{bits} bits, corners");
+        assert!(
+            all.1 <= 0.7 * all.0 && all.2 <= 0.5 * all.0,
+            "{bits} bits, all"
+        );
+        // The turn model, and the smoother's choice of it with hindsight,
+        // let the smoother gain in the corners too.
+        assert!(corners.2 <= 0.8 * corners.0, "{bits} bits, corners");
     }
 }

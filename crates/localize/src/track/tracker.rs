@@ -599,15 +599,16 @@ fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<Filter
         node: 0,
     }];
     let width = s.smoother_beam.max(1);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     for e in rest {
         let t_s = e.step.filtered.t_s;
-        let mut next: Vec<(Sequence, FilterStep)> = Vec::new();
-        for q in &beam {
+        let expand = |q: &Sequence| {
             let (best, own_bests) = choose(s, &q.state, q.turning, t_s, &e.measurements);
-            let before = next.len();
-            for c in &own_bests {
-                if let Some((post, _)) = c.updated.filter(|(_, o)| o.p_value >= s.gate_p) {
-                    next.push((
+            let mut next: Vec<(Sequence, FilterStep)> = own_bests
+                .iter()
+                .filter_map(|c| {
+                    let (post, _) = c.updated.filter(|(_, o)| o.p_value >= s.gate_p)?;
+                    Some((
                         Sequence {
                             state: post,
                             turning: c.noise.turn_jerk_m2_per_s5.is_some(),
@@ -619,10 +620,10 @@ fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<Filter
                             transition: c.transition,
                             filtered: post,
                         },
-                    ));
-                }
-            }
-            if next.len() == before {
+                    ))
+                })
+                .collect();
+            if next.is_empty() {
                 // No update passes: the prediction, as the filter takes it.
                 let cost = if best.cost.is_finite() {
                     best.cost
@@ -642,7 +643,27 @@ fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<Filter
                     },
                 ));
             }
-        }
+            next
+        };
+        // The sequences are continued independently: on every core, each
+        // its share, gathered in order (the same result on any machine).
+        let mut next: Vec<(Sequence, FilterStep)> = if threads > 1 && beam.len() > 1 {
+            let expand = &expand;
+            std::thread::scope(|scope| {
+                let parts: Vec<_> = beam
+                    .chunks(beam.len().div_ceil(threads))
+                    .map(|part| {
+                        scope.spawn(move || part.iter().flat_map(expand).collect::<Vec<_>>())
+                    })
+                    .collect();
+                parts
+                    .into_iter()
+                    .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                    .collect()
+            })
+        } else {
+            beam.iter().flat_map(expand).collect()
+        };
         next.sort_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
         // The cheapest of each kind first, so a beam never holds only
         // sequences that turn, or only ones that do not.
