@@ -6,6 +6,11 @@
 //! `Cₖ = Pₖ·Fᵀ·(Pₖ₊₁⁻)⁻¹`, `x̂ₖˢ = x̂ₖ ⊕ Cₖ·(x̂ₖ₊₁ˢ ⊖ x̂ₖ₊₁⁻)` and
 //! `Pₖˢ = Pₖ + Cₖ·(Pₖ₊₁ˢ − Pₖ₊₁⁻)·Cₖᵀ`, every covariance carried into the
 //! tangent basis of the state it belongs to.
+//!
+//! The steps are conditioned on a motion model and process noise per
+//! epoch; the tracker hands it those it chose with hindsight over the whole
+//! run, not the filter's own epoch-by-epoch choice
+//! ([`super::tracker::Tracker::smoothed`]).
 
 use super::filter::{StateMatrix, TrackState, basis_change, rotate_blocks as rotate};
 

@@ -10,6 +10,15 @@
 //! lost: the TX was carried out of range, shaken, or the model no longer
 //! holds. A lost track searches the room every epoch until a fit passes
 //! again; every re-acquisition is counted and timed.
+//!
+//! The filter chooses each epoch's motion model and process-noise level
+//! from that epoch's innovations alone (the marginal likelihood, `χ² +
+//! ln det` of the innovations' covariance, plus a margin per change of
+//! motion). The fixed-interval smoother ([`Tracker::smoothed`]) chooses
+//! them again with hindsight: the sequence of models over the whole run
+//! that minimises the same cost summed over the run, `−2 ln` of the run's
+//! likelihood and the margins' prior, searched by a beam of sequences;
+//! then Rauch-Tung-Striebel over that sequence's steps.
 
 use super::filter::{ProcessNoise, StateMatrix, TimedObservation, TrackState, UpdateOutcome};
 use super::smoother::{FilterStep, smooth};
@@ -64,7 +73,8 @@ pub struct TrackerSettings {
     /// Keep every epoch's filter step, for [`Tracker::smoothed`].
     pub keep_history: bool,
     /// Sequences of models the smoother keeps while it chooses them again
-    /// with hindsight (1: the filter's own choice).
+    /// with hindsight (1: the filter's own choice). 16 finds on the office
+    /// walk what 32 and 64 find; each costs a filter epoch per epoch.
     pub smoother_beam: usize,
 }
 
