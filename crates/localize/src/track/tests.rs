@@ -556,6 +556,27 @@ fn missing_sensors_make_a_partial_epoch_with_a_wider_covariance() {
 }
 
 #[test]
+fn a_smoother_beam_of_one_takes_the_filters_own_models() {
+    // The last smoothed state is the filtered one under the same models:
+    // with a beam of one the smoother's choice is the filter's, to the
+    // bit; with the default beam it is another sequence through the turn.
+    let last = |beam: usize| {
+        let settings = TrackerSettings {
+            smoother_beam: beam,
+            ..settings()
+        };
+        let r = run(&walk, 40, 0.0, 3, settings);
+        let filtered = r.epochs.last().unwrap().state.unwrap();
+        let smoothed = r.tracker.smoothed().last().copied().flatten().unwrap();
+        (filtered, smoothed)
+    };
+    let (filtered, smoothed) = last(1);
+    assert_eq!(filtered, smoothed);
+    let (filtered, smoothed) = last(16);
+    assert_ne!(filtered, smoothed);
+}
+
+#[test]
 fn the_smoother_of_one_step_is_the_filter() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut tracker = Tracker::new(settings());
