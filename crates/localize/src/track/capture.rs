@@ -55,9 +55,30 @@ pub fn settings_for(localizer: &Localizer) -> TrackerSettings {
 pub fn track_capture(
     localizer: &Localizer,
     capture: &Capture,
+    settings: TrackerSettings,
+    interval_s: f64,
+    output: TrackOutput,
+) -> Result<Vec<PoseRow>, LocalizeError> {
+    track_capture_with(
+        localizer,
+        capture,
+        settings,
+        interval_s,
+        output,
+        &mut |_, _| {},
+    )
+}
+
+/// [`track_capture`], telling `progress` the smoother's epochs done and
+/// their count as it goes (the smoother's choice with hindsight takes
+/// milliseconds an epoch; the filter, a capture's first pass, does not).
+pub fn track_capture_with(
+    localizer: &Localizer,
+    capture: &Capture,
     mut settings: TrackerSettings,
     interval_s: f64,
     output: TrackOutput,
+    progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<PoseRow>, LocalizeError> {
     settings.keep_history = output == TrackOutput::Smoothed;
     let mut tracker = Tracker::new(settings);
@@ -76,7 +97,10 @@ pub fn track_capture(
         epochs.push((record.k, po.dropped, tracker.epoch(t, &measurements)));
     }
     let smoothed = match output {
-        TrackOutput::Smoothed => tracker.smoothed(),
+        TrackOutput::Smoothed => {
+            let total = epochs.len();
+            tracker.smoothed_with(&mut |done| progress(done, total))
+        }
         TrackOutput::Filtered => epochs.iter().map(|(_, _, e)| e.state).collect(),
     };
     Ok(epochs

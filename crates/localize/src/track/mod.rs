@@ -11,7 +11,7 @@ pub mod filter;
 pub mod smoother;
 pub mod tracker;
 
-pub use capture::{TrackOutput, settings_for, track_capture};
+pub use capture::{TrackOutput, settings_for, track_capture, track_capture_with};
 pub use filter::{ProcessNoise, TimedObservation, TrackState, UpdateOutcome};
 pub use smoother::{FilterStep, smooth};
 pub use tracker::{Reacquisition, TrackEpoch, TrackStatus, Tracker, TrackerSettings};

@@ -546,6 +546,13 @@ impl Tracker {
     /// chooses them again with hindsight ([`choose_in_hindsight`]) and
     /// runs Rauch-Tung-Striebel over the steps of that choice.
     pub fn smoothed(&self) -> Vec<Option<TrackState>> {
+        self.smoothed_with(&mut |_| {})
+    }
+
+    /// [`Self::smoothed`], telling `progress` how many epochs of the history
+    /// have been chosen again so far: that choice is the smoother's work
+    /// (milliseconds an epoch), so a long capture can show its progress.
+    pub fn smoothed_with(&self, progress: &mut dyn FnMut(usize)) -> Vec<Option<TrackState>> {
         let mut out = vec![None; self.history.len()];
         let mut i = 0;
         while i < self.history.len() {
@@ -561,7 +568,7 @@ impl Tracker {
                 j += 1;
             }
             let run: Vec<&HistoryEntry> = self.history[i..j].iter().flatten().collect();
-            let steps = choose_in_hindsight(&self.settings, &run);
+            let steps = choose_in_hindsight(&self.settings, &run, &mut |k| progress(i + k));
             for (k, st) in smooth(&steps).into_iter().enumerate() {
                 out[i + k] = Some(st);
             }
@@ -588,7 +595,11 @@ impl Tracker {
 /// a model the filter left for one epoch (dropping the turn's learned
 /// acceleration) can be kept through it when the next epochs say so. A
 /// beam of one is the filter's own choice.
-fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<FilterStep> {
+fn choose_in_hindsight(
+    s: &TrackerSettings,
+    run: &[&HistoryEntry],
+    progress: &mut dyn FnMut(usize),
+) -> Vec<FilterStep> {
     let Some((first, rest)) = run.split_first() else {
         return Vec::new();
     };
@@ -610,7 +621,8 @@ fn choose_in_hindsight(s: &TrackerSettings, run: &[&HistoryEntry]) -> Vec<Filter
     }];
     let width = s.smoother_beam.max(1);
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    for e in rest {
+    for (k, e) in rest.iter().enumerate() {
+        progress(k + 1);
         let t_s = e.step.filtered.t_s;
         let expand = |q: &Sequence| {
             let (best, own_bests) = choose(s, &q.state, q.turning, t_s, &e.measurements);
