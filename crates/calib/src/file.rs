@@ -306,7 +306,9 @@ impl CalibrationFile {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, CalibrationFileError> {
-        let doc = TomlDocument::parse(text, path)?;
+        // Indexed only where an error needs a place: the covariance's ten
+        // thousand numbers took as long to index as to read.
+        let doc = TomlDocument::lazily(text, path);
         let parsed: CalibrationFile = doc.deserialize()?;
         let invalid =
             |key: &str, message: String| CalibrationFileError::from(doc.error_at(key, message));
@@ -456,5 +458,20 @@ mod tests {
             error_of(&text.replacen("address = 3", "address = \"3\"", 1)),
         ];
         insta::assert_snapshot!(errors.join("\n"));
+    }
+
+    /// Read without its index (only an error needs one), a file whose
+    /// syntax fails is named as the indexed reading names it.
+    #[test]
+    fn a_syntax_error_is_named_as_the_indexed_reading_names_it() {
+        let text = one_sensor().replacen("points = 4", "points = = 4", 1);
+        let path = Path::new("lab/calibration.toml");
+        let indexed = TomlDocument::parse(&text, path).unwrap_err().to_string();
+        let e = error_of(&text);
+        assert_eq!(e, indexed);
+        assert!(
+            e.starts_with("lab/calibration.toml:") && e.contains("not valid TOML"),
+            "{e}"
+        );
     }
 }

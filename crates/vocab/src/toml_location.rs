@@ -104,29 +104,52 @@ mod document {
     pub struct TomlDocument<'a> {
         file: &'a Path,
         text: &'a str,
-        entries: Vec<Entry>,
+        /// Made on first need where the document was opened [`Self::lazily`].
+        entries: std::sync::OnceLock<Vec<Entry>>,
     }
 
     impl<'a> TomlDocument<'a> {
         /// Index `text`, read from `file`; a syntax error is located where
         /// the parser stopped.
         pub fn parse(text: &'a str, file: &'a Path) -> Result<Self, TomlError> {
-            let doc = DeTable::parse(text).map_err(|e| TomlError {
-                location: TomlLocation::at_offset(file, text, e.span().map_or(0, |s| s.start), ""),
-                message: format!("not valid TOML: {}", e.message().trim()),
-            })?;
-            let mut entries = Vec::new();
-            walk_table(doc.get_ref(), "", &mut entries);
+            let entries = index(text, file)?;
             Ok(Self {
                 file,
                 text,
-                entries,
+                entries: entries.into(),
             })
+        }
+
+        /// `text`, read from `file`, indexed only where an error needs a
+        /// place: a syntax error is then [`Self::deserialize`]'s, in the
+        /// words [`Self::parse`] gives it. For large files read often (a
+        /// calibration's covariance is ten thousand numbers, and indexing
+        /// them cost as much as deserializing them).
+        pub fn lazily(text: &'a str, file: &'a Path) -> Self {
+            Self {
+                file,
+                text,
+                entries: std::sync::OnceLock::new(),
+            }
+        }
+
+        fn entries(&self) -> &[Entry] {
+            // A document whose syntax fails has no entries: its error came
+            // from `deserialize` first.
+            self.entries
+                .get_or_init(|| index(self.text, self.file).unwrap_or_default())
         }
 
         /// The document deserialized, serde's errors located at their key.
         pub fn deserialize<T: serde::de::DeserializeOwned>(&self) -> Result<T, TomlError> {
-            toml::from_str(self.text).map_err(|e| self.serde_error(&e))
+            toml::from_str(self.text).map_err(|e| {
+                if self.entries.get().is_none() {
+                    if let Err(syntax) = index(self.text, self.file) {
+                        return syntax;
+                    }
+                }
+                self.serde_error(&e)
+            })
         }
 
         /// `message` about `key`, at the key where the document writes it,
@@ -202,7 +225,7 @@ mod document {
         /// value, the value). `None` for the document itself.
         fn path_enclosing(&self, span: &Range<usize>) -> Option<&str> {
             let encloses = |r: &Range<usize>| r.start <= span.start && span.end <= r.end;
-            self.entries
+            self.entries()
                 .iter()
                 .filter_map(|e| {
                     let in_key = e.key.as_ref().filter(|k| encloses(k));
@@ -216,7 +239,7 @@ mod document {
         /// Where `path` is written: its key for a table entry, its value for
         /// an array element; `None` if the document does not contain it.
         fn offset_of(&self, path: &str) -> Option<usize> {
-            self.entries
+            self.entries()
                 .iter()
                 .find(|e| e.path == path)
                 .map(|e| e.key.as_ref().unwrap_or(&e.value).start)
@@ -236,6 +259,18 @@ mod document {
                 }
             }
         }
+    }
+
+    /// Every key and array element of `text` with its path and spans; a
+    /// syntax error located where the parser stopped.
+    fn index(text: &str, file: &Path) -> Result<Vec<Entry>, TomlError> {
+        let doc = DeTable::parse(text).map_err(|e| TomlError {
+            location: TomlLocation::at_offset(file, text, e.span().map_or(0, |s| s.start), ""),
+            message: format!("not valid TOML: {}", e.message().trim()),
+        })?;
+        let mut entries = Vec::new();
+        walk_table(doc.get_ref(), "", &mut entries);
+        Ok(entries)
     }
 
     /// The backquoted name at the start of a serde message (`` `x`, …``).
