@@ -345,17 +345,19 @@ impl CaptureFile {
             for _ in 1..threads.clamp(1, count) {
                 s.spawn(|| pool.work());
             }
+            // Closed however `make` ends, a panic included, so that no
+            // thread waits for a localizer that will not come.
+            let closing = CloseUnsettled(&pool.gate);
             let made = make();
-            match &made {
-                Ok(_) => {}
-                Err(_) => pool.gate.close(),
-            }
-            made.map(|m| {
-                if let Some(localizer) = m {
-                    pool.gate.open(localizer);
-                }
+            if let Ok(Some(localizer)) = made {
+                pool.gate.open(localizer);
+                drop(closing);
                 pool.work();
-            })
+                Ok(())
+            } else {
+                drop(closing);
+                made.map(|_| pool.work())
+            }
         });
         made?;
         let chunks: Vec<Chunk> = pool
@@ -680,8 +682,10 @@ impl<'a> Gate<'a> {
         self.settle(true);
     }
 
-    fn close(&self) {
-        self.settle(false);
+    /// Whether it was settled without a localizer.
+    fn closed(&self) -> bool {
+        let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        *state == Some(false)
     }
 
     fn settle(&self, made: bool) {
@@ -698,6 +702,20 @@ impl<'a> Gate<'a> {
         }
         drop(state);
         self.now()
+    }
+}
+
+/// Settles its gate without a localizer when dropped unsettled.
+struct CloseUnsettled<'g, 'a>(&'g Gate<'a>);
+
+impl Drop for CloseUnsettled<'_, '_> {
+    fn drop(&mut self) {
+        let gate = self.0;
+        let mut state = gate.state.lock().unwrap_or_else(|e| e.into_inner());
+        if state.is_none() {
+            *state = Some(false);
+            gate.changed.notify_all();
+        }
     }
 }
 
@@ -725,6 +743,9 @@ impl Pool<'_> {
         };
         loop {
             let Some(localizer) = self.gate.now() else {
+                if self.gate.closed() {
+                    return;
+                }
                 if ahead.len() >= READ_AHEAD_CHUNKS {
                     if self.gate.wait().is_none() {
                         return;
@@ -981,6 +1002,27 @@ mod tests {
             CHUNK,
         );
         assert_eq!(failed.unwrap_err(), "no calibration");
+        // A `make` that panics does not leave the readers waiting: the
+        // panic comes through.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let panicking = path.clone();
+        std::thread::spawn(move || {
+            let file = CaptureFile::open(&panicking).unwrap();
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                file.localize_with_chunks(
+                    || -> Result<Localizer, String> { panic!("the calibration reader panicked") },
+                    StartMode::Recursive,
+                    2,
+                    CHUNK,
+                )
+            }));
+            let _ = tx.send(outcome.is_err());
+        });
+        assert_eq!(
+            rx.recv_timeout(std::time::Duration::from_secs(60)),
+            Ok(true),
+            "the panic came through"
+        );
         // A damaged line read ahead is still named by its line.
         let text = std::fs::read_to_string(&path).unwrap();
         let mut lines: Vec<&str> = text.lines().collect();
