@@ -153,17 +153,10 @@ fn push_scientific(s: &mut String, x: f64, precision: usize) {
             if x.is_sign_negative() {
                 s.push('-');
             }
-            let mut digits = [b'0'; 13];
-            let mut f = q;
-            for d in digits[..=precision].iter_mut().rev() {
-                *d = b'0' + (f % 10) as u8;
-                f /= 10;
-            }
-            s.push(char::from(digits[0]));
+            push_digits(s, q / lower, 1);
             if precision > 0 {
                 s.push('.');
-                // ASCII digits.
-                s.push_str(std::str::from_utf8(&digits[1..=precision]).unwrap_or_default());
+                push_digits(s, q % lower, precision);
             }
             let _ = write!(s, "e{exponent}");
             return;
@@ -192,15 +185,20 @@ fn push_fixed(s: &mut String, x: f64, decimals: u32) {
     let _ = write!(s, "{}", (q / scale) as u64);
     if decimals > 0 {
         s.push('.');
-        let mut digits = [b'0'; 12];
-        let mut f = (q % scale) as u64;
-        for d in digits[..decimals as usize].iter_mut().rev() {
-            *d = b'0' + (f % 10) as u8;
-            f /= 10;
-        }
-        // ASCII digits.
-        s.push_str(std::str::from_utf8(&digits[..decimals as usize]).unwrap_or_default());
+        push_digits(s, q % scale, decimals as usize);
     }
+}
+
+/// Appends the last `count` (at most 13) decimal digits of `value`, with
+/// leading zeros.
+fn push_digits(s: &mut String, mut value: u128, count: usize) {
+    let mut digits = [b'0'; 13];
+    for d in digits[..count].iter_mut().rev() {
+        *d = b'0' + (value % 10) as u8;
+        value /= 10;
+    }
+    // ASCII digits.
+    s.push_str(std::str::from_utf8(&digits[..count]).unwrap_or_default());
 }
 
 pub fn write(path: &Path, rows: &[PoseRow]) -> Result<(), PosesError> {
