@@ -347,17 +347,12 @@ impl CaptureFile {
             }
             // Closed however `make` ends, a panic included, so that no
             // thread waits for a localizer that will not come.
-            let closing = CloseUnsettled(&pool.gate);
-            let made = make();
-            if let Ok(Some(localizer)) = made {
+            let _closing = CloseUnsettled(&pool.gate);
+            if let Some(localizer) = make()? {
                 pool.gate.open(localizer);
-                drop(closing);
-                pool.work();
-                Ok(())
-            } else {
-                drop(closing);
-                made.map(|_| pool.work())
             }
+            pool.work();
+            Ok(())
         });
         made?;
         let chunks: Vec<Chunk> = pool
@@ -688,10 +683,13 @@ impl<'a> Gate<'a> {
         *state == Some(false)
     }
 
+    /// Settles it, once: whether the localizer was made.
     fn settle(&self, made: bool) {
         let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        *state = Some(made);
-        self.changed.notify_all();
+        if state.is_none() {
+            *state = Some(made);
+            self.changed.notify_all();
+        }
     }
 
     /// Waits until the localizer is made; `None` where it could not be.
@@ -710,12 +708,7 @@ struct CloseUnsettled<'g, 'a>(&'g Gate<'a>);
 
 impl Drop for CloseUnsettled<'_, '_> {
     fn drop(&mut self) {
-        let gate = self.0;
-        let mut state = gate.state.lock().unwrap_or_else(|e| e.into_inner());
-        if state.is_none() {
-            *state = Some(false);
-            gate.changed.notify_all();
-        }
+        self.0.settle(false);
     }
 }
 
