@@ -162,6 +162,15 @@ fn walked_epochs(o: &Office, cal: &calib::CalibrationFile, seeds: &[u64]) -> Wal
     }
 }
 
+/// Each calibration of the walk with the filter's and the smoother's
+/// largest share of the per-point fit's RMSE.
+fn walk_limits(o: &Office) -> [(&calib::CalibrationFile, &'static str, f64, f64); 2] {
+    [
+        (&o.calibration, "joint G", 0.85, 0.65),
+        (&o.oracle, "true G", 0.7, 0.45),
+    ]
+}
+
 #[test]
 fn a_tx_walked_at_half_a_metre_per_second_is_tracked_better_than_each_point() {
     let o = office();
@@ -170,10 +179,7 @@ fn a_tx_walked_at_half_a_metre_per_second_is_tracked_better_than_each_point() {
     // of models). With the true G the filter meets the 0.7× asked and the
     // smoother the 0.5×; with the joint G neither: its own error is a bias
     // that moves slowly along the path and does not average out.
-    for (cal, name, filter, smoother) in [
-        (&o.calibration, "joint G", 0.85, 0.65),
-        (&o.oracle, "true G", 0.7, 0.45),
-    ] {
+    for (cal, name, filter, smoother) in walk_limits(&o) {
         let (f, k, s) = walked(&o, cal, name, &[11, 12]);
         assert!(k <= filter * f, "{name}: filter {k} against {f}");
         assert!(s <= smoother * f, "{name}: smoother {s} against {f}");
@@ -188,10 +194,7 @@ fn a_tx_walked_at_half_a_metre_per_second_is_tracked_better_than_each_point() {
 #[ignore]
 fn the_walk_on_other_seeds() {
     let o = office();
-    for (cal, name, filter, smoother) in [
-        (&o.calibration, "joint G", 0.85, 0.65),
-        (&o.oracle, "true G", 0.7, 0.45),
-    ] {
+    for (cal, name, filter, smoother) in walk_limits(&o) {
         for seeds in [[13u64, 14], [15, 16]] {
             let (f, k, s) = walked(&o, cal, name, &seeds);
             assert!(
