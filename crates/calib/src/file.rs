@@ -28,6 +28,13 @@
 //! calibration writes `[consistency]` too, without `rounds`, and where its
 //! test fails a `verdict`: the diagnosis of where the residual sits and
 //! what it suggests (`crate::joint::diagnosis`).
+//!
+//! A room-aware calibration adds to each `[[sensor]]` its estimated
+//! `position_m` and `coil_offsets_m` with their σ (each left out where the
+//! calibration held it), one `[[conductor]]` per conductor with its depth,
+//! and `[room_covariance]`: the covariance of every unknown together
+//! ([`RoomCovarianceRecord`]), from which `rig bound` computes the bound
+//! with the room's field and every estimate's uncertainty.
 
 use crate::joint::GCovariance;
 use localize::truth::{ComplexRows, matrix_to_rows, rows_to_matrix};
@@ -150,17 +157,51 @@ pub struct CovarianceRecord {
     pub upper: Vec<CovarianceRow>,
 }
 
+/// The rows of the upper triangle of a symmetric `m`.
+fn upper_rows(m: &DMatrix<f64>) -> Vec<CovarianceRow> {
+    let n = m.nrows();
+    (0..n)
+        .map(|i| CovarianceRow {
+            values: (i..n).map(|j| m[(i, j)]).collect(),
+        })
+        .collect()
+}
+
+/// The symmetric `n × n` matrix of the upper-triangle rows of table `name`,
+/// or what is wrong with them.
+fn from_upper_rows(name: &str, rows: &[CovarianceRow], n: usize) -> Result<DMatrix<f64>, String> {
+    if rows.len() != n {
+        return Err(format!(
+            "{name}.upper has {} rows, expected {n}",
+            rows.len()
+        ));
+    }
+    let mut m = DMatrix::<f64>::zeros(n, n);
+    for (i, row) in rows.iter().map(|r| &r.values).enumerate() {
+        if row.len() != n - i {
+            return Err(format!(
+                "{name}.upper[{i}] has {} entries, expected {}",
+                row.len(),
+                n - i
+            ));
+        }
+        for (o, &v) in row.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(format!("{name}.upper[{i}][{o}] is not finite"));
+            }
+            m[(i, i + o)] = v;
+            m[(i + o, i)] = v;
+        }
+    }
+    Ok(m)
+}
+
 impl CovarianceRecord {
     pub fn from_covariance(c: &GCovariance) -> Self {
-        let n = c.matrix.nrows();
         Self {
             parameters: COVARIANCE_PARAMETERS.into(),
             sensors: c.addresses.clone(),
-            upper: (0..n)
-                .map(|i| CovarianceRow {
-                    values: (i..n).map(|j| c.matrix[(i, j)]).collect(),
-                })
-                .collect(),
+            upper: upper_rows(&c.matrix),
         }
     }
 
@@ -173,33 +214,55 @@ impl CovarianceRecord {
             ));
         }
         let n = 18 * self.sensors.len();
-        if self.upper.len() != n {
-            return Err(format!(
-                "g_covariance.upper has {} rows, expected {n} (18 per sensor)",
-                self.upper.len()
-            ));
-        }
-        let mut m = DMatrix::<f64>::zeros(n, n);
-        for (i, row) in self.upper.iter().map(|r| &r.values).enumerate() {
-            if row.len() != n - i {
-                return Err(format!(
-                    "g_covariance.upper[{i}] has {} entries, expected {}",
-                    row.len(),
-                    n - i
-                ));
-            }
-            for (o, &v) in row.iter().enumerate() {
-                if !v.is_finite() {
-                    return Err(format!("g_covariance.upper[{i}][{o}] is not finite"));
-                }
-                m[(i, i + o)] = v;
-                m[(i + o, i)] = v;
-            }
-        }
+        let m = from_upper_rows("g_covariance", &self.upper, n)?;
         Ok(GCovariance {
             addresses: self.sensors.clone(),
             matrix: m,
         })
+    }
+}
+
+/// The parameter order of [`RoomCovarianceRecord`].
+pub const ROOM_COVARIANCE_PARAMETERS: &str = "per sensor: g re_im_row_major, position correction xyz, x y z coil centre xyz; per conductor: ln|p|, arg p";
+
+/// The covariance of every unknown of a room-aware calibration as the file
+/// keeps it (`[room_covariance]`): per sensor in `sensors`' order its G (18,
+/// as [`CovarianceRecord`]), its position correction (3, m) and its three
+/// coil centres in the body frame (9, m); then per conductor, in the file's
+/// `[[conductor]]` order, `ln|p|` and `arg p`. Rows and columns of what the
+/// calibration held are zero. The upper triangle by rows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoomCovarianceRecord {
+    pub parameters: String,
+    pub sensors: Vec<SensorAddress>,
+    pub conductors: usize,
+    pub upper: Vec<CovarianceRow>,
+}
+
+/// Per sensor in [`RoomCovarianceRecord`].
+pub const ROOM_SENSOR_PARAMETERS: usize = 30;
+
+impl RoomCovarianceRecord {
+    pub fn new(sensors: Vec<SensorAddress>, conductors: usize, matrix: &DMatrix<f64>) -> Self {
+        Self {
+            parameters: ROOM_COVARIANCE_PARAMETERS.into(),
+            sensors,
+            conductors,
+            upper: upper_rows(matrix),
+        }
+    }
+
+    /// The symmetric matrix back, or what is wrong with the record.
+    pub fn matrix(&self) -> Result<DMatrix<f64>, String> {
+        if self.parameters != ROOM_COVARIANCE_PARAMETERS {
+            return Err(format!(
+                "room_covariance.parameters is {:?}, expected {ROOM_COVARIANCE_PARAMETERS:?}",
+                self.parameters
+            ));
+        }
+        let n = ROOM_SENSOR_PARAMETERS * self.sensors.len() + 2 * self.conductors;
+        from_upper_rows("room_covariance", &self.upper, n)
     }
 }
 
@@ -257,6 +320,9 @@ pub struct CalibrationFile {
     /// The conductors' estimated depths (room.md), in rig.toml's order.
     #[serde(default, rename = "conductor", skip_serializing_if = "Vec::is_empty")]
     pub conductors: Vec<ConductorCalibration>,
+    /// The covariance of every room-aware unknown (room-aware calibrations).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub room_covariance: Option<RoomCovarianceRecord>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -283,6 +349,7 @@ impl CalibrationFile {
             g_covariance: None,
             consistency: None,
             conductors: Vec::new(),
+            room_covariance: None,
         }
     }
 
@@ -387,7 +454,28 @@ impl CalibrationFile {
                 }
             }
         }
+        if let Some(record) = &parsed.room_covariance {
+            record.matrix().map_err(|m| invalid("room_covariance", m))?;
+            let addresses: Vec<SensorAddress> = parsed.sensors.iter().map(|s| s.address).collect();
+            if record.sensors != addresses || record.conductors != parsed.conductors.len() {
+                return Err(invalid(
+                    "room_covariance.sensors",
+                    format!(
+                        "names sensors {:?} and {} conductors; the file has sensors {addresses:?} and {} conductors, in that order",
+                        record.sensors.iter().map(|a| a.0).collect::<Vec<_>>(),
+                        record.conductors,
+                        parsed.conductors.len()
+                    ),
+                ));
+            }
+        }
         Ok(parsed)
+    }
+
+    /// The covariance of every room-aware unknown, when the file has one.
+    pub fn room_covariance(&self) -> Option<DMatrix<f64>> {
+        // `parse` has checked it.
+        self.room_covariance.as_ref().and_then(|r| r.matrix().ok())
     }
 
     /// The G covariance, when the file has one (a joint calibration).
@@ -458,6 +546,45 @@ mod tests {
             error_of(&text.replacen("address = 3", "address = \"3\"", 1)),
         ];
         insta::assert_snapshot!(errors.join("\n"));
+    }
+
+    /// A `[room_covariance]` round-trips, and one whose shape is not the
+    /// file's sensors and conductors is refused with its key named.
+    #[test]
+    fn room_covariance_round_trips_and_its_shape_is_checked() {
+        let g = CMatrix3::identity();
+        let mut f = CalibrationFile::new(
+            "joint",
+            vec![SensorCalibration::new(SensorAddress(3), &g, 1.0, 4)],
+        );
+        let m = DMatrix::from_fn(30, 30, |i, j| {
+            if i == j {
+                1e-6 * (i + 1) as f64
+            } else {
+                1e-9 * (i + j) as f64
+            }
+        });
+        f.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(3)], 0, &m));
+        let back = CalibrationFile::parse(&f.to_toml(), Path::new("c.toml")).unwrap();
+        assert_eq!(back.room_covariance(), Some(m.clone()));
+        let mut wrong = f.clone();
+        wrong.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(3)], 1, &m));
+        let e = CalibrationFile::parse(&wrong.to_toml(), Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("room_covariance") && e.contains("has 30 rows, expected 32"),
+            "{e}"
+        );
+        let mut other = f;
+        other.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(4)], 0, &m));
+        let e = CalibrationFile::parse(&other.to_toml(), Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("room_covariance.sensors") && e.contains("[4]"),
+            "{e}"
+        );
     }
 
     /// Read without its index (only an error needs one), a file whose

@@ -89,6 +89,10 @@ pub struct JointOptions {
     pub false_alarm_probability: f64,
     /// How many times at most the points are re-tested after a solve.
     pub max_screening_rounds: u32,
+    /// The room-aware calibration keeps a simpler set of geometry unknowns
+    /// where the likelihood-ratio test against every unknown passes at this
+    /// level ([`GeometrySelection`]); 0 keeps every unknown.
+    pub room_model_test_probability: f64,
 }
 
 impl Default for JointOptions {
@@ -99,6 +103,7 @@ impl Default for JointOptions {
             prism_loss_scale: 9.0,
             false_alarm_probability: 1e-4,
             max_screening_rounds: 4,
+            room_model_test_probability: 0.01,
         }
     }
 }
@@ -205,6 +210,7 @@ pub struct JointCalibration {
 /// One sensor's room unknowns as estimated, with their σ.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorRoomEstimate {
+    pub address: SensorAddress,
     /// The surveyed position plus the estimated correction.
     pub position_m: Vector3<f64>,
     pub position_sigma_m: Vector3<f64>,
@@ -239,6 +245,199 @@ pub struct RoomEstimate {
     pub surveyed_m: Vec<Vector3<f64>>,
     pub state: room::RoomState,
     pub covariance: room::RoomCovariance,
+    /// How the geometry unknowns were chosen, where they were.
+    pub selection: Option<GeometrySelection>,
+}
+
+/// A room-aware calibration as its bound needs it: per sensor (in
+/// `addresses`' order) its surveyed position and G, the room's terms and
+/// estimates, and the covariance of every reduced unknown
+/// ([`room::RoomCovariance::reduced`]). A calibration in memory gives one
+/// ([`JointCalibration::room_solution`]), and so does a calibration file
+/// with rig.toml's room ([`RoomSolution::from_file`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomSolution {
+    pub addresses: Vec<SensorAddress>,
+    pub terms: room::RoomTerms,
+    pub surveyed_m: Vec<Vector3<f64>>,
+    pub g: Vec<CMatrix3>,
+    pub state: room::RoomState,
+    pub covariance: nalgebra::DMatrix<f64>,
+}
+
+impl RoomSolution {
+    /// From a calibration file with a `[room_covariance]`, the room's terms
+    /// as rig.toml describes it (its conductors in the file's order, as a
+    /// room-aware calibration writes them) and each sensor's surveyed
+    /// position, in the file's sensor order. `None` where the file has no
+    /// room covariance; an error where file and room disagree.
+    pub fn from_file(
+        file: &CalibrationFile,
+        terms: room::RoomTerms,
+        surveyed_m: Vec<Vector3<f64>>,
+    ) -> Result<Option<Self>, String> {
+        let Some(covariance) = file.room_covariance() else {
+            return Ok(None);
+        };
+        let ns = file.sensors.len();
+        if surveyed_m.len() != ns || terms.rotations.len() != ns {
+            return Err(format!(
+                "the calibration has {ns} sensors, the room {} surveyed positions and {} rotations",
+                surveyed_m.len(),
+                terms.rotations.len()
+            ));
+        }
+        let conductors = &terms.model.conductors;
+        let same = conductors.len() == file.conductors.len()
+            && conductors
+                .iter()
+                .zip(&file.conductors)
+                .all(|(a, b)| a.plane_z_m == b.plane_z_m && a.side == b.side);
+        if !same {
+            return Err(
+                "the calibration's conductors are not rig.toml's (plane and side, in order)".into(),
+            );
+        }
+        let state = room::RoomState {
+            delta_m: file
+                .sensors
+                .iter()
+                .zip(&surveyed_m)
+                .map(|(s, r)| {
+                    s.position_m
+                        .map_or(Vector3::zeros(), |p| Vector3::from(p) - r)
+                })
+                .collect(),
+            offsets_m: file
+                .sensors
+                .iter()
+                .map(|s| {
+                    s.coil_offsets_m
+                        .map_or([Vector3::zeros(); 3], |o| o.map(Vector3::from))
+                })
+                .collect(),
+            log_p: file.conductors.iter().map(|c| c.p().ln()).collect(),
+        };
+        Ok(Some(Self {
+            addresses: file.sensors.iter().map(|s| s.address).collect(),
+            terms,
+            surveyed_m,
+            g: file.sensors.iter().map(|s| s.g()).collect(),
+            state,
+            covariance,
+        }))
+    }
+
+    /// The room's bound at `pose` for a localization with the sensors
+    /// `used` (indices, each with its whitening; `None` is `I/σ`):
+    /// [`room::bound_at`].
+    pub fn bound_with(
+        &self,
+        pose: &Pose,
+        used: &[(usize, Option<CMatrix3>)],
+        moment_am2: f64,
+        sigma_a_per_m: f64,
+    ) -> Option<room::RoomBound> {
+        let solved = room::SolvedRoom {
+            terms: &self.terms,
+            sensors_m: &self.surveyed_m,
+            g: &self.g,
+            state: &self.state,
+            covariance: &self.covariance,
+        };
+        room::bound_at(&solved, used, pose, moment_am2, sigma_a_per_m)
+    }
+}
+
+/// Which geometry unknowns the room-aware joint calibration kept, and why.
+///
+/// It solves with every unknown, then with each simpler set in turn
+/// (surveyed, then positions alone; [`room::GeometryUnknowns`]) from that
+/// solution, and keeps the first whose χ² rises by no more than the
+/// likelihood-ratio test allows: the rise is χ² distributed with as many
+/// degrees of freedom as the coordinates the field fixes that the set
+/// gives up, where the unknowns it holds are zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeometrySelection {
+    pub kept: room::GeometryUnknowns,
+    /// The χ² of the fit with every unknown.
+    pub all_statistic: f64,
+    /// Each sensor's estimates in the fit with every unknown, with their σ:
+    /// what the tests held at zero, and how far from zero they came out.
+    pub all: Vec<SensorRoomEstimate>,
+    /// Per sensor, in that fit, the χ² of its three coil centres against
+    /// the survey (nine degrees of freedom): what the field fixes of its
+    /// geometry. The σ of each correction and offset alone also holds the
+    /// split between them, which only the priors fix.
+    pub all_centres_chi2: Vec<f64>,
+    /// Each simpler set tried, in order, up to the one kept; none where the
+    /// fit with every unknown fails its χ² test.
+    pub tests: Vec<NestedTest>,
+}
+
+impl std::fmt::Display for GeometrySelection {
+    /// Each test, and what the fit with every unknown made of the unknowns
+    /// the kept set holds at zero.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.tests.is_empty() {
+            return writeln!(
+                f,
+                "room geometry: every position and coil centre estimated; the fit with them fails its χ² test ({:.1}), so no simpler set is tried",
+                self.all_statistic
+            );
+        }
+        writeln!(
+            f,
+            "room geometry: the fit with every position and coil centre has χ² {:.1}; against it:",
+            self.all_statistic
+        )?;
+        for t in &self.tests {
+            writeln!(
+                f,
+                "  {}: χ² rises by {:.1} for {} degrees of freedom (p = {:.3}): {}",
+                t.geometry.describe(),
+                t.increase,
+                t.dof,
+                t.p_value,
+                if t.passed { "kept" } else { "rejected" }
+            )?;
+        }
+        if self.kept == room::GeometryUnknowns::All {
+            return writeln!(f, "  kept: {}", self.kept.describe());
+        }
+        let (address, largest) = self
+            .all
+            .iter()
+            .zip(&self.all_centres_chi2)
+            .map(|(s, c)| (s.address, *c))
+            .fold(
+                (None, 0.0),
+                |best, (a, x)| {
+                    if x > best.1 { (Some(a), x) } else { best }
+                },
+            );
+        let Some(address) = address else {
+            return Ok(());
+        };
+        writeln!(
+            f,
+            "  with every unknown, the coil centres furthest from the survey are sensor {address}'s: χ² {largest:.1} for 9 degrees of freedom (p = {:.3})",
+            chi2::survival(largest, 9.0)
+        )
+    }
+}
+
+/// One likelihood-ratio test of a simpler geometry set against every
+/// unknown.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NestedTest {
+    pub geometry: room::GeometryUnknowns,
+    /// `χ²(simpler) − χ²(every unknown)`; infinite where the simpler solve
+    /// failed.
+    pub increase: f64,
+    pub dof: usize,
+    pub p_value: f64,
+    pub passed: bool,
 }
 
 /// Why a joint calibration could not be done.
@@ -376,42 +575,18 @@ impl JointCalibration {
         bound_with_calibration(&sensors, &self.covariance, pose, moment_am2, sigma_a_per_m)
     }
 
-    /// The room-aware bound at `pose` with every sensor weighted by σ
-    /// alone: `CRB(x | room known)` and the calibration's share over every
-    /// estimated unknown ([`room::bound_at`]); `None` without a room or
-    /// where the pose is not determined.
-    pub fn room_bound(
-        &self,
-        pose: &Pose,
-        moment_am2: f64,
-        sigma_a_per_m: f64,
-    ) -> Option<room::RoomBound> {
-        let used: Vec<(usize, Option<CMatrix3>)> =
-            (0..self.sensors.len()).map(|i| (i, None)).collect();
-        self.room_bound_with(pose, &used, moment_am2, sigma_a_per_m)
-    }
-
-    /// [`Self::room_bound`] for a localization with the sensors `used`
-    /// (indices into [`Self::sensors`]), each with the whitening of its
-    /// field estimate (`None`: σ alone; with the ADC floors of the paths its
-    /// coils were read through, `localize::noise::whitening`).
-    pub fn room_bound_with(
-        &self,
-        pose: &Pose,
-        used: &[(usize, Option<CMatrix3>)],
-        moment_am2: f64,
-        sigma_a_per_m: f64,
-    ) -> Option<room::RoomBound> {
+    /// What the room's bound needs of this calibration; `None` without a
+    /// room.
+    pub fn room_solution(&self) -> Option<RoomSolution> {
         let r = self.room.as_ref()?;
-        let g = self.g();
-        let solved = room::SolvedRoom {
-            terms: &r.terms,
-            sensors_m: &r.surveyed_m,
-            g: &g,
-            state: &r.state,
-            covariance: &r.covariance,
-        };
-        room::bound_at(&solved, used, pose, moment_am2, sigma_a_per_m)
+        Some(RoomSolution {
+            addresses: self.sensors.iter().map(|s| s.address).collect(),
+            terms: r.terms.clone(),
+            surveyed_m: r.surveyed_m.clone(),
+            g: self.g(),
+            state: r.state.clone(),
+            covariance: r.covariance.reduced.clone(),
+        })
     }
 
     /// The calibration file (method `joint`) with the refined poses, the
@@ -421,11 +596,19 @@ impl JointCalibration {
     pub fn to_file(&self) -> CalibrationFile {
         let mut file = sensors_file("joint", &self.sensors, &self.covariance);
         if let Some(room) = &self.room {
+            // What a calibration held at zero is left out, as the file
+            // reads an absent position (the survey) and absent offsets
+            // (concentric coils).
+            let geometry = room.terms.geometry;
             for (s, r) in file.sensors.iter_mut().zip(&room.sensors) {
-                s.position_m = Some(r.position_m.into());
-                s.position_sigma_m = Some(r.position_sigma_m.into());
-                s.coil_offsets_m = Some(r.coil_offsets_m.map(Into::into));
-                s.coil_offsets_sigma_m = Some(r.coil_offsets_sigma_m.map(Into::into));
+                if geometry.estimates(0) {
+                    s.position_m = Some(r.position_m.into());
+                    s.position_sigma_m = Some(r.position_sigma_m.into());
+                }
+                if geometry.estimates(3) {
+                    s.coil_offsets_m = Some(r.coil_offsets_m.map(Into::into));
+                    s.coil_offsets_sigma_m = Some(r.coil_offsets_sigma_m.map(Into::into));
+                }
             }
             file.conductors = room
                 .conductors
@@ -437,6 +620,11 @@ impl JointCalibration {
                     p_sigma_m: Some(c.p_sigma_m),
                 })
                 .collect();
+            file.room_covariance = Some(crate::file::RoomCovarianceRecord::new(
+                self.sensors.iter().map(|s| s.address).collect(),
+                room.conductors.len(),
+                &room.covariance.reduced,
+            ));
         }
         file.poses = self
             .poses
@@ -523,7 +711,10 @@ pub fn calibrate_joint(
 /// with `room`'s field model, and every sensor's position, coil centres
 /// and each conductor's depth estimated with G and the poses. The start is
 /// the same (the paper's G, the prisms' poses), every correction and offset
-/// at zero, each depth at [`room::RoomState::start`]'s.
+/// at zero, each depth at [`room::RoomState::start`]'s. Where
+/// `options.room_model_test_probability` is positive, the geometry kept is
+/// the simplest set the data cannot tell from every unknown
+/// ([`GeometrySelection`], in [`RoomEstimate::selection`]).
 #[allow(clippy::too_many_arguments)]
 pub fn calibrate_joint_room(
     capture: &Capture,
@@ -694,6 +885,24 @@ fn calibrate_joint_in(
         iterations += report.iterations;
         solved_plain = true;
     }
+    let selection = match &problem.room {
+        Some(t)
+            if t.geometry == room::GeometryUnknowns::All
+                && options.room_model_test_probability > 0.0 =>
+        {
+            let (selection, more) = select_geometry(
+                &mut problem,
+                &mut state,
+                sensors,
+                &options.solver,
+                options.room_model_test_probability,
+                0,
+            )?;
+            iterations += more;
+            Some(selection)
+        }
+        _ => None,
+    };
     in_reported_gauge(&mut state.g, sensors);
     flagged.sort_by_key(|f| f.k);
 
@@ -765,7 +974,8 @@ fn calibrate_joint_in(
     } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
     let room_estimate = match (&problem.room, &state.room, &room_cov) {
         (Some(terms), Some(rs), Some(rc)) => {
-            let estimate = room_estimate(terms, rs, rc, sensors, residuals.prior);
+            let mut estimate = room_estimate(terms, rs, rc, sensors, residuals.prior);
+            estimate.selection = selection;
             for (s, r) in joint_sensors.iter_mut().zip(&estimate.sensors) {
                 s.position_m = r.position_m;
             }
@@ -806,6 +1016,7 @@ pub(crate) fn room_estimate(
             let c = cov.geometry(eta);
             let sigma = |i: usize| c[(i, i)].max(0.0).sqrt();
             SensorRoomEstimate {
+                address: s.address,
                 position_m: s.position_m + state.delta_m[eta],
                 position_sigma_m: Vector3::from_fn(|i, _| sigma(i)),
                 correction_m: state.delta_m[eta],
@@ -840,7 +1051,115 @@ pub(crate) fn room_estimate(
         terms: terms.clone(),
         state: state.clone(),
         covariance: cov.clone(),
+        selection: None,
     }
+}
+
+/// `eᵀC⁻¹e` of sensor η's coil centres `δ + R·o_i` (nine coordinates)
+/// against zero, `C` from its 12×12 geometry covariance.
+fn centres_chi2(
+    terms: &room::RoomTerms,
+    state: &room::RoomState,
+    cov: &room::RoomCovariance,
+    eta: usize,
+) -> f64 {
+    let r = terms.rotations[eta].matrix();
+    let mut j = nalgebra::DMatrix::<f64>::zeros(9, room::GEOMETRY_PARAMS);
+    let mut e = nalgebra::DVector::<f64>::zeros(9);
+    for i in 0..3 {
+        j.view_mut((3 * i, 0), (3, 3)).fill_with_identity();
+        j.view_mut((3 * i, 3 + 3 * i), (3, 3)).copy_from(r);
+        let c = state.delta_m[eta] + r * state.offsets_m[eta][i];
+        e.rows_mut(3 * i, 3).copy_from(&c);
+    }
+    let c = &j * cov.geometry(eta) * j.transpose();
+    c.cholesky()
+        .map_or(f64::INFINITY, |ch| e.dot(&ch.solve(&e)))
+}
+
+/// [`GeometrySelection`] from the solution with every unknown in `problem`
+/// and `state`, which become the kept set's; and the solver's iterations.
+/// A simpler set passes where its test's p-value is at least `alpha`; none
+/// is tried where every unknown fails its own χ² test (p below `alpha` and
+/// 1e-4).
+/// `unseen` counts the directions of the coil centres that only the priors
+/// fix in every set (the scene's similarity without prisms): the field
+/// fixes that many fewer coordinates of the surveyed set's giving up.
+pub(crate) fn select_geometry(
+    problem: &mut JointProblem,
+    state: &mut JointState,
+    sensors: &[SensorStart],
+    solver: &SolveOptions,
+    alpha: f64,
+    unseen: usize,
+) -> Result<(GeometrySelection, u32), SolveError> {
+    let all_test = residuals::consistency(problem, &block_residuals(problem, state));
+    let all_statistic = all_test.statistic;
+    let terms = problem.room.as_ref().expect("a room").clone();
+    let rs = state.room.as_ref().expect("a room state");
+    let cov = room::covariance(problem, state)?;
+    let all = room_estimate(&terms, rs, &cov, sensors, 0.0).sensors;
+    let all_centres_chi2 = (0..sensors.len())
+        .map(|eta| centres_chi2(&terms, rs, &cov, eta))
+        .collect();
+    let mut tests = Vec::new();
+    let mut kept = room::GeometryUnknowns::All;
+    let mut iterations = 0;
+    let full = room::GeometryUnknowns::All.identified_per_sensor();
+    // Where every unknown does not explain the data, fewer will not either:
+    // nothing is tried (a model that cannot fit spends its iterations).
+    let fits = all_test.p_value >= alpha.min(1e-4);
+    for geometry in [
+        room::GeometryUnknowns::Surveyed,
+        room::GeometryUnknowns::Positions,
+    ]
+    .into_iter()
+    .filter(|_| fits)
+    {
+        let mut simpler = problem.clone();
+        let t = simpler.room.as_mut().expect("a room");
+        t.geometry = geometry;
+        let mut next = state.clone();
+        next.room = Some(t.held_at_zero(rs));
+        let given_up = (full - geometry.identified_per_sensor()) * sensors.len();
+        let dof = match geometry {
+            room::GeometryUnknowns::Surveyed => given_up.saturating_sub(unseen).max(1),
+            _ => given_up,
+        };
+        let increase = match sparse_lm::solve(&simpler, &mut next, solver) {
+            Ok(report) => {
+                iterations += report.iterations;
+                residuals::consistency(&simpler, &block_residuals(&simpler, &next)).statistic
+                    - all_statistic
+            }
+            Err(_) => f64::INFINITY,
+        };
+        let p_value = chi2::survival(increase.max(0.0), dof as f64);
+        let passed = p_value >= alpha;
+        tests.push(NestedTest {
+            geometry,
+            increase,
+            dof,
+            p_value,
+            passed,
+        });
+        if passed {
+            kept = geometry;
+            *problem = simpler;
+            *state = next;
+            break;
+        }
+    }
+    Ok((
+        GeometrySelection {
+            kept,
+            all_statistic,
+            all,
+            all_centres_chi2,
+            tests,
+        },
+        iterations,
+    ))
 }
 
 #[cfg(test)]

@@ -136,6 +136,10 @@ pub struct SelfCalOptions {
     /// With anchors, their prisms as observations (and their roll seen);
     /// without it the anchors only start G.
     pub tachymeter: Option<PrismGeometry>,
+    /// The room-aware self-calibration keeps a simpler set of geometry
+    /// unknowns where its likelihood-ratio test passes at this level
+    /// (`crate::joint::GeometrySelection`); 0 keeps every unknown.
+    pub room_model_test_probability: f64,
 }
 
 impl Default for SelfCalOptions {
@@ -150,6 +154,7 @@ impl Default for SelfCalOptions {
             realness_start: true,
             anchors: false,
             tachymeter: None,
+            room_model_test_probability: 0.01,
         }
     }
 }

@@ -374,11 +374,22 @@ fn bound(a: &BoundArgs) -> Result<()> {
         .as_deref()
         .map(CalibrationFile::read)
         .transpose()?;
-    let b = pipeline::bound(&config, &capture, truth.as_ref(), calibration.as_ref())?;
+    // A room-aware calibration's bound is the room's, with every estimate's
+    // uncertainty; any other's is model.md's point dipole.
+    let room = match &calibration {
+        Some(c) => pipeline::room_bound(&config, &capture, truth.as_ref(), c)?,
+        None => None,
+    };
+    let b = match room {
+        Some(b) => b,
+        None => pipeline::bound(&config, &capture, truth.as_ref(), calibration.as_ref())?,
+    };
     if let (Some(c), Some(path)) = (&calibration, &a.calibration) {
-        if !c.conductors.is_empty() || c.sensors.iter().any(|s| s.position_m.is_some()) {
+        let room_keys =
+            !c.conductors.is_empty() || c.sensors.iter().any(|s| s.position_m.is_some());
+        if room_keys && c.room_covariance.is_none() {
             eprintln!(
-                "note: {} is a room-aware calibration; these bounds are the point dipole's at the surveyed positions with its G covariance alone: the file keeps each room estimate's σ, not their covariance, so the bound with the room's field and every estimate's uncertainty is the one `rig calibrate` printed",
+                "note: {} has room estimates but no [room_covariance]: these bounds are the point dipole's at the surveyed positions with its G covariance alone",
                 path.display()
             );
         }
@@ -443,6 +454,9 @@ pub fn calibration_summary(
             if s.rounds == 1 { "" } else { "s" },
             s.anchors_used
         );
+    }
+    if let Some(g) = &report.room_geometry {
+        out += &g.to_string();
     }
     for k in &report.flagged {
         out +=

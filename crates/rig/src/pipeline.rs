@@ -42,6 +42,8 @@ pub enum PipelineError {
     NoReference { k: u32 },
     #[error("the poses file has no row for point k={k} of the capture")]
     MissingPose { k: u32 },
+    #[error("the room-aware calibration does not match rig.toml: {0}")]
+    RoomCalibration(String),
 }
 
 /// The capture's sensors and the configuration's must be the same set.
@@ -122,6 +124,9 @@ pub struct CalibrationReport {
     /// room's field and the uncertainty of every estimate (G, positions,
     /// coil centres, depths), which the file keeps only as σ.
     pub room_bound: Option<BoundSummary>,
+    /// Which geometry unknowns the room-aware joint calibration kept, and
+    /// the tests that chose them.
+    pub room_geometry: Option<calib::joint::GeometrySelection>,
 }
 
 /// How a self-calibration went, for the operator.
@@ -186,6 +191,7 @@ pub fn calibrate_with(
                 self_calibration: None,
                 diagnosis: None,
                 room_bound: None,
+                room_geometry: None,
             })
         }
         CalibrationMethod::Joint => {
@@ -233,6 +239,7 @@ pub fn calibrate_with(
                 self_calibration: None,
                 diagnosis: Some(diagnosis),
                 room_bound: None,
+                room_geometry: None,
             })
         }
         CalibrationMethod::JointRoom => {
@@ -263,6 +270,7 @@ pub fn calibrate_with(
                 // model's own χ² verdict is in the file.
                 diagnosis: None,
                 room_bound: room_calibration_bound(config, capture, &joint),
+                room_geometry: joint.room.as_ref().and_then(|r| r.selection.clone()),
             })
         }
         CalibrationMethod::SelfCal { anchors } => {
@@ -289,6 +297,7 @@ pub fn calibrate_with(
                 }),
                 diagnosis: None,
                 room_bound: None,
+                room_geometry: None,
             })
         }
         CalibrationMethod::SelfCalRoom => {
@@ -312,6 +321,11 @@ pub fn calibrate_with(
                 }),
                 diagnosis: None,
                 room_bound: room_calibration_bound(config, capture, &cal.calibration),
+                room_geometry: cal
+                    .calibration
+                    .room
+                    .as_ref()
+                    .and_then(|r| r.selection.clone()),
             })
         }
     }
@@ -337,7 +351,9 @@ fn selfcal_options(config: &RigConfig, anchors: bool) -> calib::selfcal::SelfCal
 /// rotation, and the priors' σ (`[room] survey_sigma_m`,
 /// `coil_offset_sigma_m`, or their defaults).
 pub fn room_terms(config: &RigConfig) -> calib::joint::room::RoomTerms {
-    use calib::joint::room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, RoomTerms};
+    use calib::joint::room::{
+        DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomTerms,
+    };
     RoomTerms {
         model: config.room_model(&[]),
         rotations: config
@@ -350,6 +366,7 @@ pub fn room_terms(config: &RigConfig) -> calib::joint::room::RoomTerms {
             .room
             .coil_offset_sigma_m
             .unwrap_or(DEFAULT_OFFSET_SIGMA_M),
+        geometry: GeometryUnknowns::All,
     }
 }
 
@@ -638,6 +655,55 @@ pub fn bound(
     Ok(bound_at(config, &points, truth, calibration, at))
 }
 
+/// [`bound`] with the room's field and every estimate's uncertainty, for a
+/// room-aware calibration file (one with a `[room_covariance]`): the room
+/// as rig.toml describes it and as the file estimated it. `None` for any
+/// other calibration.
+pub fn room_bound(
+    config: &RigConfig,
+    capture: &Capture,
+    truth: Option<&Truth>,
+    calibration: &CalibrationFile,
+) -> Result<Option<BoundSummary>, PipelineError> {
+    let surveyed = calibration
+        .sensors
+        .iter()
+        .map(|s| {
+            config.sensor(s.address).map(|c| c.position()).ok_or(
+                PipelineError::SensorNotConfigured {
+                    address: s.address,
+                    config: "rig.toml".into(),
+                },
+            )
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut terms = room_terms(config);
+    terms.rotations = calibration
+        .sensors
+        .iter()
+        .filter_map(|s| config.sensor(s.address))
+        .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
+        .collect();
+    let Some(solution) = calib::joint::RoomSolution::from_file(calibration, terms, surveyed)
+        .map_err(PipelineError::RoomCalibration)?
+    else {
+        return Ok(None);
+    };
+    let refs = reference_poses(capture, truth)?;
+    let points: Vec<(&CaptureRecord, Pose)> = capture
+        .records
+        .iter()
+        .zip(refs)
+        .map(|(r, (_, pose))| (r, pose))
+        .collect();
+    let at = if truth.is_some() {
+        "truth (room model)"
+    } else {
+        "reference (room model)"
+    };
+    Ok(room_bound_of(config, &points, &solution, at))
+}
+
 /// The bound at a calibration's own refined poses (a joint or a
 /// self-calibration keeps them, and its G covariance): what the room allows
 /// where the TX was during the calibration, localized with this calibration.
@@ -706,8 +772,18 @@ pub fn room_bound_at(
     calibration: &calib::joint::JointCalibration,
     at: &'static str,
 ) -> Option<BoundSummary> {
-    calibration.room.as_ref()?;
-    let g = calibration.g();
+    room_bound_of(config, points, &calibration.room_solution()?, at)
+}
+
+/// [`room_bound_at`] for a room-aware calibration as its bound needs it,
+/// from memory or from a file (`calib::joint::RoomSolution`).
+pub fn room_bound_of(
+    config: &RigConfig,
+    points: &[(&CaptureRecord, Pose)],
+    solution: &calib::joint::RoomSolution,
+    at: &'static str,
+) -> Option<BoundSummary> {
+    let g = &solution.g;
     let adc_error_v = dft_error_v(config);
     let (mut pos, mut ang, mut adc_pos, mut adc_ang, mut cal_pos, mut cal_ang) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
@@ -721,11 +797,7 @@ pub fn room_bound_at(
         let mut plain = Vec::new();
         let mut floored = Vec::new();
         for r in record.sensors.iter().filter(|r| !r.any_saturated()) {
-            let Some(i) = calibration
-                .sensors
-                .iter()
-                .position(|s| s.address == r.address)
-            else {
+            let Some(i) = solution.addresses.iter().position(|a| *a == r.address) else {
                 continue;
             };
             let Some(sensor) = config.sensor(r.address) else {
@@ -744,7 +816,7 @@ pub fn room_bound_at(
             ));
         }
         let bound = |used: &[(usize, Option<localize::CMatrix3>)]| {
-            calibration.room_bound_with(pose, used, config.moment_am2, config.sigma_a_per_m())
+            solution.bound_with(pose, used, config.moment_am2, config.sigma_a_per_m())
         };
         let (Some(b), Some(f)) = (bound(&plain), bound(&floored)) else {
             continue;

@@ -9,6 +9,7 @@
 //! build: they are `#[ignore]`d (TESTING.md has the command); CI runs the
 //! cheaper synthetic case in calib's unit tests.
 
+use calib::joint::room::GeometryUnknowns;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
 use rig::config::RigConfig;
@@ -120,6 +121,18 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
         )),
         seconds,
     );
+    if let Some(sel) = calibration.room.as_ref().and_then(|r| r.selection.as_ref()) {
+        for t in &sel.tests {
+            eprintln!(
+                "  {}: χ² rises by {:.1} for {} dof, p = {:.3}{}",
+                t.geometry.name(),
+                t.increase,
+                t.dof,
+                t.p_value,
+                if t.passed { ", kept" } else { "" }
+            );
+        }
+    }
     if std::env::var_os("ROOM_DEBUG").is_some() {
         diagnose(scenario, &file);
     }
@@ -209,10 +222,32 @@ fn office_real_room_calibration_explains_the_room() {
     assert!(config.names_a_room());
     let r = run(&scenario, &config, 2019, true);
     assert_recovers(&r, "office-real seed 2019", 2.5);
+    // Every effect is in office-real: the tests keep every geometry unknown.
+    assert_eq!(kept(&r), GeometryUnknowns::All);
     // The file `rig calibrate` writes reads back as `rig localize` reads it,
     // with every estimate and its σ.
     let file = r.calibration.to_file();
-    written_and_read_back(&file, "room-calibration");
+    let read = written_and_read_back(&file, "room-calibration");
+    // `rig bound` with the file read back gives the bound of the calibration
+    // in memory: the room's field and the covariance of every estimate.
+    let sim = simulate(&scenario, 2019, false).expect("simulates");
+    let from_file = pipeline::room_bound(
+        &config,
+        &sim.trajectory.capture,
+        Some(&sim.trajectory.truth),
+        &read,
+    )
+    .expect("matches rig.toml")
+    .expect("a room bound");
+    let (bp, ba) = r.bound.expect("a room bound");
+    let (fp, fa) = (
+        from_file.calibrated_rmse_position_m.expect("position"),
+        from_file.calibrated_rmse_angle_deg.expect("angle"),
+    );
+    assert!(
+        (fp / bp - 1.0).abs() < 1e-9 && (fa / ba - 1.0).abs() < 1e-9,
+        "from the file {fp} m {fa}°, in memory {bp} m {ba}°"
+    );
     // The floor's depth, against the lab's (σ from the calibration).
     let est = &r.calibration.room.as_ref().unwrap().conductors[0];
     let truth = scenario.room_model().conductors[0].p_m;
@@ -225,7 +260,6 @@ fn office_real_room_calibration_explains_the_room() {
     );
     // What `rig calibrate` prints: the room's bound at the refined poses,
     // each uncertainty adding to the last.
-    let sim = simulate(&scenario, 2019, false).expect("simulates");
     let b = pipeline::room_calibration_bound(&config, &sim.calibration.capture, &r.calibration)
         .expect("a room bound");
     assert_eq!(b.points, 40);
@@ -259,15 +293,40 @@ fn office_real_room_calibration_over_seeds() {
     }
 }
 
+/// The geometry unknowns the calibration kept.
+fn kept(r: &Run) -> GeometryUnknowns {
+    r.calibration
+        .room
+        .as_ref()
+        .and_then(|room| room.selection.as_ref())
+        .expect("a room-aware joint calibration chooses its geometry")
+        .kept
+}
+
+/// Each effect alone, with the geometry it needs and how close to the
+/// oracle it comes. Where the effect needs no geometry unknown (the loops
+/// rig.toml knows, the floor's depth) the tests hold every position and
+/// coil centre, and the calibration is within 1.3× the oracle. Where it
+/// needs them (each sensor's position, or its coil centres) forty poses fix
+/// them to a millimetre or two, and the bound with their uncertainty is
+/// itself about twice the oracle: each run is held within 1.3× that bound
+/// (in `assert_recovers`) and, as a guard, 2.5× the oracle.
 #[test]
 #[ignore = "four scenarios, a minute in the test profile; see TESTING.md"]
 fn each_effect_alone_is_recovered() {
-    for keep in [&["coils"][..], &["survey"], &["offsets"], &["floor"]] {
+    for (keep, geometry, oracle) in [
+        (&["coils"][..], GeometryUnknowns::Surveyed, 1.3),
+        (&["survey"], GeometryUnknowns::Positions, 2.5),
+        (&["offsets"], GeometryUnknowns::All, 2.5),
+        (&["floor"], GeometryUnknowns::Surveyed, 1.3),
+    ] {
         let scenario = office_real_with(keep);
         let config = RigConfig::from_host_view(&scenario.host_view());
         for seed in [3u64, 4] {
             let r = run(&scenario, &config, seed, true);
-            assert_recovers(&r, &format!("{keep:?} seed {seed}"), 2.5);
+            let what = format!("{keep:?} seed {seed}");
+            assert_eq!(kept(&r), geometry, "{what}");
+            assert_recovers(&r, &what, oracle);
         }
     }
 }
@@ -282,14 +341,30 @@ fn office_with_the_room_model_estimates_no_room() {
         let dipole = run(&scenario, &config, seed, false);
         let room = run(&scenario, &config, seed, true);
         let (p, a) = (room.room.0 / dipole.room.0, room.room.1 / dipole.room.1);
-        eprintln!("office seed {seed}: room / dipole joint {p:.3}× {a:.3}×");
-        // Twelve more unknowns per sensor cost accuracy even where they are
-        // zero: the room model is held to its own bound, not to the dipole's
-        // figures (which it does not reach; TESTING.md).
-        assert_recovers(&room, &format!("office seed {seed}"), 3.0);
-        // The lab has no survey error and concentric coils: every estimated
-        // correction and offset is zero within its uncertainty.
-        for s in &room.calibration.room.as_ref().unwrap().sensors {
+        eprintln!("office seed {seed}: room / dipole joint {p:.4}× {a:.4}×");
+        // The lab has no survey error and concentric coils: the tests hold
+        // every position and coil centre, and the room-aware calibration is
+        // the dipole joint's to the digits the README prints.
+        assert_eq!(kept(&room), GeometryUnknowns::Surveyed, "seed {seed}");
+        assert!(
+            (p - 1.0).abs() < 0.01 && (a - 1.0).abs() < 0.01,
+            "seed {seed}: room {:?} vs dipole {:?}",
+            room.room,
+            dipole.room
+        );
+        assert_eq!(room.room.2, dipole.room.2, "seed {seed}: poses passing χ²");
+        // In the fit with every unknown, each estimated correction and
+        // offset is zero within its uncertainty, and so is each sensor's
+        // set of coil centres taken together.
+        let selection = room
+            .calibration
+            .room
+            .as_ref()
+            .unwrap()
+            .selection
+            .as_ref()
+            .unwrap();
+        for (s, chi2) in selection.all.iter().zip(&selection.all_centres_chi2) {
             for i in 0..3 {
                 assert!(
                     s.correction_m[i].abs() <= 3.0 * s.position_sigma_m[i],
@@ -306,6 +381,12 @@ fn office_with_the_room_model_estimates_no_room() {
                     );
                 }
             }
+            // χ²₉ beyond 33.7 has p = 1e-4.
+            assert!(
+                *chi2 < 33.7,
+                "seed {seed}: sensor {}: χ² {chi2:.1}",
+                s.address
+            );
         }
     }
 }

@@ -285,3 +285,37 @@ fn office_real_room_self_calibration_over_seeds() {
         assert_holds(&r, &format!("office-real seed {seed}"), 2.3, 25.0, 1.6);
     }
 }
+
+/// office.toml has no room to estimate: the room-aware self-calibration's
+/// tests hold every position and coil centre at the survey, and it is the
+/// dipole self-calibration of the same capture to the digits the README
+/// prints.
+#[test]
+#[ignore = "two self-calibrations, a minute in the test profile; see TESTING.md"]
+fn office_room_self_calibration_is_the_dipole_one() {
+    let scenario = Scenario::office().expect("office");
+    let config = RigConfig::from_host_view(&scenario.host_view());
+    for seed in [1u64, 2] {
+        let sim = simulate(&scenario, seed, false).expect("simulates");
+        let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
+        let capture = &sim.calibration.capture;
+        let calibrate =
+            |method| pipeline::calibrate_with(&config, capture, method).expect("self-calibrates");
+        let room = calibrate(pipeline::CalibrationMethod::SelfCalRoom);
+        let dipole = calibrate(pipeline::CalibrationMethod::SelfCal { anchors: false });
+        let selection = room.room_geometry.as_ref().expect("a selection");
+        assert_eq!(
+            selection.kept,
+            calib::joint::room::GeometryUnknowns::Surveyed,
+            "seed {seed}: {selection}"
+        );
+        let r = errors(&config, traj, truth, &room.file);
+        let d = errors(&config, traj, truth, &dipole.file);
+        eprintln!("office seed {seed}: room-aware self {r:?}, dipole self {d:?}");
+        assert!(
+            (r.0 / d.0 - 1.0).abs() < 0.01 && (r.1 / d.1 - 1.0).abs() < 0.01,
+            "seed {seed}: room-aware {r:?} vs dipole {d:?}"
+        );
+        assert_eq!(r.2, d.2, "seed {seed}: poses passing χ²");
+    }
+}

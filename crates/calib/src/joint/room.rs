@@ -30,6 +30,19 @@
 //! such. The conductors' depths get no prior: poses at several heights fix
 //! them (room.md, "Identifiability"). G's common phase keeps its gauge row.
 //!
+//! # Which geometry is estimated
+//! [`GeometryUnknowns`] says which of the geometry unknowns a solve moves:
+//! all of them, each sensor's position alone (its coils at that position),
+//! or none (the survey and concentric coils as rig.toml has them). The
+//! others stay at zero and drop out of the normal equations, the
+//! covariance and the bound. [`crate::joint::calibrate_joint_room`] solves
+//! with all of them, then keeps the simplest set that a likelihood-ratio
+//! test cannot tell from it: unknowns that are zero within their
+//! uncertainty still cost accuracy (each adds its variance to every pose),
+//! and a room whose coils are concentric and whose survey is good would
+//! otherwise come out worse than the point-dipole calibration of the same
+//! capture.
+//!
 //! # Jacobian
 //! The pose columns are `localize::room`'s analytic ones. The geometry and
 //! depth columns are central differences of `RoomModel::sensor_field`: a
@@ -80,7 +93,8 @@ const MAX_PHASE: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
 /// What the room adds to the joint problem: the field model (its
 /// conductors' planes and sides; their depths are [`RoomState::log_p`]),
-/// each sensor's rotation `R_nb`, and the priors' σ.
+/// each sensor's rotation `R_nb`, the priors' σ, and which geometry
+/// unknowns are estimated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoomTerms {
     pub model: RoomModel,
@@ -88,6 +102,62 @@ pub struct RoomTerms {
     pub rotations: Vec<Rotation3<f64>>,
     pub survey_sigma_m: f64,
     pub offset_sigma_m: f64,
+    pub geometry: GeometryUnknowns,
+}
+
+/// Which of each sensor's twelve geometry unknowns a solve estimates; the
+/// rest are held at zero (see the module doc). Every conductor's depth is
+/// estimated in each case.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GeometryUnknowns {
+    /// The position correction δ and the three coil centres.
+    All,
+    /// δ alone: each sensor's coils move together, concentric.
+    Positions,
+    /// Neither: the surveyed positions and concentric coils.
+    Surveyed,
+}
+
+impl GeometryUnknowns {
+    /// Whether geometry column `c` (0..3 δ, 3..12 the coil centres) is
+    /// estimated.
+    pub fn estimates(self, c: usize) -> bool {
+        match self {
+            Self::All => true,
+            Self::Positions => c < 3,
+            Self::Surveyed => false,
+        }
+    }
+
+    /// How many of a sensor's coordinates the field fixes in this set: the
+    /// three coil centres (nine) with every unknown, the position (three)
+    /// with δ alone. The split between δ and the offsets is the priors'
+    /// (module doc), so it adds none.
+    pub fn identified_per_sensor(self) -> usize {
+        match self {
+            Self::All => 9,
+            Self::Positions => 3,
+            Self::Surveyed => 0,
+        }
+    }
+
+    /// A short name, for logs and tests.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::All => "positions and coil centres",
+            Self::Positions => "positions",
+            Self::Surveyed => "surveyed",
+        }
+    }
+
+    /// What the set estimates, for the operator.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::All => "each sensor's position and its three coil centres estimated",
+            Self::Positions => "each sensor's position estimated, its coils concentric",
+            Self::Surveyed => "the surveyed positions, concentric coils",
+        }
+    }
 }
 
 /// The room's unknowns.
@@ -160,6 +230,32 @@ impl RoomTerms {
 
     fn conductor_params(&self) -> usize {
         CONDUCTOR_PARAMS * self.model.conductors.len()
+    }
+
+    /// The reduced system's indices of the geometry unknowns held at zero.
+    fn held(&self, sensors: usize) -> impl Iterator<Item = usize> + '_ {
+        (0..sensors).flat_map(move |eta| {
+            (0..GEOMETRY_PARAMS)
+                .filter(|&c| !self.geometry.estimates(c))
+                .map(move |c| SENSOR_PARAMS * eta + G_PARAMS + c)
+        })
+    }
+
+    /// `state` with the unknowns this set holds set to zero.
+    pub fn held_at_zero(&self, state: &RoomState) -> RoomState {
+        let mut out = state.clone();
+        for (d, o) in out.delta_m.iter_mut().zip(&mut out.offsets_m) {
+            for c in 0..GEOMETRY_PARAMS {
+                if !self.geometry.estimates(c) {
+                    if c < 3 {
+                        d[c] = 0.0;
+                    } else {
+                        o[(c - 3) / 3][(c - 3) % 3] = 0.0;
+                    }
+                }
+            }
+        }
+        out
     }
 }
 
@@ -540,6 +636,14 @@ fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Re
         s.ger(pin.weight, &a, &a, 1.0);
         rhs.axpy(pin.weight * lin.pin_residual, &a, 1.0);
     }
+    // A held unknown is a constant: eliminating the poses and dropping its
+    // row and column commute, so it drops out here, its step zero.
+    for i in terms(problem).held(ns) {
+        s.row_mut(i).fill(0.0);
+        s.column_mut(i).fill(0.0);
+        s[(i, i)] = 1.0;
+        rhs[i] = 0.0;
+    }
     Ok(Reduced { s, rhs, u_inv })
 }
 
@@ -803,11 +907,15 @@ pub fn covariance(
     let lin = linearize(problem, state, &gauge_w, &ws);
     let red = reduce(problem, &lin, 0.0)?;
     let n = red.s.nrows();
-    let s_inv = red
+    let mut s_inv = red
         .s
         .cholesky()
         .ok_or(SolveError::SingularReduced)?
         .inverse();
+    for i in terms(problem).held(ns) {
+        s_inv.row_mut(i).fill(0.0);
+        s_inv.column_mut(i).fill(0.0);
+    }
     let mut p = DMatrix::<f64>::identity(n, n);
     for (eta, g) in state.g.iter().enumerate() {
         let d = g_to_params(&(g * Complex64::new(0.0, 1.0)));
@@ -861,14 +969,15 @@ pub struct RoomBound {
 }
 
 /// What [`bound_at`] needs of a solution: the problem's room terms and
-/// surveyed positions, the solved state, and its covariance.
+/// surveyed positions, the solved state, and the covariance of every
+/// reduced unknown ([`RoomCovariance::reduced`]).
 #[derive(Debug, Clone, Copy)]
 pub struct SolvedRoom<'a> {
     pub terms: &'a RoomTerms,
     pub sensors_m: &'a [Vector3<f64>],
     pub g: &'a [CMatrix3],
     pub state: &'a RoomState,
-    pub covariance: &'a RoomCovariance,
+    pub covariance: &'a DMatrix<f64>,
 }
 
 /// [`RoomBound`] at `pose` for a localization with the sensors `used`
@@ -882,7 +991,7 @@ pub fn bound_at(
 ) -> Option<RoomBound> {
     let ns = solved.sensors_m.len();
     let q = solved.terms.conductor_params();
-    let n = solved.covariance.reduced.nrows();
+    let n = solved.covariance.nrows();
     let model = solved.terms.model_at(solved.state);
     let (u, v) = pose.tangent_basis();
     let mut jtj = nalgebra::Matrix5::<f64>::zeros();
@@ -915,7 +1024,7 @@ pub fn bound_at(
     }
     let jtj_inv = jtj.try_inverse()?;
     let a = DMatrix::from_fn(5, 5, |i, j| jtj_inv[(i, j)]) * &jpt;
-    let cal = &a * &solved.covariance.reduced * a.transpose();
+    let cal = &a * solved.covariance * a.transpose();
     Some(RoomBound {
         known: jtj_inv * 0.5,
         calibration: nalgebra::Matrix5::from_fn(|i, j| 0.5 * (cal[(i, j)] + cal[(j, i)])),

@@ -72,10 +72,10 @@ use super::verdict::passes;
 use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, rounds};
 use crate::file::{CalibrationFile, ConsistencyRecord};
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
-use crate::joint::room::{RoomState, RoomTerms};
+use crate::joint::room::{GeometryUnknowns, RoomState, RoomTerms};
 use crate::joint::{
     JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2, diagnosis,
-    in_reported_gauge, room, room_estimate, sparse_lm,
+    in_reported_gauge, room, room_estimate, select_geometry, sparse_lm,
 };
 use crate::paper::SensorStart;
 use localize::capture::Capture;
@@ -88,6 +88,8 @@ use nalgebra::Vector3;
 /// is searched for over the whole box too (about one good point in a
 /// million is searched for by chance; the search only keeps a better fit).
 pub const RELOCALIZE_P: f64 = 1e-6;
+/// The scene's translation, rotation and scale: what no field sees.
+const SIMILARITY: usize = 7;
 /// Re-localizations and solves with the room, at most.
 pub const ROOM_ROUNDS: u32 = 4;
 /// A re-localization that moves no point by more than this ends the rounds, m.
@@ -253,6 +255,30 @@ fn with_room(
             break;
         }
     }
+    // The scene's similarity (seven directions) is the priors' alone in
+    // every set but the surveyed one, where the survey fixes it.
+    let selection = if options.room_model_test_probability > 0.0 {
+        let (selection, more) = select_geometry(
+            &mut problem,
+            &mut state,
+            sensors,
+            &solver,
+            options.room_model_test_probability,
+            SIMILARITY,
+        )
+        .map_err(|source| SelfCalError::Solve {
+            round: dipole_rounds + history.len() as u32 + 1,
+            source,
+        })?;
+        iterations += more;
+        if selection.kept != GeometryUnknowns::All {
+            test = residuals::consistency(&problem, &block_residuals(&problem, &state));
+        }
+        Some(selection)
+    } else {
+        None
+    };
+    let terms = problem.room.as_ref().expect("the room's terms").clone();
     in_reported_gauge(&mut state.g, sensors);
     let residuals = block_residuals(&problem, &state);
     if !passes(&test, options.significance) {
@@ -302,7 +328,8 @@ fn with_room(
         &saturated,
     );
     let room_state = state.room.as_ref().expect("the room's unknowns");
-    let estimate = room_estimate(terms, room_state, &cov, sensors, residuals.prior);
+    let mut estimate = room_estimate(&terms, room_state, &cov, sensors, residuals.prior);
+    estimate.selection = selection;
     for (s, r) in out_sensors.iter_mut().zip(&estimate.sensors) {
         s.position_m = r.position_m;
     }

@@ -80,97 +80,129 @@ fn room_columns_match_direct_differences() {
     }
 }
 
-/// A synthetic office with a floor of 4 S/m, each sensor's survey a few
-/// millimetres off and its coils up to 2 cm off centre (point dipole TX and
-/// point coils, so that it is cheap): the room-aware joint calibration
-/// passes χ², finds the floor's p and every coil centre within their
-/// uncertainty; the dipole joint calibration of the same data fails χ².
-#[test]
-fn synthetic_room_is_recovered_within_its_uncertainty() {
+/// The room-aware and the dipole joint calibration of a synthetic office
+/// with a floor of 4 S/m, each sensor's survey off by N(0, `survey_m`) per
+/// coordinate and its coils off centre by up to `offset_m` (point dipole
+/// TX and point coils, so that it is cheap); and the lab's floor and
+/// geometry.
+fn synthetic_room(
+    seed: u64,
+    survey_m: f64,
+    offset_m: f64,
+) -> (
+    crate::joint::JointCalibration,
+    crate::joint::JointCalibration,
+    Conductor,
+    Vec<SensorGeometry>,
+) {
     use crate::joint::synthetic::{Rng, SyntheticSetup};
     use crate::joint::{JointOptions, calibrate_joint, calibrate_joint_room};
-    for seed in [3u64, 8] {
-        let setup = SyntheticSetup::office(seed, 0.7);
-        let mut rng = Rng::new(seed * 17 + 1);
-        let poses = setup.random_poses(40, &mut rng);
-        let mut cal = setup.calibration_capture(&poses, &mut rng, true);
-        let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
-        let truth_model = RoomModel {
-            conductors: vec![floor],
-            ..RoomModel::point_dipole()
-        };
-        let rotations: Vec<Rotation3<f64>> = setup
+    let setup = SyntheticSetup::office(seed, 0.7);
+    let mut rng = Rng::new(seed * 17 + 1);
+    let poses = setup.random_poses(40, &mut rng);
+    let mut cal = setup.calibration_capture(&poses, &mut rng, true);
+    let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
+    let truth_model = RoomModel {
+        conductors: vec![floor],
+        ..RoomModel::point_dipole()
+    };
+    let rotations: Vec<Rotation3<f64>> = setup
+        .sensors
+        .iter()
+        .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
+        .collect();
+    let truth: Vec<SensorGeometry> = setup
+        .sensors
+        .iter()
+        .zip(&rotations)
+        .map(|(s, r)| SensorGeometry {
+            position_m: s.position_m + Vector3::from_fn(|_, _| survey_m * rng.normal()),
+            rotation: *r,
+            coil_offsets_m: std::array::from_fn(|_| {
+                Vector3::from_fn(|_, _| rng.range(-offset_m, offset_m))
+            }),
+        })
+        .collect();
+    // The room's field in place of the dipole's, the same noise model.
+    for (record, tp) in cal.capture.records.iter_mut().zip(&poses) {
+        for (reading, (s, geometry)) in record
             .sensors
-            .iter()
-            .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
-            .collect();
-        let truth: Vec<SensorGeometry> = setup
-            .sensors
-            .iter()
-            .zip(&rotations)
-            .map(|(s, r)| SensorGeometry {
-                position_m: s.position_m + Vector3::from_fn(|_, _| 0.004 * rng.normal()),
-                rotation: *r,
-                coil_offsets_m: std::array::from_fn(|_| {
-                    Vector3::from_fn(|_, _| rng.range(-0.02, 0.02))
-                }),
-            })
-            .collect();
-        // The room's field in place of the dipole's, the same noise model.
-        for (record, tp) in cal.capture.records.iter_mut().zip(&poses) {
-            for (reading, (s, geometry)) in record
-                .sensors
-                .iter_mut()
-                .zip(setup.sensors.iter().zip(&truth))
-            {
-                let h = truth_model.sensor_field(geometry, &tp.pose(), setup.moment_am2);
-                let v = s.g_true.try_inverse().unwrap()
-                    * (h + rng.field_noise(setup.sigma_a_per_m))
-                    * Complex64::from_polar(1.0, rng.range(-3.0, 3.0));
-                reading.v_rx = std::array::from_fn(|i| [v[i].re, v[i].im]);
-            }
+            .iter_mut()
+            .zip(setup.sensors.iter().zip(&truth))
+        {
+            let h = truth_model.sensor_field(geometry, &tp.pose(), setup.moment_am2);
+            let v = s.g_true.try_inverse().unwrap()
+                * (h + rng.field_noise(setup.sigma_a_per_m))
+                * Complex64::from_polar(1.0, rng.range(-3.0, 3.0));
+            reading.v_rx = std::array::from_fn(|i| [v[i].re, v[i].im]);
         }
-        let terms = RoomTerms {
-            model: RoomModel {
-                conductors: vec![Conductor {
-                    p_m: Complex64::new(0.0, 0.0),
-                    ..floor
-                }],
-                ..RoomModel::point_dipole()
-            },
-            rotations: rotations.clone(),
-            survey_sigma_m: DEFAULT_SURVEY_SIGMA_M,
-            offset_sigma_m: DEFAULT_OFFSET_SIGMA_M,
-        };
-        let args = (
-            &cal.capture,
-            &setup.sensor_starts()[..],
-            setup.moment_am2,
-            setup.sigma_a_per_m,
-            setup.prism_offsets_m,
-            setup.prism_sigma_m,
-        );
-        let room = calibrate_joint_room(
-            args.0,
-            args.1,
-            args.2,
-            args.3,
-            args.4,
-            args.5,
-            terms,
-            &JointOptions::default(),
-        )
-        .expect("room calibration");
-        let dipole = calibrate_joint(
-            args.0,
-            args.1,
-            args.2,
-            args.3,
-            args.4,
-            args.5,
-            &JointOptions::default(),
-        )
-        .expect("dipole calibration");
+    }
+    let terms = RoomTerms {
+        model: RoomModel {
+            conductors: vec![Conductor {
+                p_m: Complex64::new(0.0, 0.0),
+                ..floor
+            }],
+            ..RoomModel::point_dipole()
+        },
+        rotations,
+        survey_sigma_m: DEFAULT_SURVEY_SIGMA_M,
+        offset_sigma_m: DEFAULT_OFFSET_SIGMA_M,
+        geometry: GeometryUnknowns::All,
+    };
+    let args = (
+        &cal.capture,
+        &setup.sensor_starts()[..],
+        setup.moment_am2,
+        setup.sigma_a_per_m,
+        setup.prism_offsets_m,
+        setup.prism_sigma_m,
+    );
+    let room = calibrate_joint_room(
+        args.0,
+        args.1,
+        args.2,
+        args.3,
+        args.4,
+        args.5,
+        terms,
+        &JointOptions::default(),
+    )
+    .expect("room calibration");
+    let dipole = calibrate_joint(
+        args.0,
+        args.1,
+        args.2,
+        args.3,
+        args.4,
+        args.5,
+        &JointOptions::default(),
+    )
+    .expect("dipole calibration");
+    (room, dipole, floor, truth)
+}
+
+/// The floor's estimated p against the lab's, within 4σ.
+fn assert_floor(room: &crate::joint::JointCalibration, floor: &Conductor, what: &str) {
+    let p = room.room.as_ref().expect("room estimate").conductors[0];
+    assert!(
+        (p.p_m - floor.p_m).re.abs() < 4.0 * p.p_sigma_m[0]
+            && (p.p_m - floor.p_m).im.abs() < 4.0 * p.p_sigma_m[1],
+        "{what}: p = {} ± {:?}, truth {}",
+        p.p_m,
+        p.p_sigma_m,
+        floor.p_m
+    );
+}
+
+/// Survey errors of 4 mm and coils up to 2 cm off centre: the room-aware
+/// joint calibration keeps every geometry unknown, passes χ², finds the
+/// floor's p and every coil centre within their uncertainty; the dipole
+/// joint calibration of the same data fails χ².
+#[test]
+fn synthetic_room_is_recovered_within_its_uncertainty() {
+    for seed in [3u64, 8] {
+        let (room, dipole, floor, truth) = synthetic_room(seed, 0.004, 0.02);
         assert!(
             room.consistency.p_value > 1e-4,
             "seed {seed}: {:?}",
@@ -182,20 +214,15 @@ fn synthetic_room_is_recovered_within_its_uncertainty() {
             dipole.consistency
         );
         let est = room.room.as_ref().expect("room estimate");
-        let p = est.conductors[0];
-        assert!(
-            (p.p_m - floor.p_m).re.abs() < 4.0 * p.p_sigma_m[0]
-                && (p.p_m - floor.p_m).im.abs() < 4.0 * p.p_sigma_m[1],
-            "seed {seed}: p = {} ± {:?}, truth {}",
-            p.p_m,
-            p.p_sigma_m,
-            floor.p_m
-        );
+        let selection = est.selection.as_ref().expect("a selection");
+        assert_eq!(selection.kept, GeometryUnknowns::All, "seed {seed}");
+        assert!(selection.tests.iter().all(|t| !t.passed));
+        assert_floor(&room, &floor, &format!("seed {seed}"));
         // Each coil centre `r + δ + R·o_i` against the truth, by its 3×3
         // covariance from the 12×12 geometry block: χ²_3 under 1e-5.
         for (eta, (s, t)) in est.sensors.iter().zip(&truth).enumerate() {
             let c = est.covariance.geometry(eta);
-            let r = rotations[eta].matrix();
+            let r = t.rotation.matrix();
             for i in 0..3 {
                 let mut j = DMatrix::<f64>::zeros(3, GEOMETRY_PARAMS);
                 j.view_mut((0, 0), (3, 3)).fill_with_identity();
@@ -213,4 +240,50 @@ fn synthetic_room_is_recovered_within_its_uncertainty() {
             }
         }
     }
+}
+
+/// Where the data show no geometry error, the calibration holds what it
+/// need not estimate: an exact survey and concentric coils keep the survey
+/// (the floor still estimated, and the file says nothing of positions or
+/// offsets); a survey a few millimetres off with concentric coils keeps
+/// the positions alone, each within its uncertainty of the truth.
+#[test]
+fn geometry_the_data_do_not_show_is_held() {
+    let (room, _, floor, _) = synthetic_room(5, 0.0, 0.0);
+    let est = room.room.as_ref().expect("room estimate");
+    let selection = est.selection.as_ref().expect("a selection");
+    assert_eq!(selection.kept, GeometryUnknowns::Surveyed, "{selection}");
+    assert!(room.consistency.p_value > 1e-4, "{:?}", room.consistency);
+    assert_floor(&room, &floor, "exact survey");
+    let file = room.to_file();
+    assert!(
+        file.sensors
+            .iter()
+            .all(|s| s.position_m.is_none() && s.coil_offsets_m.is_none())
+    );
+    assert_eq!(file.conductors.len(), 1);
+
+    let (room, _, floor, truth) = synthetic_room(5, 0.004, 0.0);
+    let est = room.room.as_ref().expect("room estimate");
+    let selection = est.selection.as_ref().expect("a selection");
+    assert_eq!(selection.kept, GeometryUnknowns::Positions, "{selection}");
+    assert!(room.consistency.p_value > 1e-4, "{:?}", room.consistency);
+    assert_floor(&room, &floor, "survey off");
+    for (eta, (s, t)) in est.sensors.iter().zip(&truth).enumerate() {
+        let c = est
+            .covariance
+            .geometry(eta)
+            .view((0, 0), (3, 3))
+            .into_owned();
+        let e = DVector::from_column_slice((s.position_m - t.position_m).as_slice());
+        let chi2 = (e.transpose() * c.try_inverse().unwrap() * &e)[(0, 0)];
+        assert!(chi2 < 25.0, "sensor {eta}: χ² {chi2:.1}");
+        assert_eq!(s.coil_offsets_m, [Vector3::zeros(); 3]);
+    }
+    let file = room.to_file();
+    assert!(
+        file.sensors
+            .iter()
+            .all(|s| s.position_m.is_some() && s.coil_offsets_m.is_none())
+    );
 }

@@ -1,5 +1,5 @@
 use super::*;
-use crate::joint::room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M};
+use crate::joint::room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns};
 use crate::joint::synthetic::{Rng, SyntheticSetup};
 use localize::Complex64;
 use localize::room::{Conductor, RoomModel, Side};
@@ -70,6 +70,7 @@ fn synthetic_room(
         rotations,
         survey_sigma_m: DEFAULT_SURVEY_SIGMA_M,
         offset_sigma_m: DEFAULT_OFFSET_SIGMA_M,
+        geometry: GeometryUnknowns::All,
     };
     let true_poses = poses.iter().map(|p| p.pose()).collect();
     (setup, cal.capture, terms, floor, true_poses)
