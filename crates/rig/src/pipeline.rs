@@ -640,19 +640,27 @@ pub fn bound(
     truth: Option<&Truth>,
     calibration: Option<&CalibrationFile>,
 ) -> Result<BoundSummary, PipelineError> {
-    let refs = reference_poses(capture, truth)?;
     let at = if truth.is_some() {
         "truth"
     } else {
         "reference"
     };
-    let points: Vec<(&CaptureRecord, Pose)> = capture
+    let points = record_poses(capture, truth)?;
+    Ok(bound_at(config, &points, truth, calibration, at))
+}
+
+/// Each record with its truth (or reference) pose.
+fn record_poses<'a>(
+    capture: &'a Capture,
+    truth: Option<&Truth>,
+) -> Result<Vec<(&'a CaptureRecord, Pose)>, PipelineError> {
+    let refs = reference_poses(capture, truth)?;
+    Ok(capture
         .records
         .iter()
         .zip(refs)
         .map(|(r, (_, pose))| (r, pose))
-        .collect();
-    Ok(bound_at(config, &points, truth, calibration, at))
+        .collect())
 }
 
 /// [`bound`] with the room's field and every estimate's uncertainty, for a
@@ -689,13 +697,7 @@ pub fn room_bound(
     else {
         return Ok(None);
     };
-    let refs = reference_poses(capture, truth)?;
-    let points: Vec<(&CaptureRecord, Pose)> = capture
-        .records
-        .iter()
-        .zip(refs)
-        .map(|(r, (_, pose))| (r, pose))
-        .collect();
+    let points = record_poses(capture, truth)?;
     let at = if truth.is_some() {
         "truth (room model)"
     } else {

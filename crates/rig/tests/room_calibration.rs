@@ -122,16 +122,7 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
         seconds,
     );
     if let Some(sel) = calibration.room.as_ref().and_then(|r| r.selection.as_ref()) {
-        for t in &sel.tests {
-            eprintln!(
-                "  {}: χ² rises by {:.1} for {} dof, p = {:.3}{}",
-                t.geometry.name(),
-                t.increase,
-                t.dof,
-                t.p_value,
-                if t.passed { ", kept" } else { "" }
-            );
-        }
+        eprint!("{sel}");
     }
     if std::env::var_os("ROOM_DEBUG").is_some() {
         diagnose(scenario, &file);

@@ -141,15 +141,6 @@ impl GeometryUnknowns {
         }
     }
 
-    /// A short name, for logs and tests.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::All => "positions and coil centres",
-            Self::Positions => "positions",
-            Self::Surveyed => "surveyed",
-        }
-    }
-
     /// What the set estimates, for the operator.
     pub fn describe(self) -> &'static str {
         match self {
