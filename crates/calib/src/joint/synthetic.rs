@@ -659,3 +659,84 @@ impl SyntheticSetup {
             .collect()
     }
 }
+
+/// The synthetic office in a room (room.md): a floor of 4 S/m 5 cm below
+/// z = 0, each sensor's survey off by N(0, `survey_m`) per coordinate and
+/// its coils off centre by up to `offset_m` (point dipole TX and point
+/// coils, so that it is cheap). The calibration capture's field is the
+/// room's with the same noise model as [`SyntheticSetup::calibration_capture`];
+/// `terms` are the room as the host knows it (the floor's plane, not its
+/// depth; every geometry unknown).
+#[derive(Debug, Clone)]
+pub struct SyntheticRoom {
+    pub setup: SyntheticSetup,
+    pub calibration: SyntheticCalibration,
+    pub floor: localize::room::Conductor,
+    pub truth: Vec<localize::room::SensorGeometry>,
+    pub terms: super::room::RoomTerms,
+}
+
+impl SyntheticRoom {
+    pub fn office(seed: u64, survey_m: f64, offset_m: f64) -> Self {
+        use localize::room::{Conductor, RoomModel, SensorGeometry, Side};
+        let setup = SyntheticSetup::office(seed, 0.7);
+        let mut rng = Rng::new(seed * 17 + 1);
+        let poses = setup.random_poses(40, &mut rng);
+        let mut calibration = setup.calibration_capture(&poses, &mut rng, true);
+        let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
+        let truth_model = RoomModel {
+            conductors: vec![floor],
+            ..RoomModel::point_dipole()
+        };
+        let rotations: Vec<Rotation3<f64>> = setup
+            .sensors
+            .iter()
+            .map(|s| sensor_rotation_from_deg(s.rotation_deg))
+            .collect();
+        let truth: Vec<SensorGeometry> = setup
+            .sensors
+            .iter()
+            .zip(&rotations)
+            .map(|(s, r)| SensorGeometry {
+                position_m: s.position_m + Vector3::from_fn(|_, _| survey_m * rng.normal()),
+                rotation: *r,
+                coil_offsets_m: std::array::from_fn(|_| {
+                    Vector3::from_fn(|_, _| rng.range(-offset_m, offset_m))
+                }),
+            })
+            .collect();
+        for (record, tp) in calibration.capture.records.iter_mut().zip(&poses) {
+            for (reading, (s, geometry)) in record
+                .sensors
+                .iter_mut()
+                .zip(setup.sensors.iter().zip(&truth))
+            {
+                let h = truth_model.sensor_field(geometry, &tp.pose(), setup.moment_am2);
+                let v = s.g_true.try_inverse().unwrap_or_else(CMatrix3::identity)
+                    * (h + rng.field_noise(setup.sigma_a_per_m))
+                    * Complex64::from_polar(1.0, rng.range(-3.0, 3.0));
+                reading.v_rx = std::array::from_fn(|i| [v[i].re, v[i].im]);
+            }
+        }
+        let terms = super::room::RoomTerms {
+            model: RoomModel {
+                conductors: vec![Conductor {
+                    p_m: Complex64::new(0.0, 0.0),
+                    ..floor
+                }],
+                ..RoomModel::point_dipole()
+            },
+            rotations,
+            survey_sigma_m: super::room::DEFAULT_SURVEY_SIGMA_M,
+            offset_sigma_m: super::room::DEFAULT_OFFSET_SIGMA_M,
+            geometry: super::room::GeometryUnknowns::All,
+        };
+        Self {
+            setup,
+            calibration,
+            floor,
+            truth,
+            terms,
+        }
+    }
+}

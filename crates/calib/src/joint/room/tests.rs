@@ -80,11 +80,8 @@ fn room_columns_match_direct_differences() {
     }
 }
 
-/// The room-aware and the dipole joint calibration of a synthetic office
-/// with a floor of 4 S/m, each sensor's survey off by N(0, `survey_m`) per
-/// coordinate and its coils off centre by up to `offset_m` (point dipole
-/// TX and point coils, so that it is cheap); and the lab's floor and
-/// geometry.
+/// The room-aware and the dipole joint calibration of
+/// [`SyntheticRoom::office`], and the lab's floor and geometry.
 fn synthetic_room(
     seed: u64,
     survey_m: f64,
@@ -95,61 +92,15 @@ fn synthetic_room(
     Conductor,
     Vec<SensorGeometry>,
 ) {
-    use crate::joint::synthetic::{Rng, SyntheticSetup};
+    use crate::joint::synthetic::SyntheticRoom;
     use crate::joint::{JointOptions, calibrate_joint, calibrate_joint_room};
-    let setup = SyntheticSetup::office(seed, 0.7);
-    let mut rng = Rng::new(seed * 17 + 1);
-    let poses = setup.random_poses(40, &mut rng);
-    let mut cal = setup.calibration_capture(&poses, &mut rng, true);
-    let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
-    let truth_model = RoomModel {
-        conductors: vec![floor],
-        ..RoomModel::point_dipole()
-    };
-    let rotations: Vec<Rotation3<f64>> = setup
-        .sensors
-        .iter()
-        .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
-        .collect();
-    let truth: Vec<SensorGeometry> = setup
-        .sensors
-        .iter()
-        .zip(&rotations)
-        .map(|(s, r)| SensorGeometry {
-            position_m: s.position_m + Vector3::from_fn(|_, _| survey_m * rng.normal()),
-            rotation: *r,
-            coil_offsets_m: std::array::from_fn(|_| {
-                Vector3::from_fn(|_, _| rng.range(-offset_m, offset_m))
-            }),
-        })
-        .collect();
-    // The room's field in place of the dipole's, the same noise model.
-    for (record, tp) in cal.capture.records.iter_mut().zip(&poses) {
-        for (reading, (s, geometry)) in record
-            .sensors
-            .iter_mut()
-            .zip(setup.sensors.iter().zip(&truth))
-        {
-            let h = truth_model.sensor_field(geometry, &tp.pose(), setup.moment_am2);
-            let v = s.g_true.try_inverse().unwrap()
-                * (h + rng.field_noise(setup.sigma_a_per_m))
-                * Complex64::from_polar(1.0, rng.range(-3.0, 3.0));
-            reading.v_rx = std::array::from_fn(|i| [v[i].re, v[i].im]);
-        }
-    }
-    let terms = RoomTerms {
-        model: RoomModel {
-            conductors: vec![Conductor {
-                p_m: Complex64::new(0.0, 0.0),
-                ..floor
-            }],
-            ..RoomModel::point_dipole()
-        },
-        rotations,
-        survey_sigma_m: DEFAULT_SURVEY_SIGMA_M,
-        offset_sigma_m: DEFAULT_OFFSET_SIGMA_M,
-        geometry: GeometryUnknowns::All,
-    };
+    let SyntheticRoom {
+        setup,
+        calibration: cal,
+        floor,
+        truth,
+        terms,
+    } = SyntheticRoom::office(seed, survey_m, offset_m);
     let args = (
         &cal.capture,
         &setup.sensor_starts()[..],

@@ -1,14 +1,10 @@
 use super::*;
-use crate::joint::room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns};
-use crate::joint::synthetic::{Rng, SyntheticSetup};
-use localize::Complex64;
-use localize::room::{Conductor, RoomModel, Side};
-use nalgebra::Rotation3;
+use crate::joint::synthetic::{SyntheticRoom, SyntheticSetup};
+use localize::room::Conductor;
 
-/// A synthetic office with a conducting floor, survey errors of 4 mm and
-/// coil centres up to 2 cm off (point coils, so that it is cheap), its
-/// calibration capture without a single reference; the room's terms as the
-/// host knows them (the floor's plane, not its depth); the true poses.
+/// [`SyntheticRoom::office`] with survey errors of 4 mm and coil centres
+/// up to 2 cm off, its calibration capture without a single reference; the
+/// room's terms as the host knows them; the true poses.
 fn synthetic_room(
     seed: u64,
 ) -> (
@@ -18,62 +14,19 @@ fn synthetic_room(
     Conductor,
     Vec<localize::Pose>,
 ) {
-    let setup = SyntheticSetup::office(seed, 0.7);
-    let mut rng = Rng::new(seed * 17 + 1);
-    let poses = setup.random_poses(40, &mut rng);
-    let mut cal = setup.calibration_capture(&poses, &mut rng, true);
-    let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
-    let truth_model = RoomModel {
-        conductors: vec![floor],
-        ..RoomModel::point_dipole()
-    };
-    let rotations: Vec<Rotation3<f64>> = setup
-        .sensors
-        .iter()
-        .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
-        .collect();
-    let truth: Vec<SensorGeometry> = setup
-        .sensors
-        .iter()
-        .zip(&rotations)
-        .map(|(s, r)| SensorGeometry {
-            position_m: s.position_m + Vector3::from_fn(|_, _| 0.004 * rng.normal()),
-            rotation: *r,
-            coil_offsets_m: std::array::from_fn(|_| {
-                Vector3::from_fn(|_, _| rng.range(-0.02, 0.02))
-            }),
-        })
-        .collect();
-    for (record, tp) in cal.capture.records.iter_mut().zip(&poses) {
-        for (reading, (s, geometry)) in record
-            .sensors
-            .iter_mut()
-            .zip(setup.sensors.iter().zip(&truth))
-        {
-            let h = truth_model.sensor_field(geometry, &tp.pose(), setup.moment_am2);
-            let v = s.g_true.try_inverse().unwrap()
-                * (h + rng.field_noise(setup.sigma_a_per_m))
-                * Complex64::from_polar(1.0, rng.range(-3.0, 3.0));
-            reading.v_rx = std::array::from_fn(|i| [v[i].re, v[i].im]);
-        }
+    let SyntheticRoom {
+        setup,
+        mut calibration,
+        floor,
+        terms,
+        ..
+    } = SyntheticRoom::office(seed, 0.004, 0.02);
+    for record in &mut calibration.capture.records {
         // Every reference stripped.
         record.reference = None;
     }
-    let terms = RoomTerms {
-        model: RoomModel {
-            conductors: vec![Conductor {
-                p_m: Complex64::new(0.0, 0.0),
-                ..floor
-            }],
-            ..RoomModel::point_dipole()
-        },
-        rotations,
-        survey_sigma_m: DEFAULT_SURVEY_SIGMA_M,
-        offset_sigma_m: DEFAULT_OFFSET_SIGMA_M,
-        geometry: GeometryUnknowns::All,
-    };
-    let true_poses = poses.iter().map(|p| p.pose()).collect();
-    (setup, cal.capture, terms, floor, true_poses)
+    let true_poses = calibration.poses.iter().map(|p| p.pose()).collect();
+    (setup, calibration.capture, terms, floor, true_poses)
 }
 
 /// From the field alone the room-aware self-calibration passes its χ²,
