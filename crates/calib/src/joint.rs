@@ -36,8 +36,10 @@
 //! problem with `localize::room`'s field model and the room's unknowns
 //! beside G: every sensor's position, its three coil centres and each
 //! conductor's depth p, with priors where the data cannot fix them
-//! ([`room`] says which and why). Each estimate has its σ in the file, and
-//! [`JointCalibration::room_bound`] is the bound over all of them.
+//! ([`room`] says which and why), and keeps only the geometry the data
+//! show ([`GeometrySelection`]). Each estimate has its σ in the file, with
+//! the covariance of all of them, and [`RoomSolution::bound_with`] is the
+//! bound over all of them, from memory or from the file.
 //!
 //! The joint problem is in [`problem`], its residual blocks and χ² test in
 //! [`residuals`], and the solver in [`sparse_lm`]: a Levenberg-Marquardt
@@ -240,7 +242,7 @@ pub struct RoomEstimate {
     /// The χ² of the priors on the corrections and offsets (part of the
     /// consistency statistic).
     pub prior_chi2: f64,
-    /// The solution itself, for [`JointCalibration::room_bound`].
+    /// The solution itself, for [`JointCalibration::room_solution`].
     pub terms: room::RoomTerms,
     pub surveyed_m: Vec<Vector3<f64>>,
     pub state: room::RoomState,

@@ -210,9 +210,10 @@ pub struct CalibrateArgs {
     pub anchors: bool,
     /// The forward model of `--method joint` and `self`: `room` estimates
     /// every sensor's position, its coils' centres and each conductor's
-    /// depth with G (the default where rig.toml names a loop or a
-    /// conductor; `self` with `--anchors` keeps the point dipole); `dipole`
-    /// is model.md's point dipole.
+    /// depth with G, then keeps the survey or the positions alone where a
+    /// likelihood-ratio test finds the coil centres not needed (the default
+    /// where rig.toml names a loop or a conductor; `self` with `--anchors`
+    /// keeps the point dipole); `dipole` is model.md's point dipole.
     #[arg(long, value_enum)]
     pub model: Option<ModelArg>,
 }

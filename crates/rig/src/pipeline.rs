@@ -92,7 +92,8 @@ pub enum CalibrationMethod {
     Joint,
     /// As `Joint` with the room's field model as rig.toml describes it, and
     /// every sensor's position, its coils' centres and each conductor's
-    /// depth estimated too (calib::joint::room).
+    /// depth estimated too (calib::joint::room), the geometry the data do
+    /// not show then held (calib::joint::GeometrySelection).
     JointRoom,
     /// From the field alone (calib::selfcal); with `anchors` the capture's
     /// reference poses, where it holds some, serve as anchors: four or more

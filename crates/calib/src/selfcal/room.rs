@@ -24,7 +24,11 @@
 //!    search over the box as well, the better of the two kept.
 //! 4. The joint solve again; steps 3-4 repeat while the re-localization
 //!    moves a point by more than a millimetre, [`ROOM_ROUNDS`] times at most.
-//! 5. The two-sided χ² test over the whole model: the field residuals of
+//! 5. The simplest geometry the data cannot tell from every unknown, as
+//!    the room-aware joint chooses it ([`crate::joint::GeometrySelection`]),
+//!    with the scene's seven similarity directions counted out of the
+//!    survey's test (only the priors fix them where anything moves).
+//! 6. The two-sided χ² test over the whole model: the field residuals of
 //!    every reading and the priors on every correction and offset, against
 //!    the degrees of freedom of [`crate::joint::residuals::degrees_of_freedom`]
 //!    (each prior is one observation of one unknown, so they add none).
