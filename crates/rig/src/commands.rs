@@ -770,6 +770,14 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
             rms(&|r| r.bound_position_m),
             rms(&|r| r.bound_angle_rad).to_degrees(),
         );
+        // What the room-aware joint calibration's own uncertainty adds, at
+        // the true poses: the bound its error is held to.
+        if let Some(b) = pipeline::room_bound(&config, &traj, Some(&truth), &room_joint)? {
+            if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg)
+            {
+                table.bound("  and the room-aware joint's uncertainty", p, a);
+            }
+        }
     }
     let b = pipeline::bound(&host, &traj, Some(&truth), Some(&joint))?;
     table.bound(

@@ -78,14 +78,131 @@ pub struct Page {
     pub band_name: String,
     pub residuals: Vec<Residuals>,
     pub map: Option<BoundMap>,
-    /// The room model's estimates (offsets, conductors), when the
-    /// calibration file holds them; `None` names what is missing.
+    /// What the folder's calibrations say of the room where none holds a
+    /// room model; `None` where no calibration file is there.
     pub room_model: Option<String>,
+    /// The room-aware calibration's estimates, where the folder has one.
+    pub room_estimates: Option<RoomEstimates>,
     pub files: Vec<String>,
 }
 
+/// A room-aware calibration's estimates as the page shows them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomEstimates {
+    pub file: String,
+    pub method: String,
+    pub sensors: Vec<RoomSensorRow>,
+    /// Each conductor's plane, side, depth p and its σ, as the file has it.
+    pub conductors: Vec<calib::file::ConductorCalibration>,
+}
+
+/// One sensor's geometry as a room-aware calibration estimated it; `None`
+/// where the calibration held it (the survey, concentric coils).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomSensorRow {
+    pub address: u8,
+    /// The estimated position less the survey, and its σ, mm.
+    pub correction_mm: Option<([f64; 3], [f64; 3])>,
+    /// Each coil's centre in the body frame, and the largest σ, mm.
+    pub offsets_mm: Option<([[f64; 3]; 3], f64)>,
+}
+
+impl RoomEstimates {
+    /// From `cal` where it holds a room model (conductors, positions or
+    /// offsets); `config` gives the surveyed positions.
+    fn from_file(file: &str, cal: &CalibrationFile, config: &RigConfig) -> Option<Self> {
+        let has_room = !cal.conductors.is_empty()
+            || cal
+                .sensors
+                .iter()
+                .any(|s| s.position_m.is_some() || s.coil_offsets_m.is_some());
+        if !has_room {
+            return None;
+        }
+        let mm = |v: [f64; 3]| v.map(|x| x * 1e3);
+        let sensors = cal
+            .sensors
+            .iter()
+            .map(|s| {
+                let surveyed = config.sensor(s.address).map(|c| c.position());
+                RoomSensorRow {
+                    address: s.address.0,
+                    correction_mm: s.position_m.zip(surveyed).map(|(p, r)| {
+                        let d = Vector3::from(p) - r;
+                        (
+                            mm(d.into()),
+                            mm(s.position_sigma_m.unwrap_or([f64::NAN; 3])),
+                        )
+                    }),
+                    offsets_mm: s.coil_offsets_m.map(|o| {
+                        let largest = s
+                            .coil_offsets_sigma_m
+                            .map_or(f64::NAN, |sig| sig.concat().into_iter().fold(0.0, f64::max));
+                        (o.map(mm), largest * 1e3)
+                    }),
+                }
+            })
+            .collect();
+        let conductors = cal.conductors.clone();
+        Some(Self {
+            file: file.to_owned(),
+            method: cal.method.clone().unwrap_or_else(|| "unnamed".into()),
+            sensors,
+            conductors,
+        })
+    }
+
+    fn html(&self) -> String {
+        let mut s = format!(
+            "<p>{} (method {}): each sensor's position less the survey and its coils' centres in the body frame, mm; what the calibration held is marked so. The field fixes each coil's centre; a correction's σ and an offset's σ alone also hold how the centre splits between them, which only the priors fix, so they are wider than the centre's own.</p>\n<table id=\"room-sensors\">\n<tr><th>sensor</th><th>position − survey</th><th>σ</th><th>x coil</th><th>y coil</th><th>z coil</th><th>largest σ</th></tr>\n",
+            escape(&self.file),
+            escape(&self.method)
+        );
+        let v = |x: [f64; 3]| format!("{:.2}, {:.2}, {:.2}", x[0], x[1], x[2]);
+        for r in &self.sensors {
+            let (corr, sigma) = r.correction_mm.map_or_else(
+                || ("the survey (held)".to_owned(), "-".to_owned()),
+                |(d, sg)| (v(d), v(sg)),
+            );
+            let coils = r.offsets_mm.map_or_else(
+                || {
+                    (
+                        vec!["concentric (held)".to_owned(), "-".into(), "-".into()],
+                        "-".to_owned(),
+                    )
+                },
+                |(o, sg)| (o.iter().map(|c| v(*c)).collect(), format!("{sg:.2}")),
+            );
+            let _ = writeln!(
+                s,
+                "<tr><td>{}</td><td>{corr}</td><td>{sigma}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                r.address, coils.0[0], coils.0[1], coils.0[2], coils.1
+            );
+        }
+        s += "</table>\n";
+        if !self.conductors.is_empty() {
+            s += "<table id=\"room-conductors\">\n<tr><th>conductor</th><th>p (m)</th><th>σ (m)</th></tr>\n";
+            for c in &self.conductors {
+                let (z, side, p) = (c.plane_z_m, format!("{:?}", c.side).to_lowercase(), c.p_m);
+                let sg = c
+                    .p_sigma_m
+                    .map_or("-".to_owned(), |x| format!("{:.4}, {:.4}", x[0], x[1]));
+                let _ = writeln!(
+                    s,
+                    "<tr><td>{side} z = {z:.3} m</td><td>{:.4} {} {:.4}j</td><td>{sg}</td></tr>",
+                    p[0],
+                    if p[1] < 0.0 { "−" } else { "+" },
+                    p[1].abs()
+                );
+            }
+            s += "</table>\n";
+        }
+        s
+    }
+}
+
 /// The demo's poses files in the order of its table, with their names.
-const KNOWN: [(&str, &str); 7] = [
+const KNOWN: [(&str, &str); 10] = [
     ("uncalibrated.reference", "uncalibrated, from reference"),
     ("uncalibrated.recursive", "uncalibrated, recursive"),
     ("paper.recursive", "paper's calibration, recursive"),
@@ -96,13 +213,27 @@ const KNOWN: [(&str, &str); 7] = [
         "self.recursive",
         "self-calibration (no references), recursive",
     ),
+    (
+        "room.reference",
+        "room-aware joint calibration, from reference",
+    ),
+    (
+        "self.room.recursive",
+        "room-aware self-calibration (no references), recursive",
+    ),
+    (
+        "oracle.reference",
+        "oracle (the lab's truth, room model), from reference",
+    ),
 ];
 
 /// The calibration files a demo writes, with their names.
-const CALIBRATIONS: [(&str, &str); 3] = [
+const CALIBRATIONS: [(&str, &str); 5] = [
     ("calibration.paper.toml", "paper's calibration"),
     ("calibration.toml", "joint calibration"),
     ("calibration.self.toml", "self-calibration"),
+    ("calibration.room.toml", "room-aware joint calibration"),
+    ("calibration.self.room.toml", "room-aware self-calibration"),
 ];
 
 fn point(p: &Pose) -> [f64; 3] {
@@ -199,6 +330,8 @@ impl Page {
         let mut residuals = Vec::new();
         let mut joint = None;
         let mut room_model = None;
+        let mut room_estimates = None;
+        let mut room_bound = None;
         for (file, name) in CALIBRATIONS {
             let path = dir.join(file);
             if !path.exists() {
@@ -214,6 +347,12 @@ impl Page {
                     .collect(),
             });
             files.push(file.to_owned());
+            if room_estimates.is_none() {
+                room_estimates = RoomEstimates::from_file(file, &cal, &config);
+                if room_estimates.is_some() {
+                    room_bound = crate::pipeline::room_bound(&config, &traj, truth.as_ref(), &cal)?;
+                }
+            }
             if file == "calibration.toml" {
                 room_model = Some(format!(
                     "{file} (method {}) holds no room model: no offsets or conductors to show",
@@ -243,6 +382,29 @@ impl Page {
                 position_cm: p * 100.0,
                 angle_deg: a,
             });
+        }
+        if let (Some(b), Some(r)) = (&room_bound, &room_estimates) {
+            let rows = [
+                (
+                    format!("bound with the ADC floor, room model of {}", r.file),
+                    b.adc_rmse_position_m,
+                    b.adc_rmse_angle_deg,
+                ),
+                (
+                    "  and that calibration's uncertainty".to_owned(),
+                    b.calibrated_rmse_position_m,
+                    b.calibrated_rmse_angle_deg,
+                ),
+            ];
+            for (name, p, a) in rows {
+                if let (Some(p), Some(a)) = (p, a) {
+                    bounds.push(BoundRow {
+                        name,
+                        position_cm: p * 100.0,
+                        angle_deg: a,
+                    });
+                }
+            }
         }
 
         let cal_path = dir.join("calibration.jsonl");
@@ -311,6 +473,7 @@ impl Page {
             residuals,
             map: Some(map),
             room_model,
+            room_estimates,
             files,
         })
     }
@@ -419,15 +582,21 @@ impl Page {
                 escape(&caption)
             );
         }
-        let _ = writeln!(
-            s,
-            "<h2>Room model</h2>\n<p id=\"room-model\">{}</p>",
-            escape(
-                self.room_model
-                    .as_deref()
-                    .unwrap_or("no calibration file in this folder")
-            )
-        );
+        s += "<h2>Room model</h2>\n";
+        match &self.room_estimates {
+            Some(r) => s += &r.html(),
+            None => {
+                let _ = writeln!(
+                    s,
+                    "<p id=\"room-model\">{}</p>",
+                    escape(
+                        self.room_model
+                            .as_deref()
+                            .unwrap_or("no calibration file in this folder")
+                    )
+                );
+            }
+        }
         let _ = write!(s, "<script>{SCRIPT}</script>\n</body>\n</html>\n");
         Ok(s)
     }
@@ -546,6 +715,7 @@ mod tests {
                 sensors_m: vec![[0.3, 0.3, 0.3]],
             }),
             room_model: None,
+            room_estimates: None,
             files: vec!["rig.toml".into()],
         }
     }
@@ -584,6 +754,47 @@ mod tests {
         for (id, _, svg) in synthetic().figures().unwrap() {
             insta::assert_snapshot!(format!("figure_{id}"), structure(&svg));
         }
+    }
+
+    /// A room-aware calibration's panel shows each estimate with its σ and
+    /// says what the calibration held; a file without a room has none.
+    #[test]
+    fn the_room_panel_shows_estimates_and_what_was_held() {
+        let scenario = fixtures::scenario::Scenario::office().unwrap();
+        let config = RigConfig::from_host_view(&scenario.host_view());
+        let g = localize::CMatrix3::identity();
+        let mut moved =
+            calib::SensorCalibration::new(config.sensors[0].sensor_address(), &g, 1.0, 40);
+        let surveyed = config.sensors[0].position();
+        moved.position_m = Some((surveyed + Vector3::new(0.002, -0.001, 0.0)).into());
+        moved.position_sigma_m = Some([0.0005; 3]);
+        let held = calib::SensorCalibration::new(config.sensors[1].sensor_address(), &g, 1.0, 40);
+        let plain = CalibrationFile::new("joint", vec![held.clone()]);
+        assert_eq!(RoomEstimates::from_file("c.toml", &plain, &config), None);
+        let mut cal = CalibrationFile::new("joint", vec![moved, held]);
+        cal.conductors.push(calib::file::ConductorCalibration {
+            plane_z_m: -0.05,
+            side: localize::room::Side::Below,
+            p_m: [0.356, -0.356],
+            p_sigma_m: Some([0.0004, 0.0002]),
+        });
+        let r = RoomEstimates::from_file("c.toml", &cal, &config).expect("a room");
+        let (d, sigma) = r.sensors[0].correction_mm.expect("estimated");
+        assert!((d[0] - 2.0).abs() < 1e-9 && (d[1] + 1.0).abs() < 1e-9 && d[2].abs() < 1e-9);
+        assert_eq!(sigma, [0.5; 3]);
+        assert_eq!(r.sensors[1].correction_mm, None);
+        let html = r.html();
+        assert!(
+            html.contains("<td>2.00, -1.00, 0.00</td><td>0.50, 0.50, 0.50</td>"),
+            "{html}"
+        );
+        assert!(html.contains("the survey (held)") && html.contains("concentric (held)"));
+        assert!(
+            html.contains(
+                "<td>below z = -0.050 m</td><td>0.3560 − 0.3560j</td><td>0.0004, 0.0002</td>"
+            ),
+            "{html}"
+        );
     }
 
     #[test]
