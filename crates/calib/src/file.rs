@@ -222,6 +222,36 @@ impl CovarianceRecord {
     }
 }
 
+/// `text` with the lines of the covariance tables blank (see
+/// [`CalibrationFile::read_without_covariances`]). A table starts at a line
+/// whose first character is `[` outside a multi-line string.
+fn without_covariances(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut skipping = false;
+    let mut in_string = false;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim_start();
+        if !in_string && t.starts_with('[') {
+            let name = t.trim_start_matches('[').trim_start();
+            skipping = ["g_covariance", "room_covariance"].iter().any(|c| {
+                name.strip_prefix(c)
+                    .is_some_and(|rest| rest.trim_start().starts_with([']', '.']))
+            });
+        }
+        if (line.matches("\"\"\"").count() + line.matches("'''").count()) % 2 == 1 {
+            in_string = !in_string;
+        }
+        if skipping {
+            if line.ends_with('\n') {
+                out.push('\n');
+            }
+        } else {
+            out.push_str(line);
+        }
+    }
+    out
+}
+
 /// The parameter order of [`RoomCovarianceRecord`].
 pub const ROOM_COVARIANCE_PARAMETERS: &str = "per sensor: g re_im_row_major, position correction xyz, x y z coil centre xyz; per conductor: ln|p|, arg p";
 
@@ -370,6 +400,18 @@ impl CalibrationFile {
             source,
         })?;
         Self::parse(&text, path)
+    }
+
+    /// [`Self::read`] for a localization, which needs neither covariance:
+    /// the lines of `[g_covariance]` and `[room_covariance]` (and their row
+    /// tables) are left blank before the file is parsed, so that every other
+    /// line keeps its number in an error. Those tables are then absent.
+    pub fn read_without_covariances(path: &Path) -> Result<Self, CalibrationFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CalibrationFileError::Io {
+            file: path.into(),
+            source,
+        })?;
+        Self::parse(&without_covariances(&text), path)
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, CalibrationFileError> {
@@ -585,6 +627,48 @@ mod tests {
             e.contains("room_covariance.sensors") && e.contains("[4]"),
             "{e}"
         );
+    }
+
+    /// Without the covariance tables a file reads as with them, less the
+    /// tables; an error after them names the line it names in the whole
+    /// file.
+    #[test]
+    fn a_file_reads_without_its_covariances_and_keeps_its_line_numbers() {
+        let g = CMatrix3::identity();
+        let mut f = CalibrationFile::new(
+            "joint",
+            vec![SensorCalibration::new(SensorAddress(3), &g, 1.0, 4)],
+        );
+        let m = DMatrix::from_fn(30, 30, |i, j| if i == j { 1e-6 } else { 0.0 });
+        f.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(3)], 0, &m));
+        f.g_covariance = Some(CovarianceRecord::from_covariance(&GCovariance {
+            addresses: vec![SensorAddress(3)],
+            matrix: DMatrix::identity(18, 18),
+        }));
+        f.consistency = Some(ConsistencyRecord {
+            statistic: 1.0,
+            dof: 2.0,
+            p_value: 0.5,
+            rounds: 0,
+            verdict: Some("a verdict\n[g_covariance] inside a string".into()),
+        });
+        let text = f.to_toml();
+        let lean = without_covariances(&text);
+        assert_eq!(lean.lines().count(), text.lines().count());
+        let back = CalibrationFile::parse(&lean, Path::new("c.toml")).unwrap();
+        let mut expected = f.clone();
+        expected.g_covariance = None;
+        expected.room_covariance = None;
+        assert_eq!(back, expected);
+        // A bad value after the tables: the same place either way.
+        let bad = text.replacen("p_value = 0.5", "p_value = \"half\"", 1);
+        let whole = CalibrationFile::parse(&bad, Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        let lean = CalibrationFile::parse(&without_covariances(&bad), Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(whole, lean);
     }
 
     /// Read without its index (only an error needs one), a file whose

@@ -94,7 +94,7 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
         calibration: a
             .calibration
             .as_deref()
-            .map(CalibrationFile::read)
+            .map(CalibrationFile::read_without_covariances)
             .transpose()?,
     };
     let mut bar = progress::for_stderr();
@@ -289,7 +289,7 @@ fn localize_cmd(a: &LocalizeArgs) -> Result<()> {
     let calibration = || {
         a.calibration
             .as_deref()
-            .map(CalibrationFile::read)
+            .map(CalibrationFile::read_without_covariances)
             .transpose()
     };
     let with_model = |config: RigConfig, calibration| match a.model {

@@ -64,7 +64,7 @@ pub fn localize_tracked(
 /// `rig track`.
 pub fn command(a: &TrackArgs) -> anyhow::Result<()> {
     let config = RigConfig::read(&a.config)?;
-    let calibration = CalibrationFile::read(&a.calibration)?;
+    let calibration = CalibrationFile::read_without_covariances(&a.calibration)?;
     let igtl = a
         .igtl
         .map(|port| {
