@@ -103,8 +103,33 @@ pub struct RoomSensorRow {
     pub address: u8,
     /// The estimated position less the survey, and its σ, mm.
     pub correction_mm: Option<([f64; 3], [f64; 3])>,
-    /// Each coil's centre in the body frame, and the largest σ, mm.
-    pub offsets_mm: Option<([[f64; 3]; 3], f64)>,
+    /// Each coil's centre in the body frame and the largest σ, mm; whether
+    /// that σ is of the centres themselves (from the file's covariance) or
+    /// of the offsets alone.
+    pub offsets_mm: Option<([[f64; 3]; 3], f64, bool)>,
+}
+
+/// The largest σ of a coordinate of sensor `eta`'s coil centres
+/// `δ + R·o_i` from the room covariance (30 parameters per sensor: G, δ,
+/// the offsets).
+fn largest_centre_sigma_m(
+    cov: &nalgebra::DMatrix<f64>,
+    eta: usize,
+    r: &nalgebra::Matrix3<f64>,
+) -> f64 {
+    let o = calib::file::ROOM_SENSOR_PARAMETERS * eta + 18;
+    let block = cov.view((o, o), (12, 12));
+    (0..3)
+        .map(|i| {
+            let mut j = nalgebra::DMatrix::<f64>::zeros(3, 12);
+            j.view_mut((0, 0), (3, 3)).fill_with_identity();
+            j.view_mut((0, 3 + 3 * i), (3, 3)).copy_from(r);
+            let c = &j * block * j.transpose();
+            (0..3)
+                .map(|k| c[(k, k)].max(0.0).sqrt())
+                .fold(0.0, f64::max)
+        })
+        .fold(0.0, f64::max)
 }
 
 impl RoomEstimates {
@@ -120,11 +145,16 @@ impl RoomEstimates {
             return None;
         }
         let mm = |v: [f64; 3]| v.map(|x| x * 1e3);
+        let covariance = cal.room_covariance();
         let sensors = cal
             .sensors
             .iter()
-            .map(|s| {
+            .enumerate()
+            .map(|(eta, s)| {
                 let surveyed = config.sensor(s.address).map(|c| c.position());
+                let rotation = config
+                    .sensor(s.address)
+                    .map(|c| localize::rotation::sensor_rotation_from_deg(c.rotation_deg));
                 RoomSensorRow {
                     address: s.address.0,
                     correction_mm: s.position_m.zip(surveyed).map(|(p, r)| {
@@ -135,10 +165,18 @@ impl RoomEstimates {
                         )
                     }),
                     offsets_mm: s.coil_offsets_m.map(|o| {
-                        let largest = s
-                            .coil_offsets_sigma_m
-                            .map_or(f64::NAN, |sig| sig.concat().into_iter().fold(0.0, f64::max));
-                        (o.map(mm), largest * 1e3)
+                        // Each coil centre's own σ where the file keeps the
+                        // covariance, else the offsets' (which hold the split).
+                        let centres = covariance
+                            .as_ref()
+                            .zip(rotation)
+                            .map(|(c, r)| largest_centre_sigma_m(c, eta, r.matrix()));
+                        let largest = centres.unwrap_or_else(|| {
+                            s.coil_offsets_sigma_m.map_or(f64::NAN, |sig| {
+                                sig.concat().into_iter().fold(0.0, f64::max)
+                            })
+                        });
+                        (o.map(mm), largest * 1e3, centres.is_some())
                     }),
                 }
             })
@@ -154,7 +192,7 @@ impl RoomEstimates {
 
     fn html(&self) -> String {
         let mut s = format!(
-            "<p>{} (method {}): each sensor's position less the survey and its coils' centres in the body frame, mm; what the calibration held is marked so. The field fixes each coil's centre; a correction's σ and an offset's σ alone also hold how the centre splits between them, which only the priors fix, so they are wider than the centre's own.</p>\n<table id=\"room-sensors\">\n<tr><th>sensor</th><th>position − survey</th><th>σ</th><th>x coil</th><th>y coil</th><th>z coil</th><th>largest σ</th></tr>\n",
+            "<p>{} (method {}): each sensor's position less the survey and its coils' centres in the body frame, mm; what the calibration held is marked so. The field fixes each coil's centre: its σ is the centre's own where the file keeps the covariance; a correction's σ, and an offset's where marked so, also hold how a centre splits between them, which only the priors fix, and are wider.</p>\n<table id=\"room-sensors\">\n<tr><th>sensor</th><th>position − survey</th><th>σ</th><th>x coil</th><th>y coil</th><th>z coil</th><th>largest σ of a centre</th></tr>\n",
             escape(&self.file),
             escape(&self.method)
         );
@@ -171,7 +209,10 @@ impl RoomEstimates {
                         "-".to_owned(),
                     )
                 },
-                |(o, sg)| (o.iter().map(|c| v(*c)).collect(), format!("{sg:.2}")),
+                |(o, sg, centre)| {
+                    let which = if centre { "" } else { " (offset)" };
+                    (o.iter().map(|c| v(*c)).collect(), format!("{sg:.2}{which}"))
+                },
             );
             let _ = writeln!(
                 s,
@@ -795,6 +836,27 @@ mod tests {
             ),
             "{html}"
         );
+        // Offsets: without the covariance their own σ, marked so; with it
+        // the centre's, δ and the offset together (1 mm each here: √2 mm).
+        cal.sensors[0].coil_offsets_m = Some([[0.01, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.0]]);
+        cal.sensors[0].coil_offsets_sigma_m = Some([[0.004; 3]; 3]);
+        let html = RoomEstimates::from_file("c.toml", &cal, &config)
+            .unwrap()
+            .html();
+        assert!(html.contains("<td>4.00 (offset)</td>"), "{html}");
+        cal.room_covariance = Some(calib::file::RoomCovarianceRecord::new(
+            cal.sensors.iter().map(|s| s.address).collect(),
+            1,
+            &nalgebra::DMatrix::identity(62, 62).scale(1e-6),
+        ));
+        let html = RoomEstimates::from_file("c.toml", &cal, &config)
+            .unwrap()
+            .html();
+        assert!(
+            html.contains("<td>10.00, 0.00, 0.00</td><td>0.00, 20.00, 0.00</td>"),
+            "{html}"
+        );
+        assert!(html.contains("<td>1.41</td>"), "{html}");
     }
 
     #[test]
