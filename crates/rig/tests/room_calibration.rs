@@ -14,21 +14,12 @@ use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
 use rig::config::RigConfig;
 use rig::pipeline;
-use std::path::Path;
 
 mod room_common;
-use room_common::{errors, true_poses, written_and_read_back};
-
-fn scenario_text(name: &str) -> String {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../fixtures/scenarios")
-        .join(name);
-    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-fn scenario(text: &str, name: &str) -> Scenario {
-    Scenario::from_toml_str(text, Path::new(name)).expect("scenario")
-}
+use room_common::{
+    errors, office_real, office_real_text, office_real_with, scenario, true_poses,
+    written_and_read_back,
+};
 
 /// What one run measured.
 #[derive(Debug)]
@@ -167,42 +158,6 @@ fn assert_recovers(r: &Run, what: &str, oracle: f64) {
         r.room,
         r.oracle
     );
-}
-
-fn office_real_text() -> String {
-    scenario_text("office-real.toml")
-}
-
-fn office_real() -> Scenario {
-    scenario(&office_real_text(), "office-real.toml")
-}
-
-/// office-real with only the effects `keep` names left: "coils" (the loop
-/// TX and coils), "offsets", "survey", "floor".
-fn office_real_with(keep: &[&str]) -> Scenario {
-    let mut out = Vec::new();
-    let mut in_conductor = false;
-    let text = office_real_text();
-    for line in text.lines() {
-        let t = line.trim();
-        if t.starts_with("[[conductor]]") {
-            in_conductor = true;
-        } else if t.starts_with('[') {
-            in_conductor = false;
-        }
-        let drop = (in_conductor && !keep.contains(&"floor"))
-            || ((t == "model = \"loop\"" || t == "coil_model = \"loop\"")
-                && !keep.contains(&"coils"))
-            || (t.starts_with("coil_offsets_m") && !keep.contains(&"offsets"))
-            || (t.starts_with("survey_error_m") && !keep.contains(&"survey"));
-        if !drop {
-            out.push(line);
-        }
-    }
-    scenario(
-        &out.join("\n"),
-        &format!("office-real-{}.toml", keep.join("-")),
-    )
 }
 
 #[test]

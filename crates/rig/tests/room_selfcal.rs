@@ -15,15 +15,9 @@ use localize::capture::Capture;
 use localize::localizer::StartMode;
 use rig::config::RigConfig;
 use rig::pipeline;
-use std::path::Path;
 
 mod room_common;
-use room_common::{errors, true_poses, written_and_read_back};
-
-fn office_real() -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office-real.toml");
-    Scenario::load(&path).expect("office-real loads")
-}
+use room_common::{errors, office_real, office_real_with, true_poses, written_and_read_back};
 
 /// The trajectory's position RMSE once the best similarity (rotation,
 /// translation, scale) from its estimates to the truth is taken out, and
@@ -317,5 +311,69 @@ fn office_room_self_calibration_is_the_dipole_one() {
             "seed {seed}: room-aware {r:?} vs dipole {d:?}"
         );
         assert_eq!(r.2, d.2, "seed {seed}: poses passing χ²");
+    }
+}
+
+/// Each of office-real's effects alone, every reference stripped. Where
+/// the effect needs no geometry unknown (the loops rig.toml knows, the
+/// floor's depth) the tests hold the survey, which then fixes the frame
+/// exactly, and the self-calibration comes within 1.3× the oracle. A
+/// survey error keeps the positions, and the frame is then the survey's:
+/// the similarity from the true positions to the surveyed ones moves the
+/// trajectory by 2.6 mm RMS, about six times the oracle's error, which no
+/// calibration without references can undo (a guard at 7×).
+#[test]
+#[ignore = "six self-calibrations, a minute in the test profile; see TESTING.md"]
+fn each_effect_alone_is_self_calibrated() {
+    use calib::joint::room::GeometryUnknowns;
+    for (keep, geometry, of_oracle) in [
+        (&["coils"][..], GeometryUnknowns::Surveyed, (1.3, 1.3)),
+        (&["floor"], GeometryUnknowns::Surveyed, (1.3, 1.3)),
+        (&["survey"], GeometryUnknowns::Positions, (7.0, 4.0)),
+    ] {
+        let scenario = office_real_with(keep);
+        let config = RigConfig::from_host_view(&scenario.host_view());
+        for seed in [3u64, 4] {
+            let sim = simulate(&scenario, seed, false).expect("simulates");
+            let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
+            let mut stripped = sim.calibration.capture.clone();
+            for r in &mut stripped.records {
+                r.reference = None;
+            }
+            let cal = pipeline::calibrate_with(
+                &config,
+                &stripped,
+                pipeline::CalibrationMethod::SelfCalRoom,
+            )
+            .unwrap_or_else(|e| panic!("{keep:?} seed {seed}: {e}"));
+            let what = format!("{keep:?} seed {seed}");
+            let selection = cal.room_geometry.as_ref().expect("a selection");
+            assert_eq!(selection.kept, geometry, "{what}: {selection}");
+            let (_, _, p) = cal.consistency.expect("a χ² test");
+            assert!(p > 1e-4 && p < 1.0 - 1e-4, "{what}: p = {p}");
+            let r = errors(&config, traj, truth, &cal.file);
+            let o = errors(
+                &config,
+                traj,
+                truth,
+                &rig::oracle::true_calibration(&scenario),
+            );
+            eprintln!(
+                "{what}: room-aware self {:.4} cm {:.4}° ({}/{}) | oracle {:.4} cm {:.4}° | {:.3}× {:.3}×",
+                r.0 * 100.0,
+                r.1,
+                r.2,
+                r.3,
+                o.0 * 100.0,
+                o.1,
+                r.0 / o.0,
+                r.1 / o.1
+            );
+            assert!(r.2 + 3 >= r.3, "{what}: {} of {} poses pass χ²", r.2, r.3);
+            assert!(
+                r.0 <= of_oracle.0 * o.0 && r.1 <= of_oracle.1 * o.1,
+                "{what}: {r:?} vs the oracle {o:?}"
+            );
+        }
     }
 }

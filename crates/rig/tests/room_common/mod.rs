@@ -1,12 +1,14 @@
 //! Test helpers of the room-aware calibrations' integration tests
 //! (room_calibration, room_selfcal).
 
+use fixtures::scenario::Scenario;
 use localize::Pose;
 use localize::capture::{Capture, CaptureRecord};
 use localize::localizer::StartMode;
 use localize::truth::Truth;
 use rig::config::RigConfig;
 use rig::pipeline;
+use std::path::Path;
 
 /// Position (m) and angle (°) RMSE of the trajectory with `cal`, and how
 /// many poses converged and passed χ², of how many.
@@ -51,4 +53,51 @@ pub fn written_and_read_back(file: &calib::CalibrationFile, name: &str) -> calib
     );
     assert!(read.conductors.iter().all(|c| c.p_sigma_m.is_some()));
     read
+}
+
+pub fn scenario_text(name: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../fixtures/scenarios")
+        .join(name);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+pub fn scenario(text: &str, name: &str) -> Scenario {
+    Scenario::from_toml_str(text, Path::new(name)).expect("scenario")
+}
+
+pub fn office_real_text() -> String {
+    scenario_text("office-real.toml")
+}
+
+pub fn office_real() -> Scenario {
+    scenario(&office_real_text(), "office-real.toml")
+}
+
+/// office-real with only the effects `keep` names left: "coils" (the loop
+/// TX and coils), "offsets", "survey", "floor".
+pub fn office_real_with(keep: &[&str]) -> Scenario {
+    let mut out = Vec::new();
+    let mut in_conductor = false;
+    let text = office_real_text();
+    for line in text.lines() {
+        let t = line.trim();
+        if t.starts_with("[[conductor]]") {
+            in_conductor = true;
+        } else if t.starts_with('[') {
+            in_conductor = false;
+        }
+        let drop = (in_conductor && !keep.contains(&"floor"))
+            || ((t == "model = \"loop\"" || t == "coil_model = \"loop\"")
+                && !keep.contains(&"coils"))
+            || (t.starts_with("coil_offsets_m") && !keep.contains(&"offsets"))
+            || (t.starts_with("survey_error_m") && !keep.contains(&"survey"));
+        if !drop {
+            out.push(line);
+        }
+    }
+    scenario(
+        &out.join("\n"),
+        &format!("office-real-{}.toml", keep.join("-")),
+    )
 }
