@@ -1058,7 +1058,7 @@ pub(crate) fn room_estimate(
 }
 
 /// `eᵀC⁻¹e` of sensor η's coil centres `δ + R·o_i` (nine coordinates)
-/// against zero, `C` from its 12×12 geometry covariance.
+/// against zero, `C` their covariance ([`room::centres_covariance`]).
 fn centres_chi2(
     terms: &room::RoomTerms,
     state: &room::RoomState,
@@ -1066,15 +1066,12 @@ fn centres_chi2(
     eta: usize,
 ) -> f64 {
     let r = terms.rotations[eta].matrix();
-    let mut j = nalgebra::DMatrix::<f64>::zeros(9, room::GEOMETRY_PARAMS);
     let mut e = nalgebra::DVector::<f64>::zeros(9);
     for i in 0..3 {
-        j.view_mut((3 * i, 0), (3, 3)).fill_with_identity();
-        j.view_mut((3 * i, 3 + 3 * i), (3, 3)).copy_from(r);
         let c = state.delta_m[eta] + r * state.offsets_m[eta][i];
         e.rows_mut(3 * i, 3).copy_from(&c);
     }
-    let c = &j * cov.geometry(eta) * j.transpose();
+    let c = room::centres_covariance(&cov.geometry(eta), r);
     c.cholesky()
         .map_or(f64::INFINITY, |ch| e.dot(&ch.solve(&e)))
 }

@@ -70,7 +70,7 @@ use super::sparse_lm::{gauge_row, gauge_weights};
 use localize::lm::{Damping, Ending, minimize_with};
 use localize::room::{RoomModel, SensorGeometry};
 use localize::{CMatrix3, CVector3, Complex64};
-use nalgebra::{DMatrix, DVector, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
 /// Per sensor: δ (3) and the three coil centres (9).
 pub const GEOMETRY_PARAMS: usize = 12;
@@ -867,10 +867,7 @@ impl RoomCovariance {
 
     /// Sensor η's 12×12 geometry block (δ, then the offsets).
     pub fn geometry(&self, eta: usize) -> DMatrix<f64> {
-        let o = SENSOR_PARAMS * eta + G_PARAMS;
-        self.reduced
-            .view((o, o), (GEOMETRY_PARAMS, GEOMETRY_PARAMS))
-            .into_owned()
+        geometry_block(&self.reduced, eta)
     }
 
     /// σ of `(Re p, Im p)` of conductor `c` at depth `p`, `sensors` sensors.
@@ -883,6 +880,29 @@ impl RoomCovariance {
         let c = j * cov * j.transpose();
         [c[(0, 0)].max(0.0).sqrt(), c[(1, 1)].max(0.0).sqrt()]
     }
+}
+
+/// Sensor η's 12×12 geometry block (δ, then the offsets) of a covariance
+/// over the reduced unknowns ([`RoomCovariance::reduced`], a calibration
+/// file's `[room_covariance]`).
+pub fn geometry_block(reduced: &DMatrix<f64>, eta: usize) -> DMatrix<f64> {
+    let o = SENSOR_PARAMS * eta + G_PARAMS;
+    reduced
+        .view((o, o), (GEOMETRY_PARAMS, GEOMETRY_PARAMS))
+        .into_owned()
+}
+
+/// The 9×9 covariance of a sensor's three coil centres `δ + R·o_i` (the
+/// navigation frame, coil by coil) from its geometry block: what the field
+/// fixes of its geometry, without the split between δ and the offsets that
+/// only the priors fix.
+pub fn centres_covariance(geometry: &DMatrix<f64>, rotation: &Matrix3<f64>) -> DMatrix<f64> {
+    let mut j = DMatrix::<f64>::zeros(9, GEOMETRY_PARAMS);
+    for i in 0..3 {
+        j.view_mut((3 * i, 0), (3, 3)).fill_with_identity();
+        j.view_mut((3 * i, 3 + 3 * i), (3, 3)).copy_from(rotation);
+    }
+    &j * geometry * j.transpose()
 }
 
 /// The inverse Fisher information at a solution with the room.

@@ -110,25 +110,17 @@ pub struct RoomSensorRow {
 }
 
 /// The largest σ of a coordinate of sensor `eta`'s coil centres
-/// `δ + R·o_i` from the room covariance (30 parameters per sensor: G, δ,
-/// the offsets).
+/// `δ + R·o_i` from the room covariance.
 fn largest_centre_sigma_m(
     cov: &nalgebra::DMatrix<f64>,
     eta: usize,
     r: &nalgebra::Matrix3<f64>,
 ) -> f64 {
-    let o = calib::file::ROOM_SENSOR_PARAMETERS * eta + 18;
-    let block = cov.view((o, o), (12, 12));
-    (0..3)
-        .map(|i| {
-            let mut j = nalgebra::DMatrix::<f64>::zeros(3, 12);
-            j.view_mut((0, 0), (3, 3)).fill_with_identity();
-            j.view_mut((0, 3 + 3 * i), (3, 3)).copy_from(r);
-            let c = &j * block * j.transpose();
-            (0..3)
-                .map(|k| c[(k, k)].max(0.0).sqrt())
-                .fold(0.0, f64::max)
-        })
+    use calib::joint::room::{centres_covariance, geometry_block};
+    let c = centres_covariance(&geometry_block(cov, eta), r);
+    c.diagonal()
+        .iter()
+        .map(|v| v.max(0.0).sqrt())
         .fold(0.0, f64::max)
 }
 

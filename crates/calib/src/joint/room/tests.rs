@@ -172,13 +172,10 @@ fn synthetic_room_is_recovered_within_its_uncertainty() {
         // Each coil centre `r + δ + R·o_i` against the truth, by its 3×3
         // covariance from the 12×12 geometry block: χ²_3 under 1e-5.
         for (eta, (s, t)) in est.sensors.iter().zip(&truth).enumerate() {
-            let c = est.covariance.geometry(eta);
             let r = t.rotation.matrix();
+            let centres = centres_covariance(&est.covariance.geometry(eta), r);
             for i in 0..3 {
-                let mut j = DMatrix::<f64>::zeros(3, GEOMETRY_PARAMS);
-                j.view_mut((0, 0), (3, 3)).fill_with_identity();
-                j.view_mut((0, 3 + 3 * i), (3, 3)).copy_from(r);
-                let cov = &j * &c * j.transpose();
+                let cov = centres.view((3 * i, 3 * i), (3, 3)).into_owned();
                 let e = (s.position_m + r * s.coil_offsets_m[i])
                     - (t.position_m + r * t.coil_offsets_m[i]);
                 let e = DVector::from_column_slice(e.as_slice());
