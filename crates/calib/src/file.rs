@@ -222,6 +222,14 @@ impl CovarianceRecord {
     }
 }
 
+/// The text of the file at `path`.
+fn text_of(path: &Path) -> Result<String, CalibrationFileError> {
+    std::fs::read_to_string(path).map_err(|source| CalibrationFileError::Io {
+        file: path.into(),
+        source,
+    })
+}
+
 /// `text` with the lines of the covariance tables blank (see
 /// [`CalibrationFile::read_without_covariances`]). A table starts at a line
 /// whose first character is `[` outside a multi-line string.
@@ -270,9 +278,6 @@ pub struct RoomCovarianceRecord {
     pub upper: Vec<CovarianceRow>,
 }
 
-/// Per sensor in [`RoomCovarianceRecord`].
-pub const ROOM_SENSOR_PARAMETERS: usize = 30;
-
 impl RoomCovarianceRecord {
     pub fn new(sensors: Vec<SensorAddress>, conductors: usize, matrix: &DMatrix<f64>) -> Self {
         Self {
@@ -291,7 +296,8 @@ impl RoomCovarianceRecord {
                 self.parameters
             ));
         }
-        let n = ROOM_SENSOR_PARAMETERS * self.sensors.len() + 2 * self.conductors;
+        use crate::joint::room::{CONDUCTOR_PARAMS, SENSOR_PARAMS};
+        let n = SENSOR_PARAMS * self.sensors.len() + CONDUCTOR_PARAMS * self.conductors;
         from_upper_rows("room_covariance", &self.upper, n)
     }
 }
@@ -395,11 +401,7 @@ impl CalibrationFile {
     }
 
     pub fn read(path: &Path) -> Result<Self, CalibrationFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationFileError::Io {
-            file: path.into(),
-            source,
-        })?;
-        Self::parse(&text, path)
+        Self::parse(&text_of(path)?, path)
     }
 
     /// [`Self::read`] for a localization, which needs neither covariance:
@@ -407,11 +409,17 @@ impl CalibrationFile {
     /// tables) are left blank before the file is parsed, so that every other
     /// line keeps its number in an error. Those tables are then absent.
     pub fn read_without_covariances(path: &Path) -> Result<Self, CalibrationFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationFileError::Io {
-            file: path.into(),
-            source,
-        })?;
-        Self::parse(&without_covariances(&text), path)
+        Self::parse(&without_covariances(&text_of(path)?), path)
+    }
+
+    /// Whether the file holds a room-aware calibration's estimates: a
+    /// conductor's depth, or a sensor's position or coil offsets.
+    pub fn holds_room_estimates(&self) -> bool {
+        !self.conductors.is_empty()
+            || self
+                .sensors
+                .iter()
+                .any(|s| s.position_m.is_some() || s.coil_offsets_m.is_some())
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, CalibrationFileError> {

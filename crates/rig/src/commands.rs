@@ -385,9 +385,7 @@ fn bound(a: &BoundArgs) -> Result<()> {
         None => pipeline::bound(&config, &capture, truth.as_ref(), calibration.as_ref())?,
     };
     if let (Some(c), Some(path)) = (&calibration, &a.calibration) {
-        let room_keys =
-            !c.conductors.is_empty() || c.sensors.iter().any(|s| s.position_m.is_some());
-        if room_keys && c.room_covariance.is_none() {
+        if c.holds_room_estimates() && c.room_covariance.is_none() {
             eprintln!(
                 "note: {} has room estimates but no [room_covariance]: these bounds are the point dipole's at the surveyed positions with its G covariance alone",
                 path.display()

@@ -123,10 +123,10 @@ pub struct CalibrationReport {
     pub diagnosis: Option<calib::joint::diagnosis::Diagnosis>,
     /// The room-aware calibrations' bound at their refined poses, with the
     /// room's field and the uncertainty of every estimate (G, positions,
-    /// coil centres, depths), which the file keeps only as σ.
+    /// coil centres, depths), from the covariance the file keeps too.
     pub room_bound: Option<BoundSummary>,
-    /// Which geometry unknowns the room-aware joint calibration kept, and
-    /// the tests that chose them.
+    /// Which geometry unknowns a room-aware calibration (joint or self)
+    /// kept, and the tests that chose them.
     pub room_geometry: Option<calib::joint::GeometrySelection>,
 }
 
@@ -674,24 +674,24 @@ pub fn room_bound(
     truth: Option<&Truth>,
     calibration: &CalibrationFile,
 ) -> Result<Option<BoundSummary>, PipelineError> {
-    let surveyed = calibration
+    // rig.toml's sensors in the file's order.
+    let configured = calibration
         .sensors
         .iter()
         .map(|s| {
-            config.sensor(s.address).map(|c| c.position()).ok_or(
-                PipelineError::SensorNotConfigured {
+            config
+                .sensor(s.address)
+                .ok_or(PipelineError::SensorNotConfigured {
                     address: s.address,
                     config: "rig.toml".into(),
-                },
-            )
+                })
         })
         .collect::<Result<Vec<_>, _>>()?;
+    let surveyed = configured.iter().map(|c| c.position()).collect();
     let mut terms = room_terms(config);
-    terms.rotations = calibration
-        .sensors
+    terms.rotations = configured
         .iter()
-        .filter_map(|s| config.sensor(s.address))
-        .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
+        .map(|c| localize::rotation::sensor_rotation_from_deg(c.rotation_deg))
         .collect();
     let Some(solution) = calib::joint::RoomSolution::from_file(calibration, terms, surveyed)
         .map_err(PipelineError::RoomCalibration)?

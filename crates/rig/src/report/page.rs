@@ -128,12 +128,7 @@ impl RoomEstimates {
     /// From `cal` where it holds a room model (conductors, positions or
     /// offsets); `config` gives the surveyed positions.
     fn from_file(file: &str, cal: &CalibrationFile, config: &RigConfig) -> Option<Self> {
-        let has_room = !cal.conductors.is_empty()
-            || cal
-                .sensors
-                .iter()
-                .any(|s| s.position_m.is_some() || s.coil_offsets_m.is_some());
-        if !has_room {
+        if !cal.holds_room_estimates() {
             return None;
         }
         let mm = |v: [f64; 3]| v.map(|x| x * 1e3);
@@ -143,9 +138,9 @@ impl RoomEstimates {
             .iter()
             .enumerate()
             .map(|(eta, s)| {
-                let surveyed = config.sensor(s.address).map(|c| c.position());
-                let rotation = config
-                    .sensor(s.address)
+                let configured = config.sensor(s.address);
+                let surveyed = configured.map(|c| c.position());
+                let rotation = configured
                     .map(|c| localize::rotation::sensor_rotation_from_deg(c.rotation_deg));
                 RoomSensorRow {
                     address: s.address.0,
