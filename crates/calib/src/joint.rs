@@ -366,11 +366,13 @@ pub struct GeometrySelection {
     pub all_statistic: f64,
     /// Each sensor's estimates in the fit with every unknown, with their σ:
     /// what the tests held at zero, and how far from zero they came out.
+    /// Empty where every unknown is kept: the calibration's own estimates
+    /// are then these.
     pub all: Vec<SensorRoomEstimate>,
     /// Per sensor, in that fit, the χ² of its three coil centres against
     /// the survey (nine degrees of freedom): what the field fixes of its
     /// geometry. The σ of each correction and offset alone also holds the
-    /// split between them, which only the priors fix.
+    /// split between them, which only the priors fix. Empty as `all` is.
     pub all_centres_chi2: Vec<f64>,
     /// Each simpler set tried, in order, up to the one kept; none where the
     /// fit with every unknown fails its χ² test.
@@ -1095,12 +1097,9 @@ pub(crate) fn select_geometry(
     let all_test = residuals::consistency(problem, &block_residuals(problem, state));
     let all_statistic = all_test.statistic;
     let terms = problem.room.as_ref().expect("a room").clone();
-    let rs = state.room.as_ref().expect("a room state");
-    let cov = room::covariance(problem, state)?;
-    let all = room_estimate(&terms, rs, &cov, sensors, 0.0).sensors;
-    let all_centres_chi2 = (0..sensors.len())
-        .map(|eta| centres_chi2(&terms, rs, &cov, eta))
-        .collect();
+    let rs = state.room.as_ref().expect("a room state").clone();
+    let mut all = Vec::new();
+    let mut all_centres_chi2 = Vec::new();
     let mut tests = Vec::new();
     let mut kept = room::GeometryUnknowns::All;
     let mut iterations = 0;
@@ -1119,7 +1118,7 @@ pub(crate) fn select_geometry(
         let t = simpler.room.as_mut().expect("a room");
         t.geometry = geometry;
         let mut next = state.clone();
-        next.room = Some(t.held_at_zero(rs));
+        next.room = Some(t.held_at_zero(&rs));
         let given_up = (full - geometry.identified_per_sensor()) * sensors.len();
         let dof = match geometry {
             room::GeometryUnknowns::Surveyed => given_up.saturating_sub(unseen).max(1),
@@ -1143,6 +1142,14 @@ pub(crate) fn select_geometry(
             passed,
         });
         if passed {
+            // What the kept set holds, as the fit with every unknown
+            // estimated it (where every unknown is kept, the calibration's
+            // own estimates are these).
+            let cov = room::covariance(problem, state)?;
+            all = room_estimate(&terms, &rs, &cov, sensors, 0.0).sensors;
+            all_centres_chi2 = (0..sensors.len())
+                .map(|eta| centres_chi2(&terms, &rs, &cov, eta))
+                .collect();
             kept = geometry;
             *problem = simpler;
             *state = next;
