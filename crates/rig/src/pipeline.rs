@@ -185,21 +185,10 @@ pub fn calibrate_with(
                     .collect(),
             );
             file.adc_noise_floor = Some(false);
-            Ok(CalibrationReport {
-                file,
-                flagged: Vec::new(),
-                consistency: None,
-                self_calibration: None,
-                diagnosis: None,
-                room_bound: None,
-                room_geometry: None,
-            })
+            Ok(CalibrationReport::of_file(file))
         }
         CalibrationMethod::Joint => {
-            let t = config
-                .tachymeter
-                .as_ref()
-                .ok_or(PipelineError::NoTachymeter)?;
+            let t = tachymeter(config)?;
             let joint = calib::joint::calibrate_joint(
                 capture,
                 &starts,
@@ -230,24 +219,14 @@ pub fn calibrate_with(
                 verdict: diagnosis.verdict(),
             });
             Ok(CalibrationReport {
-                file,
                 flagged: joint.flagged.iter().map(|f| f.k).collect(),
-                consistency: Some((
-                    joint.consistency.statistic,
-                    joint.consistency.dof,
-                    joint.consistency.p_value,
-                )),
-                self_calibration: None,
+                consistency: Some(chi2(&joint.consistency)),
                 diagnosis: Some(diagnosis),
-                room_bound: None,
-                room_geometry: None,
+                ..CalibrationReport::of_file(file)
             })
         }
         CalibrationMethod::JointRoom => {
-            let t = config
-                .tachymeter
-                .as_ref()
-                .ok_or(PipelineError::NoTachymeter)?;
+            let t = tachymeter(config)?;
             let joint = calib::joint::calibrate_joint_room(
                 capture,
                 &starts,
@@ -258,20 +237,14 @@ pub fn calibrate_with(
                 room_terms(config),
                 &calib::joint::JointOptions::default(),
             )?;
+            // No diagnosis: it reads a point-dipole residual; the room
+            // model's own χ² verdict is in the file.
             Ok(CalibrationReport {
-                file: joint.to_file(),
                 flagged: joint.flagged.iter().map(|f| f.k).collect(),
-                consistency: Some((
-                    joint.consistency.statistic,
-                    joint.consistency.dof,
-                    joint.consistency.p_value,
-                )),
-                self_calibration: None,
-                // The diagnosis reads a point-dipole residual; the room
-                // model's own χ² verdict is in the file.
-                diagnosis: None,
+                consistency: Some(chi2(&joint.consistency)),
                 room_bound: room_calibration_bound(config, capture, &joint),
                 room_geometry: joint.room.as_ref().and_then(|r| r.selection.clone()),
+                ..CalibrationReport::of_file(joint.to_file())
             })
         }
         CalibrationMethod::SelfCal { anchors } => {
@@ -284,21 +257,13 @@ pub fn calibrate_with(
                 &options,
             )?;
             Ok(CalibrationReport {
-                file: cal.to_file(),
-                flagged: Vec::new(),
-                consistency: Some((
-                    cal.consistency.statistic,
-                    cal.consistency.dof,
-                    cal.consistency.p_value,
-                )),
+                consistency: Some(chi2(&cal.consistency)),
                 self_calibration: Some(SelfCalSummary {
                     rounds: cal.rounds,
                     anchors_used: cal.anchors_used,
                     started_from_anchors: cal.started_from_anchors,
                 }),
-                diagnosis: None,
-                room_bound: None,
-                room_geometry: None,
+                ..CalibrationReport::of_file(cal.to_file())
             })
         }
         CalibrationMethod::SelfCalRoom => {
@@ -310,26 +275,51 @@ pub fn calibrate_with(
                 &room_terms(config),
                 &selfcal_options(config, false),
             )?;
-            let c = cal.calibration.consistency;
             Ok(CalibrationReport {
-                file: cal.to_file(),
-                flagged: Vec::new(),
-                consistency: Some((c.statistic, c.dof, c.p_value)),
+                consistency: Some(chi2(&cal.calibration.consistency)),
                 self_calibration: Some(SelfCalSummary {
                     rounds: cal.dipole_rounds + cal.history.len() as u32,
                     anchors_used: 0,
                     started_from_anchors: false,
                 }),
-                diagnosis: None,
                 room_bound: room_calibration_bound(config, capture, &cal.calibration),
                 room_geometry: cal
                     .calibration
                     .room
                     .as_ref()
                     .and_then(|r| r.selection.clone()),
+                ..CalibrationReport::of_file(cal.to_file())
             })
         }
     }
+}
+
+impl CalibrationReport {
+    /// The report of a calibration that found nothing besides `file`.
+    fn of_file(file: CalibrationFile) -> Self {
+        CalibrationReport {
+            file,
+            flagged: Vec::new(),
+            consistency: None,
+            self_calibration: None,
+            diagnosis: None,
+            room_bound: None,
+            room_geometry: None,
+        }
+    }
+}
+
+/// A χ² test as the report keeps it: statistic, degrees of freedom, p.
+fn chi2(c: &calib::joint::ConsistencyTest) -> (f64, f64, f64) {
+    (c.statistic, c.dof, c.p_value)
+}
+
+/// rig.toml's `[tachymeter]`, which the joint calibrations need.
+fn tachymeter(config: &RigConfig) -> Result<&crate::config::TachymeterConfig, PipelineError> {
+    config
+        .tachymeter
+        .as_ref()
+        .ok_or(PipelineError::NoTachymeter)
 }
 
 /// The self-calibration's options for `config`: its room's box searched.
