@@ -82,6 +82,42 @@ fn e<T: std::fmt::Debug>(x: T) -> String {
     format!("{x:?}")
 }
 
+/// A chart on `area` with its caption, as every figure has it; `y_labels`
+/// is the width of the y axis' labels, px.
+fn chart_on<'a, 'b>(
+    area: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    caption: impl AsRef<str>,
+    y_labels: u32,
+) -> ChartBuilder<'a, 'static, SVGBackend<'b>> {
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .caption(caption, CAPTION)
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(y_labels);
+    builder
+}
+
+/// The legend of the series drawn, inside the plot at `position`.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 11))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(180, 180, 180))
+        .position(position)
+        .draw()
+        .map_err(e)
+}
+
+/// A line's legend key in `c`.
+fn line_key(c: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], c)
+}
+
 /// Width of the legend column beside the room views, px.
 const LEGEND_W: u32 = 200;
 
@@ -155,25 +191,22 @@ pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, Fi
     let figure = if b == 1 { "top view" } else { "side view" };
     svg(figure, |root| {
         let (plot, side) = root.split_horizontally(W - LEGEND_W);
-        let mut chart = ChartBuilder::on(&plot)
-            .caption(
-                format!(
-                    "The room {} ({}–{})",
-                    if b == 1 {
-                        "from above"
-                    } else {
-                        "from the side"
-                    },
-                    name[a],
-                    name[b]
-                ),
-                CAPTION,
-            )
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(45)
-            .build_cartesian_2d(0.0..view.room_m[a], 0.0..view.room_m[b])
-            .map_err(e)?;
+        let mut chart = chart_on(
+            &plot,
+            format!(
+                "The room {} ({}–{})",
+                if b == 1 {
+                    "from above"
+                } else {
+                    "from the side"
+                },
+                name[a],
+                name[b]
+            ),
+            45,
+        )
+        .build_cartesian_2d(0.0..view.room_m[a], 0.0..view.room_m[b])
+        .map_err(e)?;
         chart
             .configure_mesh()
             .x_desc(format!("{} (m)", name[a]))
@@ -267,11 +300,7 @@ pub fn error_per_point(
             .max()
             .unwrap_or(1)
             .max(1);
-        let mut chart = ChartBuilder::on(root)
-            .caption("Position error along the trajectory", CAPTION)
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
+        let mut chart = chart_on(root, "Position error along the trajectory", 55)
             .build_cartesian_2d(0.0..f64::from(kmax), (lo..hi).log_scale())
             .map_err(e)?;
         chart
@@ -306,17 +335,9 @@ pub fn error_per_point(
                 ))
                 .map_err(e)?
                 .label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], c));
+                .legend(line_key(c));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(e)?;
-        Ok(())
+        legend(&mut chart, SeriesLabelPosition::UpperRight)
     })
 }
 
@@ -324,11 +345,7 @@ pub fn error_per_point(
 pub fn error_cdf(series: &[Series]) -> Result<String, FigureError> {
     svg("error CDF", |root| {
         let (lo, hi) = log_range(series.iter().flat_map(|s| s.errors_cm.iter().map(|x| x.1)));
-        let mut chart = ChartBuilder::on(root)
-            .caption("Distribution of the position error", CAPTION)
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(45)
+        let mut chart = chart_on(root, "Distribution of the position error", 45)
             .build_cartesian_2d((lo..hi).log_scale(), 0.0..1.0)
             .map_err(e)?;
         chart
@@ -354,17 +371,9 @@ pub fn error_cdf(series: &[Series]) -> Result<String, FigureError> {
                 .draw_series(LineSeries::new(steps, c.stroke_width(2)))
                 .map_err(e)?
                 .label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], c));
+                .legend(line_key(c));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()
-            .map_err(e)?;
-        Ok(())
+        legend(&mut chart, SeriesLabelPosition::LowerRight)
     })
 }
 
@@ -385,16 +394,13 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             .unwrap_or_default();
         let n = addresses.len().max(1);
         let (lo, hi) = log_range(cals.iter().flat_map(|c| c.costs.iter().map(|x| x.1)));
-        let mut chart = ChartBuilder::on(root)
-            .caption(
-                "Each sensor's calibration cost Σ‖GV − He^{jα}‖²/σ²",
-                CAPTION,
-            )
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(-0.5..n as f64 - 0.5, (lo..hi).log_scale())
-            .map_err(e)?;
+        let mut chart = chart_on(
+            root,
+            "Each sensor's calibration cost Σ‖GV − He^{jα}‖²/σ²",
+            55,
+        )
+        .build_cartesian_2d(-0.5..n as f64 - 0.5, (lo..hi).log_scale())
+        .map_err(e)?;
         let labels = addresses.clone();
         chart
             .configure_mesh()
@@ -430,15 +436,7 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
                 .label(cal.method.clone())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(e)?;
-        Ok(())
+        legend(&mut chart, SeriesLabelPosition::UpperRight)
     })
 }
 
@@ -490,22 +488,19 @@ pub fn bound_map(map: &BoundMap) -> Result<String, FigureError> {
         };
         let lo = finite().fold(f64::INFINITY, f64::min);
         let hi = finite().fold(0.0, f64::max);
-        let mut chart = ChartBuilder::on(root)
-            .caption(
-                format!(
-                    "{} at z = {:.2} m: {} cm (dark) to {} cm (bright)",
-                    map.title,
-                    map.z_m,
-                    number(lo),
-                    number(hi)
-                ),
-                CAPTION,
-            )
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(45)
-            .build_cartesian_2d(0.0..map.room_m[0], 0.0..map.room_m[1])
-            .map_err(e)?;
+        let mut chart = chart_on(
+            root,
+            format!(
+                "{} at z = {:.2} m: {} cm (dark) to {} cm (bright)",
+                map.title,
+                map.z_m,
+                number(lo),
+                number(hi)
+            ),
+            45,
+        )
+        .build_cartesian_2d(0.0..map.room_m[0], 0.0..map.room_m[1])
+        .map_err(e)?;
         chart
             .configure_mesh()
             .disable_mesh()
