@@ -86,6 +86,20 @@ impl<D: Send + 'static> Instrument<D> {
     }
 }
 
+impl Instrument<Tx> {
+    /// Identifies the TX, clears its status, and drives the coil at
+    /// `frequency_hz`: how a capture and a track start.
+    pub async fn switch_on(&self, frequency_hz: f64) -> Result<(), CaptureError> {
+        self.run(move |t| {
+            t.identify()?;
+            t.clear_status()?;
+            t.set_frequency(frequency_hz)?;
+            t.set_output(true)
+        })
+        .await
+    }
+}
+
 /// The instruments of one session.
 #[derive(Debug)]
 pub struct Instruments {

@@ -498,16 +498,7 @@ impl Session<'_> {
             progress.event(&CaptureEvent::NodeLeftOut { reason });
         }
         self.health = health;
-        let freq = self.config.frequency_hz;
-        self.inst
-            .tx
-            .run(move |t| {
-                t.identify()?;
-                t.clear_status()?;
-                t.set_frequency(freq)?;
-                t.set_output(true)
-            })
-            .await?;
+        self.inst.tx.switch_on(self.config.frequency_hz).await?;
         if let (Some(geo), Some(a)) = (&self.inst.tachymeter, &self.aim) {
             let station = a.station_m;
             geo.run(move |g| aim::set_up(g, &station)).await?;

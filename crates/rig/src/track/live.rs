@@ -535,15 +535,7 @@ pub async fn track_with(
         return Err(CaptureError::Setup("no sensor node answered".into()));
     }
     summary.radio_epoch_s = radio_epoch_s(config, addresses.len());
-    let freq = config.frequency_hz;
-    inst.tx
-        .run(move |t| {
-            t.identify()?;
-            t.clear_status()?;
-            t.set_frequency(freq)?;
-            t.set_output(true)
-        })
-        .await?;
+    inst.tx.switch_on(config.frequency_hz).await?;
     let mut tracker = Tracker::new(settings_for(localizer));
     let clock = Clock::now();
     let mut status_line = StatusLine {
