@@ -149,17 +149,25 @@ fn out(dir: &tempfile::TempDir) -> PathBuf {
     dir.path().join("calibration.jsonl")
 }
 
+/// Captures `POINTS` points with `faults` (rig.toml changed by `tweak`),
+/// checks that every value is the fault-free capture's, and gives back the
+/// counters and what the capture told.
+fn capture_measured(faults: Faults, tweak: fn(&mut CaptureConfig)) -> (CaptureSummary, Recorded) {
+    let dir = tempfile::tempdir().unwrap();
+    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, tweak);
+    let s = run.result.expect("completes");
+    assert_measured(&read(&out(&dir)));
+    (s, run.progress)
+}
+
 #[test]
 fn lost_and_corrupted_frames_are_retried_and_the_link_is_reported() {
-    let dir = tempfile::tempdir().unwrap();
     let faults = Faults {
         frame_loss: 0.1,
         byte_corruption: 0.01,
         ..Faults::none()
     };
-    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
-    let s = run.result.expect("completes");
-    assert_measured(&read(&out(&dir)));
+    let (s, _) = capture_measured(faults, fast);
     assert!(s.radio_retries > 0, "{s:?}");
     let link = s.link_total();
     assert!(link.retries >= s.radio_retries, "{link:?}");
@@ -171,7 +179,6 @@ fn lost_and_corrupted_frames_are_retried_and_the_link_is_reported() {
 
 #[test]
 fn a_node_that_rebooted_gets_its_settings_again() {
-    let dir = tempfile::tempdir().unwrap();
     let address = office().sensors[3].address.0;
     let faults = Faults {
         reboot_node: Some(RebootNode {
@@ -181,22 +188,19 @@ fn a_node_that_rebooted_gets_its_settings_again() {
         }),
         ..Faults::none()
     };
-    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
-    let s = run.result.expect("completes");
-    assert_measured(&read(&out(&dir)));
+    let (s, progress) = capture_measured(faults, fast);
     assert!(s.node_reboots >= 1, "{s:?}");
-    let rebooted = run.progress.events.iter().any(|e| {
+    let rebooted = progress.events.iter().any(|e| {
         matches!(e, CaptureEvent::Node { event, .. }
             if event.is_reboot() && matches!(event,
                 NodeEvent::Rebooted { address: a } | NodeEvent::RebootedDuring { address: a, .. }
                 if *a == address))
     });
-    assert!(rebooted, "{:?}", run.progress.events);
+    assert!(rebooted, "{:?}", progress.events);
 }
 
 #[test]
 fn a_tx_trip_during_a_point_drops_its_values_and_measures_it_again() {
-    let dir = tempfile::tempdir().unwrap();
     let faults = Faults {
         tx_fault: Some(TxFault {
             at_point: 2,
@@ -204,12 +208,10 @@ fn a_tx_trip_during_a_point_drops_its_values_and_measures_it_again() {
         }),
         ..Faults::none()
     };
-    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
-    let s = run.result.expect("completes");
-    assert_measured(&read(&out(&dir)));
+    let (s, progress) = capture_measured(faults, fast);
     assert!(s.tx_recoveries >= 1, "{s:?}");
     assert!(
-        run.progress.events.iter().any(|e| matches!(
+        progress.events.iter().any(|e| matches!(
             e,
             CaptureEvent::TxSwitchedOn {
                 k: 2,
@@ -218,21 +220,18 @@ fn a_tx_trip_during_a_point_drops_its_values_and_measures_it_again() {
             }
         )),
         "{:?}",
-        run.progress.events
+        progress.events
     );
 }
 
 #[test]
 fn prisms_missed_are_searched_for_and_only_measured_ones_kept() {
-    let dir = tempfile::tempdir().unwrap();
     let faults = Faults {
         no_target: 0.3,
         ..Faults::none()
     };
-    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, fast);
-    let s = run.result.expect("completes");
     // References equal the fault-free capture's: every prism measured.
-    assert_measured(&read(&out(&dir)));
+    let (s, _) = capture_measured(faults, fast);
     let free = run_counters_fault_free();
     assert!(s.prism_searches > free.prism_searches, "{s:?} vs {free:?}");
 }
@@ -389,7 +388,6 @@ fn nothing_is_aimed_early_between_distant_poses() {
 /// point taken whole.
 #[test]
 fn the_gateway_port_gone_on_a_lossy_radio_is_reopened() {
-    let dir = tempfile::tempdir().unwrap();
     let faults = Faults {
         frame_loss: 0.05,
         byte_corruption: 0.005,
@@ -401,19 +399,17 @@ fn the_gateway_port_gone_on_a_lossy_radio_is_reopened() {
         }),
         ..Faults::none()
     };
-    let run = capture(dir.path(), faults, &out(&dir), POINTS, false, |c| {
+    let (s, progress) = capture_measured(faults, |c| {
         c.reply_timeout_ms = 50;
         c.radio_budget_ms = 1000;
     });
-    let s = run.result.expect("completes");
-    assert_measured(&read(&out(&dir)));
     assert!(s.port_reopens >= 1, "{s:?}");
     assert!(
-        run.progress
+        progress
             .events
             .iter()
             .any(|e| matches!(e, CaptureEvent::PortReopened { .. })),
         "{:?}",
-        run.progress.events
+        progress.events
     );
 }
