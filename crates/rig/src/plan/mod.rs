@@ -539,21 +539,38 @@ pub fn plan_tx(a: &PlanTxArgs) -> Result<String> {
 mod tests {
     use super::*;
 
-    fn office() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml")
+    /// The shipped office as `--scenario` names it.
+    pub(super) fn office_lab() -> LabArgs {
+        LabArgs {
+            scenario: Some(
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml"),
+            ),
+            config: None,
+        }
+    }
+
+    /// The office's rig.toml written into `dir`, as a lab's own would be.
+    pub(super) fn office_rig_toml(dir: &Path) -> PathBuf {
+        let office = fixtures::scenario::Scenario::office().unwrap();
+        let config = RigConfig::from_host_view(&office.host_view());
+        let rig = dir.join("lab.toml");
+        std::fs::write(&rig, config.to_toml()).unwrap();
+        rig
+    }
+
+    /// The targets as by default: the scenario's trajectory.
+    fn default_targets() -> TargetArgs {
+        TargetArgs {
+            volume: None,
+            grid: 4,
+            trajectory: None,
+        }
     }
 
     fn args(out: &Path, surfaces: &str, spacing: f64) -> PlanSensorsArgs {
         PlanSensorsArgs {
-            lab: LabArgs {
-                scenario: Some(office()),
-                config: None,
-            },
-            target: TargetArgs {
-                volume: None,
-                grid: 4,
-                trajectory: None,
-            },
+            lab: office_lab(),
+            target: default_targets(),
             count: 8,
             out: out.to_owned(),
             surfaces: surfaces.split(',').map(str::to_owned).collect(),
@@ -640,10 +657,7 @@ mod tests {
     fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
         use clap::Parser;
         let dir = tempfile::tempdir().unwrap();
-        let office = fixtures::scenario::Scenario::office().unwrap();
-        let config = RigConfig::from_host_view(&office.host_view());
-        let rig = dir.path().join("lab.toml");
-        std::fs::write(&rig, config.to_toml()).unwrap();
+        let rig = office_rig_toml(dir.path());
         let out = dir.path().join("plan");
         let cli = crate::cli::Cli::try_parse_from([
             "rig",
@@ -703,15 +717,8 @@ mod tests {
     #[test]
     fn tx_plan_scales_the_current_by_the_bound_ratio() {
         let a = PlanTxArgs {
-            lab: LabArgs {
-                scenario: Some(office()),
-                config: None,
-            },
-            target: TargetArgs {
-                volume: None,
-                grid: 4,
-                trajectory: None,
-            },
+            lab: office_lab(),
+            target: default_targets(),
             target_cm: 0.007,
         };
         let text = plan_tx(&a).unwrap();

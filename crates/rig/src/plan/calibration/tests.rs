@@ -1,14 +1,11 @@
 use super::*;
 use crate::pipeline::{self, CalibrationMethod};
+use crate::plan::tests::{office_lab, office_rig_toml};
 use calib::joint::problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
 use fixtures::scenario::Scenario;
 use localize::localizer::StartMode;
 use nalgebra::UnitQuaternion;
 use std::path::Path;
-
-fn office_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml")
-}
 
 fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
     let config = RigConfig::from_host_view(&office.host_view());
@@ -181,10 +178,7 @@ fn in_the_lab(s: &Scenario, seed: u64) -> (f64, f64) {
 
 fn args(out: &Path, candidates: usize, passes: usize, refine: usize) -> PlanCalibrationArgs {
     PlanCalibrationArgs {
-        lab: LabArgs {
-            scenario: Some(office_path()),
-            config: None,
-        },
+        lab: office_lab(),
         points: 40,
         target: None,
         grid: 4,
@@ -375,10 +369,7 @@ fn candidates_keep_the_margins_and_the_sensor_distance() {
 fn a_rig_toml_plans_from_the_command_line() {
     use clap::Parser;
     let dir = tempfile::tempdir().unwrap();
-    let office = Scenario::office().unwrap();
-    let config = RigConfig::from_host_view(&office.host_view());
-    let rig = dir.path().join("lab.toml");
-    std::fs::write(&rig, config.to_toml()).unwrap();
+    let rig = office_rig_toml(dir.path());
     let out = dir.path().join("plan");
     let cli = crate::cli::Cli::try_parse_from([
         "rig",
