@@ -17,8 +17,8 @@ use rig::pipeline;
 
 mod room_common;
 use room_common::{
-    errors, office_real, office_real_text, office_real_with, scenario, true_poses,
-    written_and_read_back,
+    assert_floor_depth, assert_poses_pass, errors, office_real, office_real_text, office_real_with,
+    room_bound, scenario, written_and_read_back,
 };
 
 /// What one run measured.
@@ -80,15 +80,7 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
     };
     let oracle = errors(config, traj, truth, &oracle);
     let c = calibration.consistency;
-    // The bound at the true poses with the ADC floors of the paths each
-    // trajectory reading took, as `rig bound` weighs them.
-    let points = true_poses(traj, truth);
-    let bound = pipeline::room_bound_at(config, &points, &calibration, "truth").map(|b| {
-        (
-            b.calibrated_rmse_position_m.expect("position"),
-            b.calibrated_rmse_angle_deg.expect("angle"),
-        )
-    });
+    let bound = room_bound(config, traj, truth, &calibration);
     eprintln!(
         "{} seed {seed}: calibrated {:.4} cm {:.4}° ({}/{} pass) | oracle {:.4} cm {:.4}° ({}/{}) | ratio {:.3}× {:.3}× | χ² {:.1} / {:.0} dof, p = {:.3} | bound incl. calibration and ADC floor {} | {:.1} s",
         scenario.name(),
@@ -139,12 +131,7 @@ fn assert_recovers(r: &Run, what: &str, oracle: f64) {
         "{what}: the calibration fails χ², {:?}",
         r.chi2
     );
-    assert!(
-        r.room.2 + 3 >= r.room.3,
-        "{what}: {} of {} poses pass χ²",
-        r.room.2,
-        r.room.3
-    );
+    assert_poses_pass(r.room, what);
     let (bp, ba) = r.bound.expect("a room-aware calibration has a room bound");
     assert!(
         r.room.0 <= 1.3 * bp && r.room.1 <= 1.3 * ba,
@@ -194,16 +181,7 @@ fn office_real_room_calibration_explains_the_room() {
         (fp / bp - 1.0).abs() < 1e-9 && (fa / ba - 1.0).abs() < 1e-9,
         "from the file {fp} m {fa}°, in memory {bp} m {ba}°"
     );
-    // The floor's depth, against the lab's (σ from the calibration).
-    let est = &r.calibration.room.as_ref().unwrap().conductors[0];
-    let truth = scenario.room_model().conductors[0].p_m;
-    assert!(
-        (est.p_m.re - truth.re).abs() < 4.0 * est.p_sigma_m[0]
-            && (est.p_m.im - truth.im).abs() < 4.0 * est.p_sigma_m[1],
-        "p = {} ± {:?}, the lab's {truth}",
-        est.p_m,
-        est.p_sigma_m
-    );
+    assert_floor_depth(&r.calibration, &scenario);
     // What `rig calibrate` prints: the room's bound at the refined poses,
     // each uncertainty adding to the last.
     let b = pipeline::room_calibration_bound(&config, &sim.calibration.capture, &r.calibration)

@@ -8,7 +8,6 @@
 //! lab's truth, localized recursively with the room model. One seed runs in
 //! CI; the sweep is `#[ignore]`d (TESTING.md has the command).
 
-use calib::joint::JointCalibration;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
 use localize::capture::Capture;
@@ -17,7 +16,10 @@ use rig::config::RigConfig;
 use rig::pipeline;
 
 mod room_common;
-use room_common::{errors, office_real, office_real_with, true_poses, written_and_read_back};
+use room_common::{
+    assert_floor_depth, assert_poses_pass, errors, office_real, office_real_with, room_bound,
+    written_and_read_back,
+};
 
 /// The trajectory's position RMSE once the best similarity (rotation,
 /// translation, scale) from its estimates to the truth is taken out, and
@@ -71,21 +73,13 @@ fn frame_part(
     )
 }
 
-/// The RMS over the trajectory's true poses of the room-aware bound with
-/// the calibration's uncertainty and the ADC floors of the paths read
-/// (position m, angle °).
-fn bound(
-    config: &RigConfig,
-    traj: &Capture,
-    truth: &localize::truth::Truth,
-    cal: &JointCalibration,
-) -> (f64, f64) {
-    let b = pipeline::room_bound_at(config, &true_poses(traj, truth), cal, "truth")
-        .expect("a room bound");
-    (
-        b.calibrated_rmse_position_m.expect("position"),
-        b.calibrated_rmse_angle_deg.expect("angle"),
-    )
+/// `capture` with every reference stripped: no tachymeter pose at all.
+fn without_references(capture: &Capture) -> Capture {
+    let mut stripped = capture.clone();
+    for r in &mut stripped.records {
+        r.reference = None;
+    }
+    stripped
 }
 
 /// What one seed measured.
@@ -111,12 +105,8 @@ fn run(scenario: &Scenario, seed: u64) -> Run {
         &sim.trajectory.capture,
         &sim.trajectory.truth,
     );
-    // Every reference stripped: the capture the self-calibration sees has
-    // no tachymeter pose at all.
-    let mut stripped = cal_capture.clone();
-    for r in &mut stripped.records {
-        r.reference = None;
-    }
+    // The capture the self-calibration sees.
+    let stripped = without_references(cal_capture);
     let starts = pipeline::sensor_starts(&config);
     let t0 = std::time::Instant::now();
     let calibration = calib::selfcal::room::calibrate_self_room(
@@ -149,7 +139,7 @@ fn run(scenario: &Scenario, seed: u64) -> Run {
         truth,
         &rig::oracle::true_calibration(scenario),
     );
-    let bound = bound(&config, traj, truth, &calibration.calibration);
+    let bound = room_bound(&config, traj, truth, &calibration.calibration).expect("a room bound");
     let frame = frame_part(&config, traj, truth, &calibration.to_file());
     eprintln!(
         "office-real seed {seed}: the self-calibration's trajectory with its best similarity to the truth taken out: {:.4} cm (the similarity: centroids {:.3} mm apart, turned {:.3} mrad, scale − 1 = {:.2e})",
@@ -221,12 +211,7 @@ fn assert_holds(r: &Run, what: &str, of_joint: f64, of_oracle: f64, frame_of_ora
         "{what}: the calibration fails χ², {:?}",
         r.chi2
     );
-    assert!(
-        r.selfcal.2 + 3 >= r.selfcal.3,
-        "{what}: {} of {} poses pass χ²",
-        r.selfcal.2,
-        r.selfcal.3
-    );
+    assert_poses_pass(r.selfcal, what);
     let (s, b, j, o) = (r.selfcal, r.bound, r.joint, r.oracle);
     assert!(
         s.0 <= 1.3 * b.0 && s.1 <= 1.3 * b.1,
@@ -258,16 +243,7 @@ fn office_real_room_self_calibration_without_references() {
     assert_eq!(file.method.as_deref(), Some("self"));
     let read = written_and_read_back(&file, "room-selfcal");
     assert!(read.poses.iter().all(|p| !p.prisms_used));
-    // The floor's depth against the lab's, within 4σ.
-    let est = &r.calibration.calibration.room.as_ref().unwrap().conductors[0];
-    let truth = scenario.room_model().conductors[0].p_m;
-    assert!(
-        (est.p_m.re - truth.re).abs() < 4.0 * est.p_sigma_m[0]
-            && (est.p_m.im - truth.im).abs() < 4.0 * est.p_sigma_m[1],
-        "p = {} ± {:?}, the lab's {truth}",
-        est.p_m,
-        est.p_sigma_m
-    );
+    assert_floor_depth(&r.calibration.calibration, &scenario);
 }
 
 #[test]
@@ -336,10 +312,7 @@ fn each_effect_alone_is_self_calibrated() {
         for seed in [3u64, 4] {
             let sim = simulate(&scenario, seed, false).expect("simulates");
             let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
-            let mut stripped = sim.calibration.capture.clone();
-            for r in &mut stripped.records {
-                r.reference = None;
-            }
+            let stripped = without_references(&sim.calibration.capture);
             let cal = pipeline::calibrate_with(
                 &config,
                 &stripped,
@@ -369,7 +342,7 @@ fn each_effect_alone_is_self_calibrated() {
                 r.0 / o.0,
                 r.1 / o.1
             );
-            assert!(r.2 + 3 >= r.3, "{what}: {} of {} poses pass χ²", r.2, r.3);
+            assert_poses_pass(r, &what);
             assert!(
                 r.0 <= of_oracle.0 * o.0 && r.1 <= of_oracle.1 * o.1,
                 "{what}: {r:?} vs the oracle {o:?}"

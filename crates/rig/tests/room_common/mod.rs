@@ -25,7 +25,7 @@ pub fn errors(
 }
 
 /// Each trajectory record with its true pose.
-pub fn true_poses<'a>(traj: &'a Capture, truth: &Truth) -> Vec<(&'a CaptureRecord, Pose)> {
+fn true_poses<'a>(traj: &'a Capture, truth: &Truth) -> Vec<(&'a CaptureRecord, Pose)> {
     traj.records
         .iter()
         .zip(&truth.points)
@@ -34,6 +34,44 @@ pub fn true_poses<'a>(traj: &'a Capture, truth: &Truth) -> Vec<(&'a CaptureRecor
             (record, point.pose())
         })
         .collect()
+}
+
+/// The RMS over the trajectory's true poses of the room-aware bound with
+/// the calibration's uncertainty and the ADC floors of the paths each
+/// reading took, as `rig bound` weighs them (position m, angle °); `None`
+/// where the calibration has no room.
+pub fn room_bound(
+    config: &RigConfig,
+    traj: &Capture,
+    truth: &Truth,
+    cal: &calib::joint::JointCalibration,
+) -> Option<(f64, f64)> {
+    pipeline::room_bound_at(config, &true_poses(traj, truth), cal, "truth").map(|b| {
+        (
+            b.calibrated_rmse_position_m.expect("position"),
+            b.calibrated_rmse_angle_deg.expect("angle"),
+        )
+    })
+}
+
+/// The trajectory's poses of [`errors`] pass their χ² test: at its
+/// false-alarm rate the oracle itself fails up to two of 100, so three are
+/// allowed.
+pub fn assert_poses_pass(e: (f64, f64, usize, usize), what: &str) {
+    assert!(e.2 + 3 >= e.3, "{what}: {} of {} poses pass χ²", e.2, e.3);
+}
+
+/// The floor's depth `cal` estimated, against the lab's within 4σ.
+pub fn assert_floor_depth(cal: &calib::joint::JointCalibration, scenario: &Scenario) {
+    let est = &cal.room.as_ref().unwrap().conductors[0];
+    let truth = scenario.room_model().conductors[0].p_m;
+    assert!(
+        (est.p_m.re - truth.re).abs() < 4.0 * est.p_sigma_m[0]
+            && (est.p_m.im - truth.im).abs() < 4.0 * est.p_sigma_m[1],
+        "p = {} ± {:?}, the lab's {truth}",
+        est.p_m,
+        est.p_sigma_m
+    );
 }
 
 /// `file` written and read back as `rig localize` reads it, equal to what
