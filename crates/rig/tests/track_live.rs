@@ -24,21 +24,13 @@ use rig::config::RigConfig;
 use rig::track::live::{self, TrackRequest, TrackSummary};
 use std::path::PathBuf;
 
+mod walk_common;
+use walk_common::walk_motion;
+
 /// χ² with 3 degrees of freedom exceeded with probability 1e-6: an "ok"
 /// epoch whose error its covariance puts beyond this is a wrong ok, not an
 /// unlucky one.
 const CHI2_3_P1E6: f64 = 30.66;
-
-fn walk_motion() -> MotionConfig {
-    MotionConfig {
-        speed_m_s: Some(0.5),
-        turn_rate_deg_s: Some(45.0),
-        poses: None,
-        epoch_s: default_epoch_s(),
-        stagger_s: 0.0,
-        out_of_range_s: vec![],
-    }
-}
 
 struct Tracked {
     _dir: tempfile::TempDir,

@@ -4,7 +4,7 @@
 //! `fixtures::motion` localized point by point and by the filter, against
 //! the lab's truth (fixed seeds).
 
-use fixtures::motion::{MotionConfig, Walk, default_epoch_s, moving_run};
+use fixtures::motion::{Walk, default_epoch_s, moving_run};
 use fixtures::scenario::Scenario;
 use fixtures::simulate::{Run, VirtualLab, simulate};
 use localize::localizer::StartMode;
@@ -13,6 +13,9 @@ use localize::poses_csv::PoseRow;
 use localize::track::{TrackOutput, settings_for, track_capture};
 use rig::config::RigConfig;
 use rig::pipeline::{self, CalibrationMethod};
+
+mod walk_common;
+use walk_common::walk_motion;
 
 struct Office {
     scenario: Scenario,
@@ -58,17 +61,6 @@ fn office_with(scenario: Scenario) -> Office {
         lab,
         calibration,
         oracle,
-    }
-}
-
-fn motion() -> MotionConfig {
-    MotionConfig {
-        speed_m_s: Some(0.5),
-        turn_rate_deg_s: Some(45.0),
-        poses: None,
-        epoch_s: default_epoch_s(),
-        stagger_s: 0.0,
-        out_of_range_s: vec![],
     }
 }
 
@@ -126,7 +118,7 @@ struct WalkErrors {
 }
 
 fn walked_epochs(o: &Office, cal: &calib::CalibrationFile, seeds: &[u64]) -> WalkErrors {
-    let walk = Walk::new(&o.scenario, &motion()).expect("walk");
+    let walk = Walk::new(&o.scenario, &walk_motion()).expect("walk");
     let (mut fit, mut filt, mut smooth, mut turning) = (vec![], vec![], vec![], vec![]);
     for &seed in seeds {
         let run = moving_run(&o.lab, &walk, seed).expect("moving capture");
@@ -213,7 +205,7 @@ fn the_walk_on_other_seeds() {
 fn a_tx_carried_out_of_range_is_lost_and_found_elsewhere() {
     let o = office();
     // Stand 2 s, leave for 2 s, stand 3 s at another place.
-    let mut m = motion();
+    let mut m = walk_motion();
     m.poses = Some(vec![
         [0.0, 2.0, 1.5, 1.0, 90.0, 0.0],
         [3.99, 2.0, 1.5, 1.0, 90.0, 0.0],
@@ -263,7 +255,7 @@ fn a_tx_carried_out_of_range_is_lost_and_found_elsewhere() {
 #[test]
 fn a_still_tx_is_averaged_as_its_covariance_says() {
     let o = office();
-    let mut m = motion();
+    let mut m = walk_motion();
     m.poses = Some(vec![
         [0.0, 2.6, 2.1, 1.2, 70.0, 30.0],
         [8.0, 2.6, 2.1, 1.2, 70.0, 30.0],
