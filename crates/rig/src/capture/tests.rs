@@ -160,6 +160,23 @@ fn capture_measured(faults: Faults, tweak: fn(&mut CaptureConfig)) -> (CaptureSu
     (s, run.progress)
 }
 
+/// Resumes the capture in `dir` to `POINTS` points without faults (a lab
+/// of its own), checks that every value is the fault-free capture's, and
+/// gives back the counters and what the capture told.
+fn resume_measured(dir: &tempfile::TempDir) -> (CaptureSummary, Recorded) {
+    let again = capture(
+        &dir.path().join("lab-after"),
+        Faults::none(),
+        &out(dir),
+        POINTS,
+        true,
+        fast,
+    );
+    let s = again.result.expect("resumes");
+    assert_measured(&read(&out(dir)));
+    (s, again.progress)
+}
+
 #[test]
 fn lost_and_corrupted_frames_are_retried_and_the_link_is_reported() {
     let faults = Faults {
@@ -276,17 +293,8 @@ fn a_capture_stopped_by_a_silent_node_resumes_to_the_same_points() {
         2,
         "the points before it stay"
     );
-    let again = capture(
-        &dir.path().join("lab-after"),
-        Faults::none(),
-        &out(&dir),
-        POINTS,
-        true,
-        fast,
-    );
-    let s = again.result.expect("resumes");
+    let (s, _) = resume_measured(&dir);
     assert_eq!((s.resumed_from, s.written), (2, 2));
-    assert_measured(&read(&out(&dir)));
 }
 
 #[test]
@@ -310,26 +318,16 @@ fn a_torn_last_line_is_cut_off_and_that_point_taken_again() {
         + 1;
     let cut = last_start + (bytes.len() - last_start) / 2;
     std::fs::write(out(&dir), &bytes[..cut]).unwrap();
-    let again = capture(
-        &dir.path().join("lab-after"),
-        Faults::none(),
-        &out(&dir),
-        POINTS,
-        true,
-        fast,
-    );
-    let s = again.result.expect("resumes");
+    let (s, progress) = resume_measured(&dir);
     assert_eq!(s.resumed_from, 2);
     assert!(
-        again
-            .progress
+        progress
             .events
             .iter()
             .any(|e| matches!(e, CaptureEvent::TornTail { .. })),
         "{:?}",
-        again.progress.events
+        progress.events
     );
-    assert_measured(&read(&out(&dir)));
 }
 
 /// Along the trajectory (steps of a few centimetres) the prisms are measured
