@@ -586,6 +586,16 @@ struct Parsed {
     records: Vec<CaptureRecord>,
 }
 
+/// A chunk with no records to fit (one that could not be read).
+impl From<Chunk> for Parsed {
+    fn from(lines: Chunk) -> Self {
+        Self {
+            lines,
+            records: Vec::new(),
+        }
+    }
+}
+
 /// A chunk's fits, each point started after the one before.
 struct Fits<'a> {
     localizer: &'a Localizer,
@@ -746,33 +756,39 @@ impl Pool<'_> {
                     continue;
                 }
                 let Some(i) = take() else { break };
-                let parsed = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
-                    Ok((lines, at_end)) => self.file.parse(&buf[lines], at_end, self.mode),
-                    Err(e) => Parsed {
-                        lines: Chunk {
-                            io: Some(e),
-                            ..Chunk::default()
-                        },
-                        records: Vec::new(),
-                    },
-                };
+                let parsed = self.read(i, &mut buf, |lines, at_end| {
+                    self.file.parse(lines, at_end, self.mode)
+                });
                 ahead.push((i, parsed));
                 continue;
             };
             self.fit_ahead(&mut ahead, localizer);
             let Some(i) = take() else { return };
-            let out = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
-                Ok((lines, at_end)) => self.file.chunk(&buf[lines], at_end, localizer, self.mode),
-                Err(e) => Chunk {
-                    io: Some(e),
-                    ..Chunk::default()
-                },
-            };
+            let out = self.read(i, &mut buf, |lines, at_end| {
+                self.file.chunk(lines, at_end, localizer, self.mode)
+            });
             self.put(i, out);
         }
         // Every chunk was taken while the localizer was being made.
         if let Some(localizer) = self.gate.wait() {
             self.fit_ahead(&mut ahead, localizer);
+        }
+    }
+
+    /// Chunk `i` read into `buf` and its lines (and whether they end the
+    /// file) handed to `lines`; a chunk that could not be read is its error.
+    fn read<T: From<Chunk>>(
+        &self,
+        i: usize,
+        buf: &mut Vec<u8>,
+        lines: impl FnOnce(&[u8], bool) -> T,
+    ) -> T {
+        match self.file.read_chunk(i, self.chunk_bytes, buf) {
+            Ok((range, at_end)) => lines(&buf[range], at_end),
+            Err(e) => T::from(Chunk {
+                io: Some(e),
+                ..Chunk::default()
+            }),
         }
     }
 

@@ -23,6 +23,21 @@ pub struct PoseBound {
     pub angle_rad: f64,
 }
 
+impl PoseBound {
+    /// The bound of the Fisher information `info`, or `None` where it is
+    /// singular or its inverse has a negative (or NaN) trace in a block.
+    pub(crate) fn of_information(info: Matrix5<f64>) -> Option<Self> {
+        let covariance = info.try_inverse()?;
+        let position = covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)];
+        let angle = covariance[(3, 3)] + covariance[(4, 4)];
+        (position >= 0.0 && angle >= 0.0).then(|| Self {
+            covariance,
+            position_m: position.sqrt(),
+            angle_rad: angle.sqrt(),
+        })
+    }
+}
+
 /// The Fisher information of the pose from sensors at `sensors_m`.
 pub fn fisher_information(
     sensors_m: &[Vector3<f64>],
@@ -145,14 +160,7 @@ pub fn pose_bound_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
     pose: &Pose,
     moment_am2: f64,
 ) -> Option<PoseBound> {
-    let covariance = fisher_information_whitened(sensors, pose, moment_am2).try_inverse()?;
-    let position = covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)];
-    let angle = covariance[(3, 3)] + covariance[(4, 4)];
-    (position >= 0.0 && angle >= 0.0).then(|| PoseBound {
-        covariance,
-        position_m: position.sqrt(),
-        angle_rad: angle.sqrt(),
-    })
+    PoseBound::of_information(fisher_information_whitened(sensors, pose, moment_am2))
 }
 
 #[cfg(test)]

@@ -36,6 +36,16 @@ pub enum TxModel {
     Loop { radius_m: f64 },
 }
 
+impl TxModel {
+    /// The loop's radius; `None` for the point dipole.
+    fn radius_m(self) -> Option<f64> {
+        match self {
+            Self::Dipole => None,
+            Self::Loop { radius_m } => Some(radius_m),
+        }
+    }
+}
+
 /// The sensor coils as the field model sees them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CoilModel {
@@ -43,6 +53,16 @@ pub enum CoilModel {
     Point,
     /// The mean of `H·axis` over a disc of this radius (the flux).
     Loop { radius_m: f64 },
+}
+
+impl CoilModel {
+    /// The disc's radius; `None` for the point.
+    fn radius_m(self) -> Option<f64> {
+        match self {
+            Self::Point => None,
+            Self::Loop { radius_m } => Some(radius_m),
+        }
+    }
 }
 
 /// Which side of its plane a conducting half-space fills.
@@ -226,6 +246,20 @@ fn unit_rule(n: usize) -> &'static [(f64, f64)] {
 struct DiscRule {
     radius: f64,
     nodes: usize,
+}
+
+impl DiscRule {
+    /// `nodes` over a disc of `radius_m`; a point (`None`) is its one node,
+    /// whatever `nodes` says.
+    fn of(radius_m: Option<f64>, nodes: usize) -> Self {
+        match radius_m {
+            None => Self {
+                radius: 0.0,
+                nodes: 1,
+            },
+            Some(radius) => Self { radius, nodes },
+        }
+    }
 }
 
 /// Rules up to this many nodes have their pair tables made once.
@@ -415,29 +449,11 @@ impl RoomModel {
     }
 
     fn tx_rule(&self, nodes: usize) -> DiscRule {
-        match self.tx {
-            TxModel::Dipole => DiscRule {
-                radius: 0.0,
-                nodes: 1,
-            },
-            TxModel::Loop { radius_m } => DiscRule {
-                radius: radius_m,
-                nodes,
-            },
-        }
+        DiscRule::of(self.tx.radius_m(), nodes)
     }
 
     fn coil_rule(&self, nodes: usize) -> DiscRule {
-        match self.coil {
-            CoilModel::Point => DiscRule {
-                radius: 0.0,
-                nodes: 1,
-            },
-            CoilModel::Loop { radius_m } => DiscRule {
-                radius: radius_m,
-                nodes,
-            },
-        }
+        DiscRule::of(self.coil.radius_m(), nodes)
     }
 
     /// Calls `each` with every source a coil centred at `centre` sums over:
@@ -505,14 +521,8 @@ impl RoomModel {
         noise_a_per_m: f64,
     ) -> Quadrature {
         let full = self.quadrature;
-        let tx_radius = match self.tx {
-            TxModel::Dipole => 0.0,
-            TxModel::Loop { radius_m } => radius_m,
-        };
-        let coil_radius = match self.coil {
-            CoilModel::Point => 0.0,
-            CoilModel::Loop { radius_m } => radius_m,
-        };
+        let tx_radius = self.tx.radius_m().unwrap_or(0.0);
+        let coil_radius = self.coil.radius_m().unwrap_or(0.0);
         let offset = geometry
             .coil_offsets_m
             .iter()

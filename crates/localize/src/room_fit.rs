@@ -9,7 +9,7 @@
 use crate::bound::PoseBound;
 use crate::pose::tangent_basis;
 use crate::room::{Quadrature, RoomModel, SensorGeometry};
-use crate::solver::{Fit, FitProblem, Observation, SolverOptions, retract};
+use crate::solver::{Fit, FitProblem, Observation, SolverOptions, retract, whitened_terms};
 use crate::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
 use nalgebra::{Matrix5, SMatrix, Vector3, Vector5, Vector6};
 use std::collections::BTreeMap;
@@ -84,46 +84,6 @@ pub fn complex_terms(
     }
 }
 
-#[inline(always)]
-fn whitened_terms(
-    wz: CVector3,
-    whiten: impl Fn(&CVector3) -> CVector3,
-    h: &CVector3,
-    cols: &[CVector3; 5],
-) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
-    let wh = whiten(h);
-    let c = wh.dotc(&wz);
-    let c_abs = c.norm_sqr().sqrt();
-    let e = if c_abs > 0.0 {
-        c.conj() / c_abs
-    } else {
-        Complex64::new(1.0, 0.0)
-    };
-    let wze = wz * e;
-    let mut res = Vector6::zeros();
-    for i in 0..3 {
-        let r = wze[i] - wh[i];
-        res[i] = r.re;
-        res[i + 3] = r.im;
-    }
-    let mut jac = SMatrix::<f64, 6, 5>::zeros();
-    let c_inv = if c_abs > 0.0 {
-        c.inv()
-    } else {
-        Complex64::new(0.0, 0.0)
-    };
-    for (k, dh) in cols.iter().enumerate() {
-        let wdh = whiten(dh);
-        let d_alpha = (wdh.dotc(&wz) * c_inv).im;
-        for i in 0..3 {
-            let dr = Complex64::new(0.0, -d_alpha) * wze[i] - wdh[i];
-            jac[(i, k)] = dr.re;
-            jac[(i + 3, k)] = dr.im;
-        }
-    }
-    (res, jac)
-}
-
 /// `min_α ‖W(z − h e^{jα})‖²` for a complex model field.
 pub fn complex_observation_cost(obs: &Observation, h: &CVector3, inv_sigma: f64) -> f64 {
     let w = obs
@@ -136,21 +96,19 @@ pub fn complex_observation_cost(obs: &Observation, h: &CVector3, inv_sigma: f64)
 
 /// model.md's cost at `pose` with the room's field.
 pub fn cost(problem: &RoomFitProblem<'_>, pose: &Pose) -> f64 {
-    let inv_sigma = problem.base.sigma_a_per_m.recip();
-    problem
-        .base
-        .observations
-        .iter()
-        .zip(problem.geometry)
-        .map(|(o, g)| {
-            let h = problem.model.sensor_field(g, pose, problem.base.moment_am2);
-            complex_observation_cost(o, &h, inv_sigma)
-        })
-        .sum()
+    cost_over(problem, std::iter::repeat(problem.model.quadrature), pose)
 }
 
 /// [`cost`] with each sensor's disc rules `rules`.
 pub fn cost_by(problem: &RoomFitProblem<'_>, rules: &[Quadrature], pose: &Pose) -> f64 {
+    cost_over(problem, rules.iter().copied(), pose)
+}
+
+fn cost_over(
+    problem: &RoomFitProblem<'_>,
+    rules: impl Iterator<Item = Quadrature>,
+    pose: &Pose,
+) -> f64 {
     let inv_sigma = problem.base.sigma_a_per_m.recip();
     problem
         .base
@@ -161,7 +119,7 @@ pub fn cost_by(problem: &RoomFitProblem<'_>, rules: &[Quadrature], pose: &Pose) 
         .map(|((o, g), rule)| {
             let h = problem
                 .model
-                .sensor_field_by(*rule, g, pose, problem.base.moment_am2);
+                .sensor_field_by(rule, g, pose, problem.base.moment_am2);
             complex_observation_cost(o, &h, inv_sigma)
         })
         .sum()
@@ -557,14 +515,7 @@ pub fn pose_bound(
             }
         }
     }
-    let covariance = info.try_inverse()?;
-    let position = covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)];
-    let angle = covariance[(3, 3)] + covariance[(4, 4)];
-    (position >= 0.0 && angle >= 0.0).then(|| PoseBound {
-        covariance,
-        position_m: position.sqrt(),
-        angle_rad: angle.sqrt(),
-    })
+    PoseBound::of_information(info)
 }
 
 #[cfg(test)]

@@ -121,7 +121,7 @@ pub(crate) fn sensor_terms(
         crate::dipole::field_with_pose_columns(&obs.position_m, pose, moment, &basis.0, &basis.1);
     match &obs.whitening {
         None => isotropic_terms(&obs.field, &h, &cols, inv_sigma),
-        Some(w) => whitened_terms(w, &obs.field, &h, &cols),
+        Some(w) => whitened_terms(w * obs.field, |x: &Vector3<f64>| apply(w, x), &h, &cols),
     }
 }
 
@@ -165,16 +165,17 @@ fn isotropic_terms(
     (res, jac)
 }
 
-/// [`sensor_terms`] with a whitening matrix (crate::noise).
-#[inline]
-fn whitened_terms(
-    w: &CMatrix3,
-    z: &CVector3,
-    h: &Vector3<f64>,
-    cols: &[Vector3<f64>; 5],
+/// [`sensor_terms`] with a whitening matrix (crate::noise), from `wz = Wz`
+/// and `whiten`, `x ↦ Wx`: for the point dipole's real model field, and for
+/// the room's complex one (crate::room_fit).
+#[inline(always)]
+pub(crate) fn whitened_terms<H>(
+    wz: CVector3,
+    whiten: impl Fn(&H) -> CVector3,
+    h: &H,
+    cols: &[H; 5],
 ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
-    let wz = w * z;
-    let wh = apply(w, h);
+    let wh = whiten(h);
     let c = wh.dotc(&wz);
     // |c| as √|c|², not hypot: no overflow is possible at these magnitudes.
     let c2 = c.norm_sqr();
@@ -199,7 +200,7 @@ fn whitened_terms(
     }
     let mut jac = SMatrix::<f64, 6, 5>::zeros();
     for (k, dh) in cols.iter().enumerate() {
-        let wdh = apply(w, dh);
+        let wdh = whiten(dh);
         // dα/dθ = Im((W∂h)ᴴ(Wz) / c): the phase follows the model.
         let d_alpha = (wdh.dotc(&wz) * c_inv).im;
         for i in 0..3 {
