@@ -3,29 +3,18 @@
 //! and offset coils, a conducting floor).
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use localize::Complex64;
 use localize::room::{CoilModel, Conductor, RoomModel, SensorGeometry, Side, TxModel};
 use localize::room_fit::{self, RoomFitProblem};
-use localize::solver::Observation;
-use localize::solver::{FitProblem, SolverOptions, fit_pose, retract};
-use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
-use localize::{Complex64, Pose};
-use nalgebra::Rotation3;
-use nalgebra::{Vector3, Vector5};
+use localize::solver::{FitProblem, Observation, SolverOptions, fit_pose};
+use localize::testkit::{office_moment_am2, office_sensor_positions, warm_start};
+use nalgebra::{Rotation3, Vector3};
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
-    let sensors = office_sensor_positions();
-    let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
-    let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
-    let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &[]);
-    let problem = FitProblem {
-        observations: &obs,
-        moment_am2: office_moment_am2(),
-        sigma_a_per_m: office_sigma(),
-    };
-    // A warm start: 2 cm and about 1° from the pose, as the previous point of
-    // a trajectory sampled at walking speed would be.
-    let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
+    let case = warm_start();
+    let (truth, phases, start) = (case.truth, case.phases, case.start);
+    let problem = case.problem();
     let options = SolverOptions::default();
     c.bench_function("pose_8_sensors_warm_start", |b| {
         b.iter(|| fit_pose(black_box(&problem), black_box(&start), &options))
@@ -37,7 +26,7 @@ fn bench(c: &mut Criterion) {
         conductors: vec![Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3)],
         quadrature: Default::default(),
     };
-    let geometry: Vec<_> = sensors
+    let geometry: Vec<_> = office_sensor_positions()
         .iter()
         .map(|p| SensorGeometry {
             position_m: *p,

@@ -858,74 +858,12 @@ fn locate_next(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::capture::{
-        CaptureHeader, CaptureKind, CaptureRecord, HeaderSensor, SensorReading, SignalPath,
-        write_capture,
-    };
-    use crate::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
-    use crate::{CMatrix3, Pose, Sensor, SensorAddress};
-    use nalgebra::{Rotation3, Vector3};
+    use crate::capture::write_capture;
+    use crate::testkit::office_walk;
 
-    /// A noise-free walk of `n` points seen by the office's sensors with
-    /// G = I, and its localizer.
+    /// A noise-free walk of `n` points without references.
     fn walk(n: u32) -> (Capture, Localizer) {
-        let positions = office_sensor_positions();
-        let addresses: Vec<SensorAddress> = (1..=8).map(SensorAddress).collect();
-        let header = CaptureHeader::new(
-            CaptureKind::Trajectory,
-            125e3,
-            addresses
-                .iter()
-                .zip(&positions)
-                .map(|(a, p)| HeaderSensor {
-                    address: *a,
-                    position_m: (*p).into(),
-                    rotation_deg: [0.0; 3],
-                })
-                .collect(),
-        );
-        let records = (0..n)
-            .map(|k| {
-                let f = f64::from(k) / f64::from(n);
-                let pose = Pose::from_angles(Vector3::new(1.5 + 3.0 * f, 2.0, 1.2), 1.0, 2.0 * f);
-                let obs = observations(&positions, &pose, office_moment_am2(), &[0.4; 8], &[]);
-                CaptureRecord {
-                    k,
-                    reference: None,
-                    sensors: addresses
-                        .iter()
-                        .zip(&obs)
-                        .map(|(a, o)| SensorReading {
-                            address: *a,
-                            v_rx: std::array::from_fn(|i| [o.field[i].re, o.field[i].im]),
-                            path: [SignalPath::Amp; 3],
-                            saturated: [false; 3],
-                        })
-                        .collect(),
-                    extra: Default::default(),
-                }
-            })
-            .collect();
-        let localizer = Localizer {
-            sensors: addresses
-                .iter()
-                .zip(&positions)
-                .map(|(a, p)| Sensor {
-                    address: *a,
-                    position_m: *p,
-                    rotation: Rotation3::identity(),
-                    g: CMatrix3::identity(),
-                    adc: None,
-                })
-                .collect(),
-            moment_am2: office_moment_am2(),
-            sigma_a_per_m: office_sigma(),
-            options: Default::default(),
-            search_box_m: (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),
-            consistency_p: 1e-6,
-            room: None,
-        };
-        (Capture { header, records }, localizer)
+        office_walk(n, |_| (Vec::new(), None))
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The paper's office for tests and benchmarks, read from the office
 //! scenario itself (`crates/fixtures/scenarios/office.toml`), and synthetic
 //! observations `z = (H + w)·e^{jα}` (eq. 25) with noise-free or noisy
-//! fields and random phases.
+//! fields and random phases, and a walk through the office as a capture.
 //!
 //! Only the figures a phasor-level test needs are read (sensor positions and
 //! rotations, the TX coil, the noise rule, the prisms, the trajectory's
@@ -9,10 +9,15 @@
 //! whole file. Behind the `test-support` feature, so that no product build
 //! carries it.
 
+use crate::capture::{
+    Capture, CaptureHeader, CaptureKind, CaptureRecord, HeaderSensor, Reference, SensorReading,
+    SignalPath,
+};
 use crate::dipole::field;
-use crate::solver::Observation;
-use crate::{CVector3, Complex64, Pose};
-use nalgebra::Vector3;
+use crate::localizer::Localizer;
+use crate::solver::{FitProblem, Observation, retract};
+use crate::{CMatrix3, CVector3, Complex64, Pose, Sensor, SensorAddress};
+use nalgebra::{Rotation3, Vector3, Vector5};
 use serde::Deserialize;
 use std::f64::consts::PI;
 use std::sync::OnceLock;
@@ -163,6 +168,118 @@ pub fn observations(
             Observation::new(*s, (h + w) * Complex64::from_polar(1.0, alpha))
         })
         .collect()
+}
+
+/// One pose seen noise-free by the office's eight sensors, each with its
+/// own phase, and a warm start 2 cm and about 1° from it, as the previous
+/// point of a trajectory sampled at walking speed would be (the warm-start
+/// benchmark's case, which a test holds to a few iterations).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WarmStart {
+    pub truth: Pose,
+    /// α of each sensor, in the order of [`office_sensor_positions`].
+    pub phases: [f64; 8],
+    pub observations: Vec<Observation>,
+    pub start: Pose,
+}
+
+impl WarmStart {
+    /// The fit of the observations with the office's moment and σ.
+    pub fn problem(&self) -> FitProblem<'_> {
+        FitProblem {
+            observations: &self.observations,
+            moment_am2: office_moment_am2(),
+            sigma_a_per_m: office_sigma(),
+        }
+    }
+}
+
+/// The [`WarmStart`] case.
+pub fn warm_start() -> WarmStart {
+    let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
+    let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
+    let observations = observations(
+        &office_sensor_positions(),
+        &truth,
+        office_moment_am2(),
+        &phases,
+        &[],
+    );
+    let start = retract(&truth, &Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01));
+    WarmStart {
+        truth,
+        phases,
+        observations,
+        start,
+    }
+}
+
+/// A walk of `n` points past the office's sensors with G = I, as a
+/// trajectory capture, and the localizer that fits it. `point` gives each
+/// point's noise for [`observations`] (empty for none) and its reference,
+/// in the points' order.
+pub fn office_walk(
+    n: u32,
+    mut point: impl FnMut(&Pose) -> (Vec<CVector3>, Option<Reference>),
+) -> (Capture, Localizer) {
+    let positions = office_sensor_positions();
+    let addresses: Vec<SensorAddress> = (1..=8).map(SensorAddress).collect();
+    let header = CaptureHeader::new(
+        CaptureKind::Trajectory,
+        125e3,
+        addresses
+            .iter()
+            .zip(&positions)
+            .map(|(a, p)| HeaderSensor {
+                address: *a,
+                position_m: (*p).into(),
+                rotation_deg: [0.0; 3],
+            })
+            .collect(),
+    );
+    let records = (0..n)
+        .map(|k| {
+            let f = f64::from(k) / f64::from(n);
+            let pose = Pose::from_angles(Vector3::new(1.5 + 3.0 * f, 2.0, 1.2), 1.0, 2.0 * f);
+            let (noise, reference) = point(&pose);
+            let obs = observations(&positions, &pose, office_moment_am2(), &[0.4; 8], &noise);
+            CaptureRecord {
+                k,
+                reference,
+                sensors: addresses
+                    .iter()
+                    .zip(&obs)
+                    .map(|(a, o)| SensorReading {
+                        address: *a,
+                        v_rx: std::array::from_fn(|i| [o.field[i].re, o.field[i].im]),
+                        path: [SignalPath::Amp; 3],
+                        saturated: [false; 3],
+                    })
+                    .collect(),
+                extra: Default::default(),
+            }
+        })
+        .collect();
+    let localizer = Localizer {
+        sensors: addresses
+            .iter()
+            .zip(&positions)
+            .map(|(a, p)| Sensor {
+                address: *a,
+                position_m: *p,
+                rotation: Rotation3::identity(),
+                g: CMatrix3::identity(),
+                adc: None,
+            })
+            .collect(),
+        moment_am2: office_moment_am2(),
+        sigma_a_per_m: office_sigma(),
+        options: Default::default(),
+        search_box_m: (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),
+        consistency_p: 1e-6,
+        room: None,
+    };
+    (Capture { header, records }, localizer)
 }
 
 #[cfg(test)]

@@ -135,21 +135,8 @@ fn whitened_fits_meet_the_whitened_bound() {
 
 #[test]
 fn warm_start_takes_few_iterations() {
-    use localize::solver::retract;
-    let sensors = office_sensor_positions();
-    let truth = Pose::from_angles(Vector3::new(2.2, 3.1, 1.3), 1.1, 0.7);
-    let phases = [0.3, -1.0, 2.0, 0.1, -2.5, 1.7, 0.9, -0.4];
-    let obs = observations(&sensors, &truth, office_moment_am2(), &phases, &[]);
-    let problem = FitProblem {
-        observations: &obs,
-        moment_am2: office_moment_am2(),
-        sigma_a_per_m: office_sigma(),
-    };
-    let start = retract(
-        &truth,
-        &nalgebra::Vector5::new(0.02, -0.01, 0.01, 0.015, -0.01),
-    );
-    let fit = fit_pose(&problem, &start, &SolverOptions::default());
+    let case = localize::testkit::warm_start();
+    let fit = fit_pose(&case.problem(), &case.start, &SolverOptions::default());
     assert!(fit.converged);
     // Gauss-Newton converges quadratically from 2 cm: a handful of steps.
     assert!(fit.iterations <= 6, "{} iterations", fit.iterations);

@@ -235,16 +235,6 @@ fn position_chi2(st: &TrackState, truth: &Pose) -> f64 {
     c.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)))
 }
 
-fn run(
-    truth: &dyn Fn(f64) -> (Pose, f64),
-    epochs: usize,
-    jitter_s: f64,
-    seed: u64,
-    settings: TrackerSettings,
-) -> Run {
-    run_at(EPOCH_S, truth, epochs, jitter_s, seed, settings)
-}
-
 fn run_at(
     epoch_s: f64,
     truth: &dyn Fn(f64) -> (Pose, f64),
@@ -446,7 +436,7 @@ fn a_still_tx_is_averaged_as_its_covariance_says() {
     let mut sigma2 = [0.0; 4];
     let seeds = 60;
     for seed in 0..seeds {
-        let r = run(&still, 61, 0.0, 100 + seed, settings());
+        let r = run_at(EPOCH_S, &still, 61, 0.0, 100 + seed, settings());
         for (i, &k) in checkpoints.iter().enumerate() {
             err2[i] += r.filtered_position_m[k].powi(2);
             sigma2[i] += r.epochs[k].state.unwrap().position_sigma_m().powi(2);
@@ -490,7 +480,7 @@ fn a_tx_out_of_range_is_lost_and_found_again_elsewhere() {
         }
     };
     for seed in 0..3 {
-        let r = run(&truth, 60, 0.0, 200 + seed, settings());
+        let r = run_at(EPOCH_S, &truth, 60, 0.0, 200 + seed, settings());
         let lost = r
             .epochs
             .iter()
@@ -565,7 +555,7 @@ fn a_smoother_beam_of_one_takes_the_filters_own_models() {
             smoother_beam: beam,
             ..settings()
         };
-        let r = run(&walk, 40, 0.0, 3, settings);
+        let r = run_at(EPOCH_S, &walk, 40, 0.0, 3, settings);
         let filtered = r.epochs.last().unwrap().state.unwrap();
         let smoothed = r.tracker.smoothed().last().copied().flatten().unwrap();
         (filtered, smoothed)
