@@ -136,7 +136,7 @@ pub fn locate_capture(
     let results: Vec<_> = std::thread::scope(|s| {
         let handles: Vec<_> = chunks(records.len(), threads)
             .into_iter()
-            .map(|r| s.spawn(move || locate_records(localizer, &records[r], mode)))
+            .map(|r| s.spawn(move || localizer.locate_records(&records[r], mode)))
             .collect();
         handles
             .into_iter()
@@ -146,26 +146,6 @@ pub fn locate_capture(
     let mut rows = Vec::with_capacity(records.len());
     for r in results {
         rows.extend(r?);
-    }
-    Ok(rows)
-}
-
-fn locate_records(
-    localizer: &Localizer,
-    records: &[crate::capture::CaptureRecord],
-    mode: StartMode,
-) -> Result<Vec<PoseRow>, LocalizeError> {
-    let mut rows: Vec<PoseRow> = Vec::with_capacity(records.len());
-    let mut cache = WhiteningCache::default();
-    for record in records {
-        let reference = record.reference.as_ref().map(|r| r.pose());
-        let start = match mode {
-            StartMode::Reference => {
-                Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?)
-            }
-            StartMode::Recursive => rows.last().map(|r| r.pose).or(reference),
-        };
-        rows.push(localizer.locate_with(record, start.as_ref(), &mut cache)?);
     }
     Ok(rows)
 }
@@ -619,13 +599,10 @@ impl<'a> Fits<'a> {
     /// Fits `record` unless a point before it could not be.
     fn push(&mut self, record: &CaptureRecord) {
         if self.error.is_none() {
-            match locate_next(
-                self.localizer,
-                record,
-                self.rows.last(),
-                self.mode,
-                &mut self.cache,
-            ) {
+            match self
+                .localizer
+                .locate_after(record, self.rows.last(), self.mode, &mut self.cache)
+            {
                 Ok(row) => self.rows.push(row),
                 Err(e) => self.error = Some(e),
             }
@@ -836,23 +813,6 @@ fn read_at(
     let mut f = std::fs::File::open(path)?;
     f.seek(SeekFrom::Start(offset as u64))?;
     f.read_exact(buf)
-}
-
-/// The pose of `record`, started as [`Localizer::locate_capture`] starts it
-/// after `previous` (the chunk's last pose).
-fn locate_next(
-    localizer: &Localizer,
-    record: &CaptureRecord,
-    previous: Option<&PoseRow>,
-    mode: StartMode,
-    cache: &mut WhiteningCache,
-) -> Result<PoseRow, LocalizeError> {
-    let reference = record.reference.as_ref().map(|r| r.pose());
-    let start = match mode {
-        StartMode::Reference => Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?),
-        StartMode::Recursive => previous.map(|r| r.pose).or(reference),
-    };
-    localizer.locate_with(record, start.as_ref(), cache)
 }
 
 #[cfg(test)]

@@ -261,19 +261,42 @@ impl Localizer {
         capture: &Capture,
         mode: StartMode,
     ) -> Result<Vec<PoseRow>, LocalizeError> {
-        let mut rows: Vec<PoseRow> = Vec::with_capacity(capture.records.len());
+        self.locate_records(&capture.records, mode)
+    }
+
+    /// [`Self::locate_capture`] of `records` alone (a chunk of a capture:
+    /// its first point has no pose before it).
+    pub(crate) fn locate_records(
+        &self,
+        records: &[CaptureRecord],
+        mode: StartMode,
+    ) -> Result<Vec<PoseRow>, LocalizeError> {
+        let mut rows: Vec<PoseRow> = Vec::with_capacity(records.len());
         let mut cache = WhiteningCache::default();
-        for record in &capture.records {
-            let reference = record.reference.as_ref().map(|r| r.pose());
-            let start = match mode {
-                StartMode::Reference => {
-                    Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?)
-                }
-                StartMode::Recursive => rows.last().map(|r| r.pose).or(reference),
-            };
-            rows.push(self.locate_with(record, start.as_ref(), &mut cache)?);
+        for record in records {
+            let row = self.locate_after(record, rows.last(), mode, &mut cache)?;
+            rows.push(row);
         }
         Ok(rows)
+    }
+
+    /// The pose of `record`, started as `mode` says after `previous`, the
+    /// pose fitted before it.
+    pub(crate) fn locate_after(
+        &self,
+        record: &CaptureRecord,
+        previous: Option<&PoseRow>,
+        mode: StartMode,
+        cache: &mut WhiteningCache,
+    ) -> Result<PoseRow, LocalizeError> {
+        let reference = record.reference.as_ref().map(|r| r.pose());
+        let start = match mode {
+            StartMode::Reference => {
+                Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?)
+            }
+            StartMode::Recursive => previous.map(|r| r.pose).or(reference),
+        };
+        self.locate_with(record, start.as_ref(), cache)
     }
 }
 
