@@ -136,7 +136,7 @@ pub fn locate_capture(
     let results: Vec<_> = std::thread::scope(|s| {
         let handles: Vec<_> = chunks(records.len(), threads)
             .into_iter()
-            .map(|r| s.spawn(move || locate_records(localizer, &records[r], mode)))
+            .map(|r| s.spawn(move || localizer.locate_records(&records[r], mode)))
             .collect();
         handles
             .into_iter()
@@ -146,26 +146,6 @@ pub fn locate_capture(
     let mut rows = Vec::with_capacity(records.len());
     for r in results {
         rows.extend(r?);
-    }
-    Ok(rows)
-}
-
-fn locate_records(
-    localizer: &Localizer,
-    records: &[crate::capture::CaptureRecord],
-    mode: StartMode,
-) -> Result<Vec<PoseRow>, LocalizeError> {
-    let mut rows: Vec<PoseRow> = Vec::with_capacity(records.len());
-    let mut cache = WhiteningCache::default();
-    for record in records {
-        let reference = record.reference.as_ref().map(|r| r.pose());
-        let start = match mode {
-            StartMode::Reference => {
-                Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?)
-            }
-            StartMode::Recursive => rows.last().map(|r| r.pose).or(reference),
-        };
-        rows.push(localizer.locate_with(record, start.as_ref(), &mut cache)?);
     }
     Ok(rows)
 }
@@ -586,6 +566,16 @@ struct Parsed {
     records: Vec<CaptureRecord>,
 }
 
+/// A chunk with no records to fit (one that could not be read).
+impl From<Chunk> for Parsed {
+    fn from(lines: Chunk) -> Self {
+        Self {
+            lines,
+            records: Vec::new(),
+        }
+    }
+}
+
 /// A chunk's fits, each point started after the one before.
 struct Fits<'a> {
     localizer: &'a Localizer,
@@ -609,13 +599,10 @@ impl<'a> Fits<'a> {
     /// Fits `record` unless a point before it could not be.
     fn push(&mut self, record: &CaptureRecord) {
         if self.error.is_none() {
-            match locate_next(
-                self.localizer,
-                record,
-                self.rows.last(),
-                self.mode,
-                &mut self.cache,
-            ) {
+            match self
+                .localizer
+                .locate_after(record, self.rows.last(), self.mode, &mut self.cache)
+            {
                 Ok(row) => self.rows.push(row),
                 Err(e) => self.error = Some(e),
             }
@@ -746,33 +733,39 @@ impl Pool<'_> {
                     continue;
                 }
                 let Some(i) = take() else { break };
-                let parsed = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
-                    Ok((lines, at_end)) => self.file.parse(&buf[lines], at_end, self.mode),
-                    Err(e) => Parsed {
-                        lines: Chunk {
-                            io: Some(e),
-                            ..Chunk::default()
-                        },
-                        records: Vec::new(),
-                    },
-                };
+                let parsed = self.read(i, &mut buf, |lines, at_end| {
+                    self.file.parse(lines, at_end, self.mode)
+                });
                 ahead.push((i, parsed));
                 continue;
             };
             self.fit_ahead(&mut ahead, localizer);
             let Some(i) = take() else { return };
-            let out = match self.file.read_chunk(i, self.chunk_bytes, &mut buf) {
-                Ok((lines, at_end)) => self.file.chunk(&buf[lines], at_end, localizer, self.mode),
-                Err(e) => Chunk {
-                    io: Some(e),
-                    ..Chunk::default()
-                },
-            };
+            let out = self.read(i, &mut buf, |lines, at_end| {
+                self.file.chunk(lines, at_end, localizer, self.mode)
+            });
             self.put(i, out);
         }
         // Every chunk was taken while the localizer was being made.
         if let Some(localizer) = self.gate.wait() {
             self.fit_ahead(&mut ahead, localizer);
+        }
+    }
+
+    /// Chunk `i` read into `buf` and its lines (and whether they end the
+    /// file) handed to `lines`; a chunk that could not be read is its error.
+    fn read<T: From<Chunk>>(
+        &self,
+        i: usize,
+        buf: &mut Vec<u8>,
+        lines: impl FnOnce(&[u8], bool) -> T,
+    ) -> T {
+        match self.file.read_chunk(i, self.chunk_bytes, buf) {
+            Ok((range, at_end)) => lines(&buf[range], at_end),
+            Err(e) => T::from(Chunk {
+                io: Some(e),
+                ..Chunk::default()
+            }),
         }
     }
 
@@ -822,94 +815,15 @@ fn read_at(
     f.read_exact(buf)
 }
 
-/// The pose of `record`, started as [`Localizer::locate_capture`] starts it
-/// after `previous` (the chunk's last pose).
-fn locate_next(
-    localizer: &Localizer,
-    record: &CaptureRecord,
-    previous: Option<&PoseRow>,
-    mode: StartMode,
-    cache: &mut WhiteningCache,
-) -> Result<PoseRow, LocalizeError> {
-    let reference = record.reference.as_ref().map(|r| r.pose());
-    let start = match mode {
-        StartMode::Reference => Some(reference.ok_or(LocalizeError::NoReference { k: record.k })?),
-        StartMode::Recursive => previous.map(|r| r.pose).or(reference),
-    };
-    localizer.locate_with(record, start.as_ref(), cache)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::capture::{
-        CaptureHeader, CaptureKind, CaptureRecord, HeaderSensor, SensorReading, SignalPath,
-        write_capture,
-    };
-    use crate::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
-    use crate::{CMatrix3, Pose, Sensor, SensorAddress};
-    use nalgebra::{Rotation3, Vector3};
+    use crate::capture::write_capture;
+    use crate::testkit::office_walk;
 
-    /// A noise-free walk of `n` points seen by the office's sensors with
-    /// G = I, and its localizer.
+    /// A noise-free walk of `n` points without references.
     fn walk(n: u32) -> (Capture, Localizer) {
-        let positions = office_sensor_positions();
-        let addresses: Vec<SensorAddress> = (1..=8).map(SensorAddress).collect();
-        let header = CaptureHeader::new(
-            CaptureKind::Trajectory,
-            125e3,
-            addresses
-                .iter()
-                .zip(&positions)
-                .map(|(a, p)| HeaderSensor {
-                    address: *a,
-                    position_m: (*p).into(),
-                    rotation_deg: [0.0; 3],
-                })
-                .collect(),
-        );
-        let records = (0..n)
-            .map(|k| {
-                let f = f64::from(k) / f64::from(n);
-                let pose = Pose::from_angles(Vector3::new(1.5 + 3.0 * f, 2.0, 1.2), 1.0, 2.0 * f);
-                let obs = observations(&positions, &pose, office_moment_am2(), &[0.4; 8], &[]);
-                CaptureRecord {
-                    k,
-                    reference: None,
-                    sensors: addresses
-                        .iter()
-                        .zip(&obs)
-                        .map(|(a, o)| SensorReading {
-                            address: *a,
-                            v_rx: std::array::from_fn(|i| [o.field[i].re, o.field[i].im]),
-                            path: [SignalPath::Amp; 3],
-                            saturated: [false; 3],
-                        })
-                        .collect(),
-                    extra: Default::default(),
-                }
-            })
-            .collect();
-        let localizer = Localizer {
-            sensors: addresses
-                .iter()
-                .zip(&positions)
-                .map(|(a, p)| Sensor {
-                    address: *a,
-                    position_m: *p,
-                    rotation: Rotation3::identity(),
-                    g: CMatrix3::identity(),
-                    adc: None,
-                })
-                .collect(),
-            moment_am2: office_moment_am2(),
-            sigma_a_per_m: office_sigma(),
-            options: Default::default(),
-            search_box_m: (Vector3::zeros(), Vector3::new(7.0, 5.0, 3.0)),
-            consistency_p: 1e-6,
-            room: None,
-        };
-        (Capture { header, records }, localizer)
+        office_walk(n, |_| (Vec::new(), None))
     }
 
     #[test]
