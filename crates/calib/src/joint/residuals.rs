@@ -36,8 +36,31 @@ pub fn field_block<const N: usize>(
     w: &CMatrix3,
 ) -> (Vector6<f64>, Mat6x18, SMatrix<f64, 6, N>) {
     let real = |x: &Vector3<f64>| x.map(|a| Complex64::new(a, 0.0));
+    let p = project(g, v, &real(h), w);
+    let mut jp = SMatrix::<f64, 6, N>::zeros();
+    for col in 0..N {
+        jp.set_column(
+            col,
+            &model_column(&p, w, &real(&dh.column(col).into_owned())),
+        );
+    }
+    (p.f, p.jg, jp)
+}
+
+/// The projected field residual for a complex model field `h` (the room's,
+/// or eq. (1)'s as a complex vector): `f` and `J_G` of [`field_block`], and
+/// what the columns of the model's unknowns need ([`model_column`]).
+pub(super) struct Projected {
+    pub f: Vector6<f64>,
+    pub jg: Mat6x18,
+    c_inv: Complex64,
+    wy: CVector3,
+    wye: CVector3,
+}
+
+pub(super) fn project(g: &CMatrix3, v: &CVector3, h: &CVector3, w: &CMatrix3) -> Projected {
     let wy = w * (g * v);
-    let wh = w * real(h);
+    let wh = w * h;
     let c = wh.dotc(&wy);
     let c_abs = c.norm();
     let (e, c_inv) = if c_abs > 0.0 {
@@ -70,17 +93,26 @@ pub fn field_block<const N: usize>(
             }
         }
     }
-    let mut jp = SMatrix::<f64, 6, N>::zeros();
-    for col in 0..N {
-        let wdh = w * real(&dh.column(col).into_owned());
-        let d_alpha = (wdh.dotc(&wy) * c_inv).im;
-        for i in 0..3 {
-            let dr = Complex64::new(0.0, -d_alpha) * wye[i] - wdh[i];
-            jp[(i, col)] = dr.re;
-            jp[(i + 3, col)] = dr.im;
-        }
+    Projected {
+        f,
+        jg,
+        c_inv,
+        wy,
+        wye,
     }
-    (f, jg, jp)
+}
+
+/// `∂f/∂θ` for a model column `dh = ∂h/∂θ` (the phase follows).
+pub(super) fn model_column(p: &Projected, w: &CMatrix3, dh: &CVector3) -> Vector6<f64> {
+    let wdh = w * dh;
+    let d_alpha = (wdh.dotc(&p.wy) * p.c_inv).im;
+    let mut out = Vector6::zeros();
+    for i in 0..3 {
+        let dr = Complex64::new(0.0, -d_alpha) * p.wye[i] - wdh[i];
+        out[i] = dr.re;
+        out[i + 3] = dr.im;
+    }
+    out
 }
 
 /// The whitening of a field estimate `z = G·V`: `W = L⁻¹` with

@@ -65,7 +65,7 @@ use super::problem::{
     G_PARAMS, JointProblem, JointState, POSE_PARAMS, SolveError, SolveOptions, SolveReport,
     g_to_params, params_to_g,
 };
-use super::residuals::{Mat6x18, prism_block, whitenings};
+use super::residuals::{model_column, prism_block, project, whitenings};
 use super::sparse_lm::{gauge_row, gauge_weights};
 use localize::lm::{Damping, Ending, minimize_with};
 use localize::room::{RoomModel, SensorGeometry};
@@ -349,72 +349,6 @@ fn reading_model_along(
         geometry: geo,
         depth,
     }
-}
-
-/// The projected field residual `f = W(G v e^{−jα} − h)` for a complex
-/// model field, as [`super::residuals::field_block`], and what its model
-/// columns need.
-struct Projected {
-    f: Vector6<f64>,
-    jg: Mat6x18,
-    c_inv: Complex64,
-    wy: CVector3,
-    wye: CVector3,
-}
-
-fn project(g: &CMatrix3, v: &CVector3, h: &CVector3, w: &CMatrix3) -> Projected {
-    let wy = w * (g * v);
-    let wh = w * h;
-    let c = wh.dotc(&wy);
-    let c_abs = c.norm();
-    let (e, c_inv) = if c_abs > 0.0 {
-        (c.conj() / c_abs, c.inv())
-    } else {
-        (Complex64::new(1.0, 0.0), Complex64::new(0.0, 0.0))
-    };
-    let wye = wy * e;
-    let mut f = Vector6::zeros();
-    for i in 0..3 {
-        let r = wye[i] - wh[i];
-        f[i] = r.re;
-        f[i + 3] = r.im;
-    }
-    let mut jg = Mat6x18::zeros();
-    for row in 0..3 {
-        let w_col = w.column(row).into_owned();
-        for col in 0..3 {
-            for (part, unit) in [(0, Complex64::new(1.0, 0.0)), (1, Complex64::new(0.0, 1.0))] {
-                let wdy = w_col * (v[col] * unit);
-                let d_alpha = (wh.dotc(&wdy) * c_inv).im;
-                let idx = 2 * (3 * row + col) + part;
-                for i in 0..3 {
-                    let dr = wdy[i] * e - Complex64::new(0.0, d_alpha) * wye[i];
-                    jg[(i, idx)] = dr.re;
-                    jg[(i + 3, idx)] = dr.im;
-                }
-            }
-        }
-    }
-    Projected {
-        f,
-        jg,
-        c_inv,
-        wy,
-        wye,
-    }
-}
-
-/// `∂f/∂θ` for a model column `dh = ∂h/∂θ` (the phase follows).
-fn model_column(p: &Projected, w: &CMatrix3, dh: &CVector3) -> Vector6<f64> {
-    let wdh = w * dh;
-    let d_alpha = (wdh.dotc(&p.wy) * p.c_inv).im;
-    let mut out = Vector6::zeros();
-    for i in 0..3 {
-        let dr = Complex64::new(0.0, -d_alpha) * p.wye[i] - wdh[i];
-        out[i] = dr.re;
-        out[i + 3] = dr.im;
-    }
-    out
 }
 
 /// Where the columns of one reading's reduced Jacobian go: its sensor's 30,
