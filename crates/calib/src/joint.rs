@@ -53,6 +53,7 @@
 pub mod bound;
 pub mod chi2;
 pub mod diagnosis;
+mod normal;
 pub mod problem;
 pub mod residuals;
 pub mod room;

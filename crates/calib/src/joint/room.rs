@@ -61,13 +61,15 @@
 //! the reduced system holds the 30 parameters of every sensor and the
 //! conductors' 2 each (a shared block every reading couples to).
 
+use super::normal::{
+    Bounds, PointBlock, Reduced, add_scale_pin, eliminate_poses, gauge_covariance, gauge_weights,
+    moved_poses, pose_covariance, pose_steps, scale_pin_residual, search, weighted_gauge,
+};
 use super::problem::{
     G_PARAMS, JointProblem, JointState, POSE_PARAMS, SolveError, SolveOptions, SolveReport,
     g_to_params, params_to_g,
 };
-use super::residuals::{model_column, prism_block, project, whitenings};
-use super::sparse_lm::{gauge_row, gauge_weights};
-use localize::lm::{Damping, Ending, minimize_with};
+use super::residuals::{model_column, project, whitenings};
 use localize::room::{RoomModel, SensorGeometry};
 use localize::{CMatrix3, CVector3, Complex64};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
@@ -379,12 +381,10 @@ pub fn prior_chi2(terms: &RoomTerms, state: &RoomState) -> f64 {
 
 struct Linearization {
     objective: f64,
-    u: Vec<Matrix6<f64>>,
-    bp: Vec<Vector6<f64>>,
+    /// Per point, per reading: its sensor and `J_poseᵀ J_reduced`.
+    points: Vec<PointBlock<DMatrix<f64>>>,
     v: DMatrix<f64>,
     bv: DVector<f64>,
-    /// Per point, per reading: its sensor and `J_poseᵀ J_reduced`.
-    w: Vec<Vec<(usize, DMatrix<f64>)>>,
     pin_residual: f64,
 }
 
@@ -412,20 +412,15 @@ fn linearize(
     let geometries: Vec<SensorGeometry> = (0..ns)
         .map(|eta| terms.geometry(&problem.sensors_m, room, eta))
         .collect();
-    let inv_sigma_p = problem.prism_sigma_m.recip();
     let mut lin = Linearization {
         objective: 0.0,
-        u: Vec::with_capacity(problem.points.len()),
-        bp: Vec::with_capacity(problem.points.len()),
+        points: Vec::with_capacity(problem.points.len()),
         v: DMatrix::zeros(n, n),
         bv: DVector::zeros(n),
-        w: Vec::with_capacity(problem.points.len()),
         pin_residual: 0.0,
     };
     for ((point, ps), wk) in problem.points.iter().zip(&state.poses).zip(ws) {
-        let mut u = Matrix6::zeros();
-        let mut bp = Vector6::zeros();
-        let mut w = Vec::with_capacity(point.readings.len());
+        let mut block = PointBlock::new(point.readings.len());
         for (reading, whiten) in point.readings.iter().zip(wk) {
             let eta = reading.sensor;
             let rm = reading_model(&model, &geometries[eta], ps, problem.moment_am2);
@@ -440,11 +435,7 @@ fn linearize(
                 jr.set_column(G_PARAMS + c, &model_column(&pr, whiten, dh));
             }
             let f = pr.f;
-            let s = f.norm_squared();
-            lin.objective += problem.field_loss.rho(s);
-            let wt = problem.field_loss.weight(s);
-            u += jp.tr_mul(&jp) * wt;
-            bp += jp.tr_mul(&f) * wt;
+            let wt = block.add_field(&problem.field_loss, &f, &jp, &mut lin.objective);
             let idx = indices(eta, ns, q);
             let jtj = jr.tr_mul(&jr);
             scatter_add(&mut lin.v, &idx, &idx, &jtj, wt);
@@ -453,26 +444,13 @@ fn linearize(
                 lin.bv[i] += wt * jtf[a];
             }
             let jp_d = DMatrix::from_column_slice(6, 6, jp.as_slice());
-            w.push((eta, jp_d.tr_mul(&jr) * wt));
+            block.w.push((eta, jp_d.tr_mul(&jr) * wt));
         }
-        match &point.prisms_m {
-            Some(measured) => {
-                let (qv, j) = prism_block(ps, &problem.prism_offsets_m, measured, inv_sigma_p);
-                let s = qv.norm_squared();
-                lin.objective += 0.5 * problem.prism_loss.rho(s);
-                let wt = 0.5 * problem.prism_loss.weight(s);
-                u += j.tr_mul(&j) * wt;
-                bp += j.tr_mul(&qv) * wt;
-            }
-            None => u[(5, 5)] += 1.0,
-        }
-        lin.u.push(u);
-        lin.bp.push(bp);
-        lin.w.push(w);
+        block.add_prisms(problem, point, ps, &mut lin.objective);
+        lin.points.push(block);
     }
     for (eta, g) in state.g.iter().enumerate() {
-        let row = gauge_row(&problem.gauge[eta]) * gauge_w[eta];
-        let res = (problem.gauge[eta].adjoint() * g).trace().im * gauge_w[eta];
+        let (row, res) = weighted_gauge(problem, gauge_w, eta, g);
         let o = SENSOR_PARAMS * eta;
         for i in 0..G_PARAMS {
             lin.bv[o + i] += row[i] * res;
@@ -500,17 +478,8 @@ fn linearize(
             lin.bv[o + c] += 0.5 * x * inv;
         }
     }
-    if let Some(pin) = &problem.scale_pin {
-        lin.pin_residual = pin.residual(&state.g);
-        lin.objective += pin.weight * lin.pin_residual.powi(2);
-    }
+    lin.pin_residual = scale_pin_residual(problem, &state.g, &mut lin.objective);
     lin
-}
-
-struct Reduced {
-    s: DMatrix<f64>,
-    rhs: DVector<f64>,
-    u_inv: Vec<Matrix6<f64>>,
 }
 
 fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Reduced, SolveError> {
@@ -522,20 +491,9 @@ fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Re
         s[(i, i)] *= 1.0 + lambda;
     }
     let mut rhs = lin.bv.clone();
-    let mut u_inv = Vec::with_capacity(lin.u.len());
-    for (k, (u, w)) in lin.u.iter().zip(&lin.w).enumerate() {
-        let mut u = *u;
-        for i in 0..POSE_PARAMS {
-            u[(i, i)] *= 1.0 + lambda;
-        }
-        let ui = u
-            .cholesky()
-            .map(|c| c.inverse())
-            .ok_or(SolveError::SingularPose {
-                k: problem.points[k].k,
-            })?;
+    let u_inv = eliminate_poses(problem, &lin.points, lambda, |ui, ub, w| {
         let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
-        let ub = DVector::from_column_slice((ui * lin.bp[k]).as_slice());
+        let ub = DVector::from_column_slice(ub.as_slice());
         let t: Vec<DMatrix<f64>> = w.iter().map(|(_, wb)| &ui_d * wb).collect();
         let idx: Vec<Vec<usize>> = w.iter().map(|(eta, _)| indices(*eta, ns, q)).collect();
         for (a, (_, wa)) in w.iter().enumerate() {
@@ -551,16 +509,8 @@ fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Re
                 }
             }
         }
-        u_inv.push(ui);
-    }
-    if let Some(pin) = &problem.scale_pin {
-        let mut a = DVector::<f64>::zeros(n);
-        for (eta, d) in pin.direction.iter().enumerate() {
-            a.rows_mut(SENSOR_PARAMS * eta, G_PARAMS).copy_from(d);
-        }
-        s.ger(pin.weight, &a, &a, 1.0);
-        rhs.axpy(pin.weight * lin.pin_residual, &a, 1.0);
-    }
+    })?;
+    add_scale_pin(problem, lin.pin_residual, SENSOR_PARAMS, &mut s, &mut rhs);
     // A held unknown is a constant: eliminating the poses and dropping its
     // row and column commute, so it drops out here, its step zero.
     for i in terms(problem).held(ns) {
@@ -587,25 +537,10 @@ fn damped_step(
     let red = reduce(problem, lin, lambda)?;
     let chol = red.s.cholesky().ok_or(SolveError::SingularReduced)?;
     let dx = -chol.solve(&red.rhs);
-    let dp = lin
-        .w
-        .iter()
-        .enumerate()
-        .map(|(k, w)| {
-            let mut b = lin.bp[k];
-            for (eta, wk) in w {
-                let x = DVector::from_iterator(
-                    wk.ncols(),
-                    indices(*eta, ns, q).into_iter().map(|i| dx[i]),
-                );
-                let wx = wk * x;
-                for i in 0..6 {
-                    b[i] += wx[i];
-                }
-            }
-            -(red.u_inv[k] * b)
-        })
-        .collect();
+    let dp = pose_steps(&lin.points, &red.u_inv, |eta, wk| {
+        let x = DVector::from_iterator(wk.ncols(), indices(eta, ns, q).into_iter().map(|i| dx[i]));
+        Vector6::from_column_slice((wk * x).as_slice())
+    });
     Ok(Step { dx, dp })
 }
 
@@ -613,7 +548,7 @@ fn apply(
     problem: &JointProblem,
     state: &JointState,
     step: &Step,
-    bounds: Option<&(Vector3<f64>, Vector3<f64>)>,
+    bounds: Option<&Bounds>,
 ) -> JointState {
     let ns = problem.sensors_m.len();
     let room = room_state(state);
@@ -655,26 +590,15 @@ fn apply(
             Complex64::new(re, im)
         })
         .collect();
-    let mut next = JointState {
+    JointState {
         g,
-        poses: state
-            .poses
-            .iter()
-            .zip(&step.dp)
-            .map(|(p, d)| p.retract(d))
-            .collect(),
+        poses: moved_poses(&state.poses, &step.dp, bounds),
         room: Some(RoomState {
             delta_m,
             offsets_m,
             log_p,
         }),
-    };
-    if let Some((lo, hi)) = bounds {
-        for p in &mut next.poses {
-            p.position_m = p.position_m.sup(lo).inf(hi);
-        }
     }
-    next
 }
 
 fn check_shape(problem: &JointProblem, state: &JointState) -> Result<(), SolveError> {
@@ -705,77 +629,35 @@ pub(super) fn solve(
     options: &SolveOptions,
 ) -> Result<SolveReport, SolveError> {
     check_shape(problem, state)?;
-    let weighted = problem
-        .points
-        .iter()
-        .flat_map(|p| &p.readings)
-        .any(|r| r.floor_v != Vector3::zeros());
-    let rounds = if weighted {
-        options.reweighting_rounds.max(1)
-    } else {
-        1
-    };
-    let mut report = SolveReport {
-        objective: f64::NAN,
-        iterations: 0,
-        converged: false,
-    };
-    let gauge_w = gauge_weights(problem);
-    for _ in 0..rounds {
-        let ws = whitenings(problem, &state.g);
-        let damping = Damping {
-            max_iterations: options.max_iterations,
-            initial_lambda: options.initial_lambda,
-            min_lambda: 1e-12,
-            raise_from: 1e-9,
-        };
-        let r = minimize_with(
-            state,
-            &damping,
-            |s| {
-                let lin = linearize(problem, s, &gauge_w, &ws);
-                (lin.objective, lin)
-            },
-            |s, lin, lambda| match damped_step(problem, lin, lambda) {
-                Ok(step) => {
-                    let next = apply(problem, s, &step, options.position_bounds_m.as_ref());
-                    Ok(Some((next, step)))
-                }
-                Err(SolveError::SingularReduced) => Ok(None),
-                Err(e) => Err(e),
-            },
-            |s, step, before, after| {
-                let ns = problem.sensors_m.len();
-                let small_g = s.g.iter().enumerate().all(|(eta, g)| {
-                    step.dx.rows(SENSOR_PARAMS * eta, G_PARAMS).norm()
-                        <= options.step_tolerance * g.norm()
-                });
-                let small_room = (0..ns).all(|eta| {
-                    step.dx
-                        .rows(SENSOR_PARAMS * eta + G_PARAMS, GEOMETRY_PARAMS)
-                        .amax()
-                        <= options.step_tolerance
-                }) && step
-                    .dx
-                    .rows(SENSOR_PARAMS * ns, step.dx.len() - SENSOR_PARAMS * ns)
-                    .iter()
-                    .all(|x| x.abs() <= options.step_tolerance);
-                let small_step = small_g
-                    && small_room
-                    && step.dp.iter().all(|d| d.amax() <= options.step_tolerance);
-                small_step || before - after <= options.cost_tolerance * after
-            },
-        )?;
-        if r.ending == Ending::Singular {
-            return Err(SolveError::SingularReduced);
-        }
-        report = SolveReport {
-            objective: r.cost,
-            iterations: report.iterations + r.iterations,
-            converged: r.converged,
-        };
-    }
-    Ok(report)
+    let ns = problem.sensors_m.len();
+    let tolerance = options.step_tolerance;
+    search(
+        problem,
+        state,
+        options,
+        |s, gauge_w, ws| {
+            let lin = linearize(problem, s, gauge_w, ws);
+            (lin.objective, lin)
+        },
+        |lin, lambda| damped_step(problem, lin, lambda),
+        |s, step, bounds| apply(problem, s, step, bounds),
+        |s, step| {
+            let small_g = s.g.iter().enumerate().all(|(eta, g)| {
+                step.dx.rows(SENSOR_PARAMS * eta, G_PARAMS).norm() <= tolerance * g.norm()
+            });
+            let small_room = (0..ns).all(|eta| {
+                step.dx
+                    .rows(SENSOR_PARAMS * eta + G_PARAMS, GEOMETRY_PARAMS)
+                    .amax()
+                    <= tolerance
+            }) && step
+                .dx
+                .rows(SENSOR_PARAMS * ns, step.dx.len() - SENSOR_PARAMS * ns)
+                .iter()
+                .all(|x| x.abs() <= tolerance);
+            small_g && small_room && step.dp.iter().all(|d| d.amax() <= tolerance)
+        },
+    )
 }
 
 /// The covariance of a solution with the room: every reduced parameter
@@ -861,27 +743,16 @@ pub fn covariance(
         s_inv.row_mut(i).fill(0.0);
         s_inv.column_mut(i).fill(0.0);
     }
-    let mut p = DMatrix::<f64>::identity(n, n);
-    for (eta, g) in state.g.iter().enumerate() {
-        let d = g_to_params(&(g * Complex64::new(0.0, 1.0)));
-        let row = gauge_row(&problem.gauge[eta]);
-        let gd = row.dot(&d);
-        if gd.abs() > 0.0 {
-            let mut block = p.view_mut((SENSOR_PARAMS * eta, SENSOR_PARAMS * eta), (18, 18));
-            block -= d * row.transpose() / gd;
-        }
-    }
-    let cov = &p * (&s_inv * 0.5) * p.transpose();
-    let reduced = (&cov + cov.transpose()) * 0.5;
+    let reduced = gauge_covariance(problem, &state.g, &s_inv, SENSOR_PARAMS);
     let poses = lin
-        .w
+        .points
         .iter()
-        .enumerate()
-        .map(|(k, w)| {
-            let ui = red.u_inv[k];
+        .zip(&red.u_inv)
+        .zip(&problem.points)
+        .map(|((block, ui), point)| {
             let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
             let mut t = DMatrix::<f64>::zeros(POSE_PARAMS, n);
-            for (eta, wk) in w {
+            for (eta, wk) in &block.w {
                 let tk = &ui_d * wk;
                 for (c, i) in indices(*eta, ns, q).into_iter().enumerate() {
                     for r in 0..POSE_PARAMS {
@@ -889,13 +760,7 @@ pub fn covariance(
                     }
                 }
             }
-            let coupled = &t * &s_inv * t.transpose();
-            let mut c = (ui + Matrix6::from_fn(|i, j| coupled[(i, j)])) * 0.5;
-            if problem.points[k].prisms_m.is_none() {
-                c.row_mut(5).fill(0.0);
-                c.column_mut(5).fill(0.0);
-            }
-            c
+            pose_covariance(point, ui, &t, &s_inv)
         })
         .collect();
     Ok(RoomCovariance { reduced, poses })
