@@ -562,9 +562,29 @@ pub fn sensors_file(
     file
 }
 
+/// Every G of a calibration's `sensors`, in their order.
+pub(crate) fn sensors_g(sensors: &[JointSensor]) -> Vec<CMatrix3> {
+    sensors.iter().map(|s| s.g).collect()
+}
+
+/// The bound at `pose` including the uncertainty of a calibration's
+/// `sensors` and their G `covariance`, for a localization with all of them
+/// weighted by σ alone; the joint and the self-calibration each report
+/// theirs through this.
+pub(crate) fn sensors_bound(
+    sensors: &[JointSensor],
+    covariance: &GCovariance,
+    pose: &Pose,
+    moment_am2: f64,
+    sigma_a_per_m: f64,
+) -> Result<CalibratedBound, BoundError> {
+    let sensors: Vec<BoundSensor> = sensors.iter().map(BoundSensor::from).collect();
+    bound_with_calibration(&sensors, covariance, pose, moment_am2, sigma_a_per_m)
+}
+
 impl JointCalibration {
     pub fn g(&self) -> Vec<CMatrix3> {
-        self.sensors.iter().map(|s| s.g).collect()
+        sensors_g(&self.sensors)
     }
 
     /// The bound at `pose` including this calibration's uncertainty, for a
@@ -575,8 +595,13 @@ impl JointCalibration {
         moment_am2: f64,
         sigma_a_per_m: f64,
     ) -> Result<CalibratedBound, BoundError> {
-        let sensors: Vec<BoundSensor> = self.sensors.iter().map(BoundSensor::from).collect();
-        bound_with_calibration(&sensors, &self.covariance, pose, moment_am2, sigma_a_per_m)
+        sensors_bound(
+            &self.sensors,
+            &self.covariance,
+            pose,
+            moment_am2,
+            sigma_a_per_m,
+        )
     }
 
     /// What the room's bound needs of this calibration; `None` without a
@@ -751,9 +776,7 @@ fn calibrate_joint_in(
     options: &JointOptions,
 ) -> Result<JointCalibration, JointError> {
     if let Some(r) = &room {
-        let good = |x: f64| x.is_finite() && x > 0.0;
-        if r.rotations.len() != sensors.len() || !good(r.survey_sigma_m) || !good(r.offset_sigma_m)
-        {
+        if !room_terms_usable(r, sensors.len()) {
             return Err(JointError::BadRoom {
                 rotations: r.rotations.len(),
                 sensors: sensors.len(),
@@ -977,14 +1000,15 @@ fn calibrate_joint_in(
         covariance,
     } = SolvedSensors::new(&problem, &state.g, &residuals, cov.g, sensors, &saturated);
     let room_estimate = match (&problem.room, &state.room, &room_cov) {
-        (Some(terms), Some(rs), Some(rc)) => {
-            let mut estimate = room_estimate(terms, rs, rc, sensors, residuals.prior);
-            estimate.selection = selection;
-            for (s, r) in joint_sensors.iter_mut().zip(&estimate.sensors) {
-                s.position_m = r.position_m;
-            }
-            Some(estimate)
-        }
+        (Some(terms), Some(rs), Some(rc)) => Some(placed_room_estimate(
+            &mut joint_sensors,
+            terms,
+            rs,
+            rc,
+            sensors,
+            residuals.prior,
+            selection,
+        )),
         _ => None,
     };
     let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
@@ -1003,6 +1027,33 @@ fn calibrate_joint_in(
         unreferenced_points: unreferenced,
         room: room_estimate,
     })
+}
+
+/// Whether `terms` hold a rotation for each of `sensors` sensors and
+/// positive priors, as the room-aware calibrations (joint and self) need.
+pub(crate) fn room_terms_usable(terms: &room::RoomTerms, sensors: usize) -> bool {
+    let good = |x: f64| x.is_finite() && x > 0.0;
+    terms.rotations.len() == sensors && good(terms.survey_sigma_m) && good(terms.offset_sigma_m)
+}
+
+/// [`room_estimate`] of a room-aware calibration's solution with its
+/// `selection`, and each of its `solved` sensors moved to the position
+/// estimated (the file and the bound report the estimate, not the survey).
+pub(crate) fn placed_room_estimate(
+    solved: &mut [JointSensor],
+    terms: &room::RoomTerms,
+    state: &room::RoomState,
+    cov: &room::RoomCovariance,
+    sensors: &[SensorStart],
+    prior_chi2: f64,
+    selection: Option<GeometrySelection>,
+) -> RoomEstimate {
+    let mut estimate = room_estimate(terms, state, cov, sensors, prior_chi2);
+    estimate.selection = selection;
+    for (s, r) in solved.iter_mut().zip(&estimate.sensors) {
+        s.position_m = r.position_m;
+    }
+    estimate
 }
 
 /// The room's unknowns of a solution with their σ from `cov`.

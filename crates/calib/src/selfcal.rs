@@ -88,9 +88,9 @@
 //! `σ²I + G·diag(s²)·Gᴴ` (`localize::noise`), as in the joint calibration.
 
 use crate::file::{CalibrationFile, ConsistencyRecord, PoseCalibration};
-use crate::joint::bound::{BoundError, BoundSensor, CalibratedBound, GCovariance};
+use crate::joint::bound::{BoundError, CalibratedBound, GCovariance};
 use crate::joint::residuals::ConsistencyTest;
-use crate::joint::{JointSensor, SolveError, SolveOptions, bound_with_calibration, sensors_file};
+use crate::joint::{JointSensor, SolveError, SolveOptions, sensors_bound, sensors_file, sensors_g};
 use crate::paper::SensorStart;
 use localize::capture::Capture;
 use localize::solver::SolverOptions;
@@ -271,20 +271,26 @@ pub enum SelfCalError {
 
 impl SelfCalibration {
     pub fn g(&self) -> Vec<CMatrix3> {
-        self.sensors.iter().map(|s| s.g).collect()
+        sensors_g(&self.sensors)
     }
 
     /// The bound at `pose` including this calibration's uncertainty, for a
     /// localization with all its sensors weighted by σ alone (for the ADC
-    /// floors, [`bound_with_calibration`] with whitened [`BoundSensor`]s).
+    /// floors, [`crate::joint::bound_with_calibration`] with whitened
+    /// [`crate::joint::BoundSensor`]s).
     pub fn bound(
         &self,
         pose: &Pose,
         moment_am2: f64,
         sigma_a_per_m: f64,
     ) -> Result<CalibratedBound, BoundError> {
-        let sensors: Vec<BoundSensor> = self.sensors.iter().map(BoundSensor::from).collect();
-        bound_with_calibration(&sensors, &self.covariance, pose, moment_am2, sigma_a_per_m)
+        sensors_bound(
+            &self.sensors,
+            &self.covariance,
+            pose,
+            moment_am2,
+            sigma_a_per_m,
+        )
     }
 
     /// The calibration file (method `self`) with the refined poses, the G
@@ -309,14 +315,20 @@ impl SelfCalibration {
                 prism_chi2: p.prism_chi2.unwrap_or(0.0),
             })
             .collect();
-        file.consistency = Some(ConsistencyRecord {
-            statistic: self.consistency.statistic,
-            dof: self.consistency.dof,
-            p_value: self.consistency.p_value,
-            rounds: self.rounds,
-            verdict: None,
-        });
+        file.consistency = Some(consistency_record(&self.consistency, self.rounds));
         file
+    }
+}
+
+/// The file's record of a self-calibration's χ² test after `rounds` (the
+/// test passed: no verdict), for the dipole and the room-aware one alike.
+fn consistency_record(test: &ConsistencyTest, rounds: u32) -> ConsistencyRecord {
+    ConsistencyRecord {
+        statistic: test.statistic,
+        dof: test.dof,
+        p_value: test.p_value,
+        rounds,
+        verdict: None,
     }
 }
 
@@ -332,15 +344,12 @@ pub fn calibrate_self(
 ) -> Result<SelfCalibration, SelfCalError> {
     let mut failed: Option<SelfCalError> = None;
     for (i, &(how, pin)) in ATTEMPTS.iter().enumerate() {
-        let result = calibrate_self_once(
-            capture,
-            sensors,
-            moment_am2,
-            sigma_a_per_m,
-            options,
-            how,
-            pin,
-        );
+        // One run of the loop from one start.
+        let result = start::begin(capture, sensors, moment_am2, sigma_a_per_m, options, how)
+            .and_then(|mut begun| {
+                let rounds = rounds::run(&mut begun, options, how, pin)?;
+                verdict::conclude(begun, rounds, sensors, options)
+            });
         let error = match result {
             Ok(cal) => return Ok(cal),
             Err(e) => e,
@@ -405,21 +414,6 @@ enum Start {
     /// points into basins that a still poor G favours (seed 4 of 100
     /// synthetic points), which the slower way avoids.
     Nominal,
-}
-
-/// One run of the loop from one start: [`calibrate_self`] without the retry.
-fn calibrate_self_once(
-    capture: &Capture,
-    sensors: &[SensorStart],
-    moment_am2: f64,
-    sigma_a_per_m: f64,
-    options: &SelfCalOptions,
-    how: Start,
-    pin: bool,
-) -> Result<SelfCalibration, SelfCalError> {
-    let mut begun = start::begin(capture, sensors, moment_am2, sigma_a_per_m, options, how)?;
-    let rounds = rounds::run(&mut begun, options, how, pin)?;
-    verdict::conclude(begun, rounds, sensors, options)
 }
 
 pub mod room;

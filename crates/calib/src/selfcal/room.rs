@@ -73,13 +73,13 @@
 use super::rounds::pose_state;
 use super::start::{Begun, begin};
 use super::verdict::passes;
-use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, rounds};
-use crate::file::{CalibrationFile, ConsistencyRecord};
+use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, rounds};
+use crate::file::CalibrationFile;
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
 use crate::joint::room::{GeometryUnknowns, RoomState, RoomTerms};
 use crate::joint::{
     JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2, diagnosis,
-    in_reported_gauge, room, room_estimate, select_geometry, sparse_lm,
+    in_reported_gauge, placed_room_estimate, room, room_terms_usable, select_geometry, sparse_lm,
 };
 use crate::paper::SensorStart;
 use localize::capture::Capture;
@@ -129,14 +129,10 @@ impl RoomSelfCalibration {
     pub fn to_file(&self) -> CalibrationFile {
         let mut file = self.calibration.to_file();
         file.method = Some("self".into());
-        let c = self.calibration.consistency;
-        file.consistency = Some(ConsistencyRecord {
-            statistic: c.statistic,
-            dof: c.dof,
-            p_value: c.p_value,
-            rounds: self.dipole_rounds + self.history.len() as u32,
-            verdict: None,
-        });
+        file.consistency = Some(consistency_record(
+            &self.calibration.consistency,
+            self.dipole_rounds + self.history.len() as u32,
+        ));
         file
     }
 }
@@ -152,11 +148,7 @@ pub fn calibrate_self_room(
     room: &RoomTerms,
     options: &SelfCalOptions,
 ) -> Result<RoomSelfCalibration, SelfCalError> {
-    let good = |x: f64| x.is_finite() && x > 0.0;
-    if room.rotations.len() != sensors.len()
-        || !good(room.survey_sigma_m)
-        || !good(room.offset_sigma_m)
-    {
+    if !room_terms_usable(room, sensors.len()) {
         return Err(SelfCalError::BadRoom {
             rotations: room.rotations.len(),
             sensors: sensors.len(),
@@ -332,11 +324,15 @@ fn with_room(
         &saturated,
     );
     let room_state = state.room.as_ref().expect("the room's unknowns");
-    let mut estimate = room_estimate(&terms, room_state, &cov, sensors, residuals.prior);
-    estimate.selection = selection;
-    for (s, r) in out_sensors.iter_mut().zip(&estimate.sensors) {
-        s.position_m = r.position_m;
-    }
+    let estimate = placed_room_estimate(
+        &mut out_sensors,
+        &terms,
+        room_state,
+        &cov,
+        sensors,
+        residuals.prior,
+        selection,
+    );
     let field_cost: f64 = out_sensors.iter().map(|s| s.residual).sum();
     Ok(RoomSelfCalibration {
         calibration: JointCalibration {
