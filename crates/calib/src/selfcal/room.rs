@@ -72,13 +72,13 @@
 
 use super::rounds::pose_state;
 use super::start::{Begun, begin};
-use super::verdict::passes;
+use super::verdict::{FromFirst, Spread, inconsistent, passes};
 use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, rounds};
 use crate::file::CalibrationFile;
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
 use crate::joint::room::{GeometryUnknowns, RoomState, RoomTerms};
 use crate::joint::{
-    JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2, diagnosis,
+    JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2,
     in_reported_gauge, placed_room_estimate, room, room_terms_usable, select_geometry, sparse_lm,
 };
 use crate::paper::SensorStart;
@@ -278,13 +278,11 @@ fn with_room(
     in_reported_gauge(&mut state.g, sensors);
     let residuals = block_residuals(&problem, &state);
     if !passes(&test, options.significance) {
-        return Err(SelfCalError::Inconsistent {
-            chi2: test.statistic,
-            dof: test.dof,
-            p: test.p_value.min(1.0 - test.p_value),
-            hint: hint(&problem, &residuals, &test, sensors),
-            fitting_moment_am2: None,
-        });
+        return Err(inconsistent(
+            &test,
+            hint(&problem, &residuals, &test, sensors),
+            None,
+        ));
     }
     let cov = room::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
         round: dipole_rounds + history.len() as u32 + 1,
@@ -297,15 +295,18 @@ fn with_room(
         .zip(&first)
         .enumerate()
         .map(|(i, ((point, ps), start))| {
-            let pose = ps.pose();
-            let cos = pose.normal.dot(&start.pose().normal).abs().min(1.0);
+            let FromFirst {
+                pose,
+                moved_m,
+                turned_rad,
+            } = FromFirst::new(ps, start);
             RefinedPose {
                 k: point.k,
                 pose,
                 roll_rad: 0.0,
                 rotation: ps.rotation.to_rotation_matrix(),
-                moved_m: (ps.position_m - start.position_m).norm(),
-                turned_rad: cos.acos(),
+                moved_m,
+                turned_rad,
                 prisms_used: false,
                 prism_chi2: 0.0,
                 covariance: cov.poses[i],
@@ -434,22 +435,17 @@ fn hint(
     test: &ConsistencyTest,
     sensors: &[SensorStart],
 ) -> String {
-    let ratios: Vec<f64> = diagnosis::sensor_shares(problem, residuals)
-        .iter()
-        .map(diagnosis::Share::ratio)
-        .collect();
-    let mut sorted = ratios.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let (worst, worst_ratio) = ratios
-        .iter()
-        .copied()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap_or((0, f64::NAN));
-    let overall = test.statistic / test.dof.max(1.0);
+    let spread = Spread::new(problem, residuals, test);
+    let stands_out = spread.stands_out();
+    let Spread {
+        sorted,
+        median,
+        worst,
+        worst_ratio,
+        overall,
+    } = spread;
     let room = "the room model of rig.toml (its loops and conductors) does not explain the field: a conductor it does not name (a metal ceiling, a wall), or a wrong plane, leaves a residual like this";
-    if worst_ratio > 3.0 * median.max(1.0) {
+    if stands_out {
         format!(
             "with the room model the residual is {overall:.2}× what σ allows; sensor {}'s is {worst_ratio:.1}× its expectation while the median sensor's is {median:.1}×: check its position_m and rotation_deg in rig.toml and its node; else {room}",
             sensors[worst].address

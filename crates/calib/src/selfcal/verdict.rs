@@ -10,8 +10,9 @@ use super::{SelfCalError, SelfCalOptions, SelfCalPose, SelfCalibration};
 use crate::joint::diagnosis;
 use crate::joint::residuals::{self, BlockResiduals, ConsistencyTest};
 use crate::joint::sparse_lm;
-use crate::joint::{JointProblem, JointState, SolvedSensors, in_reported_gauge};
+use crate::joint::{JointProblem, JointState, PoseState, SolvedSensors, in_reported_gauge};
 use crate::paper::SensorStart;
+use localize::Pose;
 
 /// The calibration of a loop that passed, or the error of one that did not.
 pub(super) fn conclude(
@@ -47,14 +48,7 @@ pub(super) fn conclude(
             history.len() as u32,
             options,
         );
-        return Err(SelfCalError::Inconsistent {
-            chi2: test.statistic,
-            dof: test.dof,
-            // The tail that failed: too large a χ², or too small.
-            p: test.p_value.min(1.0 - test.p_value),
-            hint,
-            fitting_moment_am2,
-        });
+        return Err(inconsistent(&test, hint, fitting_moment_am2));
     }
 
     let cov = sparse_lm::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
@@ -69,14 +63,17 @@ pub(super) fn conclude(
         .zip(&first)
         .enumerate()
         .map(|(i, ((point, ps), start))| {
-            let pose = ps.pose();
-            let cos = pose.normal.dot(&start.pose().normal).abs().min(1.0);
+            let FromFirst {
+                pose,
+                moved_m,
+                turned_rad,
+            } = FromFirst::new(ps, start);
             SelfCalPose {
                 k: point.k,
                 pose,
                 roll_rad: point.prisms_m.map(|_| ps.angles().2),
-                moved_m: (ps.position_m - start.position_m).norm(),
-                turned_rad: cos.acos(),
+                moved_m,
+                turned_rad,
                 anchored: point.prisms_m.is_some(),
                 prism_chi2: residuals.prisms[i],
                 covariance: cov.poses[i],
@@ -105,6 +102,86 @@ pub(super) fn conclude(
     })
 }
 
+/// A refined pose against the first localization's: without a tachymeter
+/// pose that is where the calibration started it, and the field does not
+/// see the normal's sign, so the angle is the normals' up to it.
+pub(super) struct FromFirst {
+    pub pose: Pose,
+    pub moved_m: f64,
+    pub turned_rad: f64,
+}
+
+impl FromFirst {
+    pub fn new(refined: &PoseState, first: &PoseState) -> Self {
+        let pose = refined.pose();
+        let cos = pose.normal.dot(&first.pose().normal).abs().min(1.0);
+        Self {
+            pose,
+            moved_m: (refined.position_m - first.position_m).norm(),
+            turned_rad: cos.acos(),
+        }
+    }
+}
+
+/// The error of a calibration that failed `test`, with what to check.
+pub(super) fn inconsistent(
+    test: &ConsistencyTest,
+    hint: String,
+    fitting_moment_am2: Option<f64>,
+) -> SelfCalError {
+    SelfCalError::Inconsistent {
+        chi2: test.statistic,
+        dof: test.dof,
+        // The tail that failed: too large a χ², or too small.
+        p: test.p_value.min(1.0 - test.p_value),
+        hint,
+        fitting_moment_am2,
+    }
+}
+
+/// How the sensors' shares of a failed test are spread, for its hint (the
+/// dipole's and the room-aware one's).
+pub(super) struct Spread {
+    /// Each sensor's share over its expectation, smallest first.
+    pub sorted: Vec<f64>,
+    pub median: f64,
+    /// The sensor with the largest share, and that share's ratio.
+    pub worst: usize,
+    pub worst_ratio: f64,
+    /// The whole χ² over its degrees of freedom.
+    pub overall: f64,
+}
+
+impl Spread {
+    pub fn new(problem: &JointProblem, residuals: &BlockResiduals, test: &ConsistencyTest) -> Self {
+        let ratios: Vec<f64> = diagnosis::sensor_shares(problem, residuals)
+            .iter()
+            .map(diagnosis::Share::ratio)
+            .collect();
+        let mut sorted = ratios.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let (worst, worst_ratio) = ratios
+            .iter()
+            .copied()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((0, f64::NAN));
+        Self {
+            sorted,
+            median,
+            worst,
+            worst_ratio,
+            overall: test.statistic / test.dof.max(1.0),
+        }
+    }
+
+    /// One sensor's share far above the median's (or 1×).
+    pub fn stands_out(&self) -> bool {
+        self.worst_ratio > diagnosis::STANDOUT * self.median.max(1.0)
+    }
+}
+
 /// The two-sided χ² test: neither tail below `significance`.
 pub(super) fn passes(test: &ConsistencyTest, significance: f64) -> bool {
     diagnosis::passes(test, significance)
@@ -122,24 +199,20 @@ fn hint(
     rounds: u32,
     options: &SelfCalOptions,
 ) -> (String, Option<f64>) {
-    let shares = diagnosis::sensor_shares(problem, residuals);
-    let ratios: Vec<f64> = shares.iter().map(diagnosis::Share::ratio).collect();
-    let mut sorted = ratios.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let (worst, worst_ratio) = ratios
-        .iter()
-        .copied()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap_or((0, f64::NAN));
-    let overall = test.statistic / test.dof.max(1.0);
+    let spread = Spread::new(problem, residuals, test);
+    let stands_out = spread.stands_out();
+    let Spread {
+        sorted,
+        median,
+        worst,
+        worst_ratio,
+        overall,
+    } = spread;
     let settle = if options.anchors {
         "add calibration points spread through the room, or more anchors (references with prisms)"
     } else {
         "add calibration points spread through the room, or give 4 or more anchors (references with prisms, --anchors)"
     };
-    let stands_out = worst_ratio > 3.0 * median.max(1.0);
     let sensor = format!(
         "sensor {}'s residual is {worst_ratio:.1}× its expectation while the median sensor's is {median:.1}×: check its position_m and rotation_deg in rig.toml (a sensor 10 cm off its configured position looks like this) and its node",
         sensors[worst].address
