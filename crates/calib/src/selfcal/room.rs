@@ -70,7 +70,7 @@
 //! left to a silent gauge (the reduced normal matrix is full rank, and the
 //! covariance is its inverse).
 
-use super::rounds::pose_state;
+use super::rounds::{fit_problem, pose_state};
 use super::start::{Begun, begin};
 use super::verdict::{FromFirst, Spread, inconsistent, passes};
 use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, rounds};
@@ -85,7 +85,7 @@ use crate::paper::SensorStart;
 use localize::capture::Capture;
 use localize::room::SensorGeometry;
 use localize::room_fit::{self, RoomFitProblem};
-use localize::solver::{FitProblem, Observation, SolverOptions};
+use localize::solver::{Observation, SolverOptions};
 use nalgebra::Vector3;
 
 /// A point whose room-model χ² has a p-value below this after its local fit
@@ -398,11 +398,7 @@ fn relocalize_room(
             .map(|r| geometries[r.sensor])
             .collect();
         let fit_problem = RoomFitProblem {
-            base: FitProblem {
-                observations: &obs,
-                moment_am2: problem.moment_am2,
-                sigma_a_per_m: problem.sigma_a_per_m,
-            },
+            base: fit_problem(problem, &obs),
             model: &model,
             geometry: &geometry,
         };

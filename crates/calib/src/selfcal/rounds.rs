@@ -76,12 +76,7 @@ pub(super) fn run(
         }
         problem.field_loss = graduated_loss(problem, state, options.field_loss_scale);
         if pin {
-            problem.scale_pin = Some(ScalePin::at(
-                &state.g,
-                problem.moment_am2,
-                problem.sigma_a_per_m,
-                readings,
-            ));
+            pin_scale(problem, &state.g, readings);
         }
         let robust = solve_and_recover(problem, state, solver, box_m, &options.localize, round);
         problem.scale_pin = None;
@@ -107,12 +102,7 @@ pub(super) fn run(
         if pin {
             // The polish too, once with the scale held: a polish from a
             // robust solve in a wrong basin is where the collapse begins.
-            problem.scale_pin = Some(ScalePin::at(
-                &state.g,
-                problem.moment_am2,
-                problem.sigma_a_per_m,
-                readings,
-            ));
+            pin_scale(problem, &state.g, readings);
             let held = solve_and_recover(problem, state, solver, box_m, &options.localize, round);
             problem.scale_pin = None;
             out.iterations += held?.iterations;
@@ -186,26 +176,12 @@ fn trimmed_fit(
         order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
         let mut keep: Vec<usize> = order[..order.len().div_ceil(2)].to_vec();
         keep.sort_unstable();
-        let sub = JointProblem {
-            points: keep.iter().map(|&i| problem.points[i].clone()).collect(),
-            field_loss: Loss::Squared,
-            ..problem.clone()
-        };
+        let (mut sub, mut sub_state) = subset(problem, state, &keep);
+        sub.field_loss = Loss::Squared;
         // Every sensor needs points of its own in the half.
-        if (0..problem.sensors_m.len()).any(|eta| {
-            sub.points
-                .iter()
-                .filter(|p| p.readings.iter().any(|r| r.sensor == eta))
-                .count()
-                < 6
-        }) {
+        if (0..problem.sensors_m.len()).any(|eta| points_seen_by(&sub.points, eta) < MIN_POINTS) {
             break;
         }
-        let mut sub_state = JointState {
-            room: None,
-            g: state.g.clone(),
-            poses: keep.iter().map(|&i| state.poses[i]).collect(),
-        };
         let (it, _) = solve_tolerant(&sub, &mut sub_state, solver, round)?;
         iterations += it;
         state.g = sub_state.g;
@@ -220,6 +196,46 @@ fn trimmed_fit(
         );
     }
     Ok(iterations)
+}
+
+/// Hold the common scale of every G at that of `g` in the next solves.
+fn pin_scale(problem: &mut JointProblem, g: &[CMatrix3], readings: usize) {
+    problem.scale_pin = Some(ScalePin::at(
+        g,
+        problem.moment_am2,
+        problem.sigma_a_per_m,
+        readings,
+    ));
+}
+
+/// The points `keep` of `problem`, with their poses and every G of `state`,
+/// as a problem of their own.
+fn subset(
+    problem: &JointProblem,
+    state: &JointState,
+    keep: &[usize],
+) -> (JointProblem, JointState) {
+    let sub = JointProblem {
+        points: keep.iter().map(|&i| problem.points[i].clone()).collect(),
+        ..problem.clone()
+    };
+    let sub_state = JointState {
+        room: None,
+        g: state.g.clone(),
+        poses: keep.iter().map(|&i| state.poses[i]).collect(),
+    };
+    (sub, sub_state)
+}
+
+/// The points a sensor needs at the least for its G (17 real unknowns).
+pub(super) const MIN_POINTS: usize = 6;
+
+/// How many of `points` sensor `eta` reads.
+pub(super) fn points_seen_by(points: &[PointData], eta: usize) -> usize {
+    points
+        .iter()
+        .filter(|p| p.readings.iter().any(|r| r.sensor == eta))
+        .count()
 }
 
 /// The robust loss of a round, graduated: the Cauchy scale starts at the
@@ -296,6 +312,15 @@ pub(super) fn observations(
         .collect()
 }
 
+/// The pose fit of one point from its field estimates `obs`.
+pub(super) fn fit_problem<'a>(problem: &JointProblem, obs: &'a [Observation]) -> FitProblem<'a> {
+    FitProblem {
+        observations: obs,
+        moment_am2: problem.moment_am2,
+        sigma_a_per_m: problem.sigma_a_per_m,
+    }
+}
+
 /// Step 1 of a round: every point without prisms localized with `g`, the
 /// better of a multi-start search and a local fit from `previous`.
 /// Returns the largest move and how many points restarted.
@@ -315,11 +340,7 @@ pub(super) fn relocalize(
             continue;
         }
         let obs = observations(problem, point, g);
-        let fit_problem = FitProblem {
-            observations: &obs,
-            moment_am2: problem.moment_am2,
-            sigma_a_per_m: problem.sigma_a_per_m,
-        };
+        let fit_problem = fit_problem(problem, &obs);
         let global = multistart(&fit_problem, box_m, options);
         let local: Option<Fit> = previous.map(|p| fit_pose(&fit_problem, &p[i].pose(), options));
         let best = match local {
@@ -357,15 +378,7 @@ fn solve_tolerant(
     let mut keep: Vec<usize> = (0..problem.points.len()).collect();
     let mut dropped = Vec::new();
     loop {
-        let sub = JointProblem {
-            points: keep.iter().map(|&i| problem.points[i].clone()).collect(),
-            ..problem.clone()
-        };
-        let mut sub_state = JointState {
-            room: None,
-            g: state.g.clone(),
-            poses: keep.iter().map(|&i| state.poses[i]).collect(),
-        };
+        let (sub, mut sub_state) = subset(problem, state, &keep);
         let result = sparse_lm::solve(&sub, &mut sub_state, options);
         // The state the solve reached, also when it stopped on an error.
         state.g = sub_state.g;
@@ -404,11 +417,7 @@ fn restart_points(
 ) {
     for &i in which {
         let obs = observations(problem, &problem.points[i], g);
-        let fit_problem = FitProblem {
-            observations: &obs,
-            moment_am2: problem.moment_am2,
-            sigma_a_per_m: problem.sigma_a_per_m,
-        };
+        let fit_problem = fit_problem(problem, &obs);
         let fit = multistart(&fit_problem, box_m, options);
         poses[i] = pose_state(&fit.pose, 0.0);
     }

@@ -4,7 +4,9 @@
 //! of the field, or from the nominal G of eq. (28), with one common scale
 //! fitted before the loop (the parent module's doc says why each).
 
-use super::rounds::{observations, pose_state, relocalize};
+use super::rounds::{
+    MIN_POINTS, fit_problem, observations, points_seen_by, pose_state, relocalize,
+};
 use super::{MIN_ANCHORS, SelfCalError, SelfCalOptions, Start};
 use crate::joint::{
     JointProblem, JointState, Loss, PointData, PoseState, SolveOptions, field_readings,
@@ -12,7 +14,7 @@ use crate::joint::{
 use crate::paper::{CalibrationPoint, PaperOptions, SensorStart, calibrate_sensor};
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
-use localize::solver::{FitProblem, SolverOptions, fit_pose};
+use localize::solver::{SolverOptions, fit_pose};
 use localize::{CMatrix3, CVector3, Complex64, Pose};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
@@ -192,11 +194,8 @@ pub(super) fn read_points(
         anchors.push(anchor);
     }
     for (i, s) in sensors.iter().enumerate() {
-        let n = points
-            .iter()
-            .filter(|p| p.readings.iter().any(|r| r.sensor == i))
-            .count();
-        if n < 6 {
+        let n = points_seen_by(&points, i);
+        if n < MIN_POINTS {
             return Err(SelfCalError::TooFewPoints {
                 address: s.address,
                 points: n,
@@ -448,11 +447,7 @@ fn common_scale(
             .zip(poses)
             .map(|(point, pose)| {
                 let obs = observations(problem, point, &scaled);
-                let fit_problem = FitProblem {
-                    observations: &obs,
-                    moment_am2: problem.moment_am2,
-                    sigma_a_per_m: problem.sigma_a_per_m,
-                };
+                let fit_problem = fit_problem(problem, &obs);
                 fit_pose(&fit_problem, &pose.pose(), options).cost
             })
             .sum::<f64>()
