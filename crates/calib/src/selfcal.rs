@@ -416,6 +416,32 @@ enum Start {
     Nominal,
 }
 
+/// Of the error of a wrong moment, its χ², degrees of freedom and p-value
+/// and the moment its hint names as the one that fits; panics where the
+/// error is another or the hint does not name that moment as the error
+/// reports it. The phasor-level and the realistic tests each hold these
+/// against their own tolerances.
+#[cfg(any(test, feature = "test-support"))]
+pub fn moment_named(err: &SelfCalError) -> (f64, f64, f64, f64) {
+    let SelfCalError::Inconsistent {
+        chi2,
+        dof,
+        p,
+        hint,
+        fitting_moment_am2,
+    } = err
+    else {
+        panic!("{err}");
+    };
+    assert!(hint.contains("TX moment"), "{hint}");
+    let fits = fitting_moment_am2.expect(hint);
+    assert!(
+        hint.contains(&format!("the moment that fits is {fits:.4} A·m²")),
+        "{hint}"
+    );
+    (*chi2, *dof, *p, fits)
+}
+
 pub mod room;
 mod rounds;
 mod start;

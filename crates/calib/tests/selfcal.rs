@@ -15,7 +15,7 @@
 mod common;
 
 use calib::paper::SensorStart;
-use calib::selfcal::{SelfCalError, SelfCalOptions, SelfCalibration, calibrate_self};
+use calib::selfcal::{SelfCalError, SelfCalOptions, SelfCalibration, calibrate_self, moment_named};
 use common::{Office, Rms};
 use fixtures::simulate::Simulation;
 use localize::capture::Capture;
@@ -168,29 +168,14 @@ fn a_wrong_moment_and_a_misplaced_sensor_are_flagged() {
             .calibrate(&capture, &office.starts(true), factor * m)
             .unwrap_err();
         println!("moment ×{factor}: {err}");
-        let SelfCalError::Inconsistent {
-            chi2,
-            dof,
-            p,
-            hint,
-            fitting_moment_am2,
-        } = &err
-        else {
-            panic!("{err}");
-        };
+        let (chi2, dof, p, fits) = moment_named(&err);
         // The ADC floors do not scale with the moment, so χ²/dof moves
         // less than the factor², but it moves the same way.
         assert!(
-            *p < 1e-3 && (chi2 / dof - 1.0) * (factor - 1.0) > 0.0,
+            p < 1e-3 && (chi2 / dof - 1.0) * (factor - 1.0) > 0.0,
             "{err}"
         );
-        assert!(hint.contains("TX moment"), "{hint}");
         // The moment the hint names allows for the floors.
-        let fits = fitting_moment_am2.expect(hint);
-        assert!(
-            hint.contains(&format!("the moment that fits is {fits:.4} A·m²")),
-            "{hint}"
-        );
         assert!((fits / m - 1.0).abs() < 0.03, "{fits} vs {m}");
     }
 

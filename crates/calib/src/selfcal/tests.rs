@@ -219,25 +219,10 @@ fn a_wrong_moment_is_flagged_and_the_right_one_named() {
         )
         .unwrap_err();
         println!("moment ×{factor}: {err}");
-        let SelfCalError::Inconsistent {
-            chi2,
-            dof,
-            p,
-            hint,
-            fitting_moment_am2,
-        } = &err
-        else {
-            panic!("{err}");
-        };
+        let (chi2, dof, p, fits) = moment_named(&err);
         // G follows the moment, so the settled fit's residuals scale by it.
-        assert!(*p < 1e-5, "{err}");
+        assert!(p < 1e-5, "{err}");
         assert!((chi2 / dof - factor * factor).abs() < 0.05, "{err}");
-        assert!(hint.contains("TX moment"), "{hint}");
-        let fits = fitting_moment_am2.expect(hint);
-        assert!(
-            hint.contains(&format!("the moment that fits is {fits:.4} A·m²")),
-            "{hint}"
-        );
         assert!(
             (fits / setup.moment_am2 - 1.0).abs() < 0.02,
             "{fits} vs {}",
