@@ -70,22 +70,22 @@
 //! left to a silent gauge (the reduced normal matrix is full rank, and the
 //! covariance is its inverse).
 
-use super::rounds::pose_state;
+use super::rounds::{fit_problem, pose_state};
 use super::start::{Begun, begin};
-use super::verdict::passes;
-use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, rounds};
-use crate::file::{CalibrationFile, ConsistencyRecord};
+use super::verdict::{FromFirst, Spread, inconsistent, passes};
+use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, rounds};
+use crate::file::CalibrationFile;
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
 use crate::joint::room::{GeometryUnknowns, RoomState, RoomTerms};
 use crate::joint::{
-    JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2, diagnosis,
-    in_reported_gauge, room, room_estimate, select_geometry, sparse_lm,
+    JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2,
+    in_reported_gauge, placed_room_estimate, room, room_terms_usable, select_geometry, sparse_lm,
 };
 use crate::paper::SensorStart;
 use localize::capture::Capture;
 use localize::room::SensorGeometry;
 use localize::room_fit::{self, RoomFitProblem};
-use localize::solver::{FitProblem, Observation, SolverOptions};
+use localize::solver::{Observation, SolverOptions};
 use nalgebra::Vector3;
 
 /// A point whose room-model χ² has a p-value below this after its local fit
@@ -129,14 +129,10 @@ impl RoomSelfCalibration {
     pub fn to_file(&self) -> CalibrationFile {
         let mut file = self.calibration.to_file();
         file.method = Some("self".into());
-        let c = self.calibration.consistency;
-        file.consistency = Some(ConsistencyRecord {
-            statistic: c.statistic,
-            dof: c.dof,
-            p_value: c.p_value,
-            rounds: self.dipole_rounds + self.history.len() as u32,
-            verdict: None,
-        });
+        file.consistency = Some(consistency_record(
+            &self.calibration.consistency,
+            self.dipole_rounds + self.history.len() as u32,
+        ));
         file
     }
 }
@@ -152,11 +148,7 @@ pub fn calibrate_self_room(
     room: &RoomTerms,
     options: &SelfCalOptions,
 ) -> Result<RoomSelfCalibration, SelfCalError> {
-    let good = |x: f64| x.is_finite() && x > 0.0;
-    if room.rotations.len() != sensors.len()
-        || !good(room.survey_sigma_m)
-        || !good(room.offset_sigma_m)
-    {
+    if !room_terms_usable(room, sensors.len()) {
         return Err(SelfCalError::BadRoom {
             rotations: room.rotations.len(),
             sensors: sensors.len(),
@@ -286,13 +278,11 @@ fn with_room(
     in_reported_gauge(&mut state.g, sensors);
     let residuals = block_residuals(&problem, &state);
     if !passes(&test, options.significance) {
-        return Err(SelfCalError::Inconsistent {
-            chi2: test.statistic,
-            dof: test.dof,
-            p: test.p_value.min(1.0 - test.p_value),
-            hint: hint(&problem, &residuals, &test, sensors),
-            fitting_moment_am2: None,
-        });
+        return Err(inconsistent(
+            &test,
+            hint(&problem, &residuals, &test, sensors),
+            None,
+        ));
     }
     let cov = room::covariance(&problem, &state).map_err(|source| SelfCalError::Solve {
         round: dipole_rounds + history.len() as u32 + 1,
@@ -305,15 +295,18 @@ fn with_room(
         .zip(&first)
         .enumerate()
         .map(|(i, ((point, ps), start))| {
-            let pose = ps.pose();
-            let cos = pose.normal.dot(&start.pose().normal).abs().min(1.0);
+            let FromFirst {
+                pose,
+                moved_m,
+                turned_rad,
+            } = FromFirst::new(ps, start);
             RefinedPose {
                 k: point.k,
                 pose,
                 roll_rad: 0.0,
                 rotation: ps.rotation.to_rotation_matrix(),
-                moved_m: (ps.position_m - start.position_m).norm(),
-                turned_rad: cos.acos(),
+                moved_m,
+                turned_rad,
                 prisms_used: false,
                 prism_chi2: 0.0,
                 covariance: cov.poses[i],
@@ -332,11 +325,15 @@ fn with_room(
         &saturated,
     );
     let room_state = state.room.as_ref().expect("the room's unknowns");
-    let mut estimate = room_estimate(&terms, room_state, &cov, sensors, residuals.prior);
-    estimate.selection = selection;
-    for (s, r) in out_sensors.iter_mut().zip(&estimate.sensors) {
-        s.position_m = r.position_m;
-    }
+    let estimate = placed_room_estimate(
+        &mut out_sensors,
+        &terms,
+        room_state,
+        &cov,
+        sensors,
+        residuals.prior,
+        selection,
+    );
     let field_cost: f64 = out_sensors.iter().map(|s| s.residual).sum();
     Ok(RoomSelfCalibration {
         calibration: JointCalibration {
@@ -401,11 +398,7 @@ fn relocalize_room(
             .map(|r| geometries[r.sensor])
             .collect();
         let fit_problem = RoomFitProblem {
-            base: FitProblem {
-                observations: &obs,
-                moment_am2: problem.moment_am2,
-                sigma_a_per_m: problem.sigma_a_per_m,
-            },
+            base: fit_problem(problem, &obs),
             model: &model,
             geometry: &geometry,
         };
@@ -438,22 +431,17 @@ fn hint(
     test: &ConsistencyTest,
     sensors: &[SensorStart],
 ) -> String {
-    let ratios: Vec<f64> = diagnosis::sensor_shares(problem, residuals)
-        .iter()
-        .map(diagnosis::Share::ratio)
-        .collect();
-    let mut sorted = ratios.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let (worst, worst_ratio) = ratios
-        .iter()
-        .copied()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap_or((0, f64::NAN));
-    let overall = test.statistic / test.dof.max(1.0);
+    let spread = Spread::new(problem, residuals, test);
+    let stands_out = spread.stands_out();
+    let Spread {
+        sorted,
+        median,
+        worst,
+        worst_ratio,
+        overall,
+    } = spread;
     let room = "the room model of rig.toml (its loops and conductors) does not explain the field: a conductor it does not name (a metal ceiling, a wall), or a wrong plane, leaves a residual like this";
-    if worst_ratio > 3.0 * median.max(1.0) {
+    if stands_out {
         format!(
             "with the room model the residual is {overall:.2}× what σ allows; sensor {}'s is {worst_ratio:.1}× its expectation while the median sensor's is {median:.1}×: check its position_m and rotation_deg in rig.toml and its node; else {room}",
             sensors[worst].address
