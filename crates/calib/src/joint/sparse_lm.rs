@@ -199,13 +199,14 @@ pub fn solve(
     options: &SolveOptions,
 ) -> Result<SolveReport, SolveError> {
     check_shape(problem, state)?;
+    // Every step's positions are clamped into the bounds; a start outside
+    // them would make every candidate a jump back in that no damping
+    // shortens, and the search would end where it began. The room's solver
+    // shares the clamped start.
+    clamp_positions(&mut state.poses, options.position_bounds_m.as_ref());
     if problem.room.is_some() {
         return super::room::solve(problem, state, options);
     }
-    // Every step's positions are clamped into the bounds; a start outside
-    // them would make every candidate a jump back in that no damping
-    // shortens, and the search would end where it began.
-    clamp_positions(&mut state.poses, options.position_bounds_m.as_ref());
     let tolerance = options.step_tolerance;
     search(
         problem,

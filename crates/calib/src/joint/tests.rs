@@ -685,3 +685,57 @@ fn a_scale_pin_holds_the_common_scale_and_releasing_it_restores_it() {
     let scale = norm(&free.g) / norm(&truth);
     assert!((scale - 1.0).abs() < 1e-2, "free scale {scale}");
 }
+
+/// A start outside the poses' box is clamped in before the first step, by
+/// the point dipole's solver and the room's alike: from the true G and
+/// poses but one, started above the ceiling, each reaches the truth on
+/// noise-free data. (The room's model here is the point dipole at the
+/// survey, so the two solve the same problem.)
+#[test]
+fn a_start_outside_the_bounds_is_brought_in() {
+    use super::room::{GeometryUnknowns, RoomState, RoomTerms};
+    let setup = SyntheticSetup::office(11, 0.7);
+    let mut rng = Rng::new(5);
+    let poses = setup.random_poses(40, &mut rng);
+    let exact = setup.calibration_capture(&poses, &mut rng, false);
+    let options = SolveOptions {
+        position_bounds_m: Some((Vector3::zeros(), setup.room_m)),
+        ..SolveOptions::default()
+    };
+    for with_room in [false, true] {
+        let mut problem = problem_of(&setup, &exact.capture, true, Loss::Squared);
+        let mut state = JointState {
+            room: None,
+            g: setup.sensors.iter().map(|s| s.g_true).collect(),
+            poses: poses
+                .iter()
+                .map(|p| PoseState {
+                    position_m: p.position_m,
+                    rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
+                })
+                .collect(),
+        };
+        if with_room {
+            let terms = RoomTerms {
+                model: localize::room::RoomModel::point_dipole(),
+                rotations: setup
+                    .sensors
+                    .iter()
+                    .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
+                    .collect(),
+                survey_sigma_m: 0.005,
+                offset_sigma_m: 0.01,
+                geometry: GeometryUnknowns::Surveyed,
+            };
+            state.room = Some(RoomState::start(setup.sensors.len(), &terms));
+            problem.room = Some(terms);
+        }
+        state.poses[0].position_m.z = setup.room_m.z + 2.0;
+        let report = sparse_lm::solve(&problem, &mut state, &options).unwrap();
+        let off = (state.poses[0].position_m - poses[0].position_m).norm();
+        assert!(
+            report.converged && off < 1e-6,
+            "room model {with_room}: {report:?}, the pose off by {off} m"
+        );
+    }
+}
