@@ -69,7 +69,7 @@ use super::problem::{
     G_PARAMS, JointProblem, JointState, POSE_PARAMS, SolveError, SolveOptions, SolveReport,
     g_to_params, params_to_g,
 };
-use super::residuals::{model_column, project, whitenings};
+use super::residuals::{Projected, model_column, project, whitenings};
 use localize::room::{RoomModel, SensorGeometry};
 use localize::{CMatrix3, CVector3, Complex64};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
@@ -353,6 +353,23 @@ fn reading_model_along(
     }
 }
 
+/// One reading's whitened Jacobian in its sensor's G and geometry and in
+/// every conductor's depth, `columns` of them, in the order [`indices`]
+/// places them; for the solve and for the bound alike.
+fn reduced_columns(
+    pr: &Projected,
+    whiten: &CMatrix3,
+    rm: &ReadingModel,
+    columns: usize,
+) -> DMatrix<f64> {
+    let mut jr = DMatrix::<f64>::zeros(6, columns);
+    jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
+    for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
+        jr.set_column(G_PARAMS + c, &model_column(pr, whiten, dh));
+    }
+    jr
+}
+
 /// Where the columns of one reading's reduced Jacobian go: its sensor's 30,
 /// then the conductors'.
 fn indices(eta: usize, sensors: usize, conductor_params: usize) -> Vec<usize> {
@@ -429,11 +446,7 @@ fn linearize(
             for (c, dh) in rm.pose.iter().enumerate() {
                 jp.set_column(c, &model_column(&pr, whiten, dh));
             }
-            let mut jr = DMatrix::<f64>::zeros(6, m);
-            jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
-            for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
-                jr.set_column(G_PARAMS + c, &model_column(&pr, whiten, dh));
-            }
+            let jr = reduced_columns(&pr, whiten, &rm, m);
             let f = pr.f;
             let wt = block.add_field(&problem.field_loss, &f, &jp, &mut lin.objective);
             let idx = indices(eta, ns, q);
@@ -818,11 +831,7 @@ pub fn bound_at(
         for c in 0..5 {
             jp.set_column(c, &model_column(&pr, &w, &rm.pose[c]));
         }
-        let mut jr = DMatrix::<f64>::zeros(6, SENSOR_PARAMS + q);
-        jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
-        for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
-            jr.set_column(G_PARAMS + c, &model_column(&pr, &w, dh));
-        }
+        let jr = reduced_columns(&pr, &w, &rm, SENSOR_PARAMS + q);
         jtj += jp.tr_mul(&jp);
         let jp_d = DMatrix::from_column_slice(6, 5, jp.as_slice());
         let block = jp_d.tr_mul(&jr);
