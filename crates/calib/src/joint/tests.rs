@@ -1,6 +1,6 @@
 //! Tests of the joint calibration on synthetic office data (fixed seeds).
 
-use super::synthetic::{Rng, SyntheticCalibration, SyntheticSetup};
+use super::synthetic::{Rng, SyntheticCalibration, SyntheticSetup, TruePose};
 use super::*;
 use crate::paper::fix_gauge;
 use localize::Complex64;
@@ -590,11 +590,7 @@ fn the_solver_solves_a_self_calibration_without_prisms() {
         .map(|(tp, record)| {
             let step =
                 nalgebra::Vector6::from_fn(|i, _| if i < 3 { 0.01 } else { 0.015 } * rng.normal());
-            let ps = PoseState {
-                position_m: tp.position_m,
-                rotation: UnitQuaternion::from_rotation_matrix(&tp.rotation),
-            }
-            .retract(&step);
+            let ps = tp.state().retract(&step);
             let pose = ps.pose();
             if let Some(reference) = record.reference.as_mut() {
                 reference.position_m = pose.position_m.into();
@@ -652,14 +648,7 @@ fn a_scale_pin_holds_the_common_scale_and_releasing_it_restores_it() {
             .iter()
             .map(|s| fix_gauge(&s.g_true, &s.g_start) * Complex64::new(0.9, 0.0))
             .collect(),
-        poses: cal
-            .poses
-            .iter()
-            .map(|p| PoseState {
-                position_m: p.position_m,
-                rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
-            })
-            .collect(),
+        poses: cal.poses.iter().map(TruePose::state).collect(),
     };
     let norm = |g: &[CMatrix3]| g.iter().map(|g| g.norm_squared()).sum::<f64>().sqrt();
     let truth: Vec<CMatrix3> = setup
@@ -707,13 +696,7 @@ fn a_start_outside_the_bounds_is_brought_in() {
         let mut state = JointState {
             room: None,
             g: setup.sensors.iter().map(|s| s.g_true).collect(),
-            poses: poses
-                .iter()
-                .map(|p| PoseState {
-                    position_m: p.position_m,
-                    rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
-                })
-                .collect(),
+            poses: poses.iter().map(TruePose::state).collect(),
         };
         if with_room {
             let terms = RoomTerms {

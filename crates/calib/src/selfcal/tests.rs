@@ -3,14 +3,13 @@
 
 use super::start::read_points;
 use super::*;
+use crate::joint::JointState;
 use crate::joint::residuals;
 use crate::joint::sparse_lm;
 use crate::joint::synthetic::{Rng, SyntheticSetup, TruePose};
-use crate::joint::{JointState, PoseState};
 use crate::paper::fix_gauge;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
-use nalgebra::UnitQuaternion;
 
 /// The office, true G 70 % off nominal, `n` calibration points with every
 /// reference removed.
@@ -439,13 +438,7 @@ fn the_loop_ends_where_a_solve_from_the_truth_ends() {
             .iter()
             .map(|s| fix_gauge(&s.g_true, &s.g_start))
             .collect(),
-        poses: poses
-            .iter()
-            .map(|p| PoseState {
-                position_m: p.position_m,
-                rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
-            })
-            .collect(),
+        poses: poses.iter().map(TruePose::state).collect(),
     };
     let at_truth = residuals::consistency(&problem, &residuals::block_residuals(&problem, &state));
     sparse_lm::solve(&problem, &mut state, &SolveOptions::default()).unwrap();
