@@ -278,17 +278,17 @@ impl RoomSolution {
         file: &CalibrationFile,
         terms: room::RoomTerms,
         surveyed_m: Vec<Vector3<f64>>,
-    ) -> Result<Option<Self>, String> {
+    ) -> Result<Option<Self>, RoomMismatch> {
         let Some(covariance) = file.room_covariance() else {
             return Ok(None);
         };
         let ns = file.sensors.len();
         if surveyed_m.len() != ns || terms.rotations.len() != ns {
-            return Err(format!(
-                "the calibration has {ns} sensors, the room {} surveyed positions and {} rotations",
-                surveyed_m.len(),
-                terms.rotations.len()
-            ));
+            return Err(RoomMismatch::Sensors {
+                sensors: ns,
+                surveyed: surveyed_m.len(),
+                rotations: terms.rotations.len(),
+            });
         }
         let conductors = &terms.model.conductors;
         let same = conductors.len() == file.conductors.len()
@@ -297,9 +297,7 @@ impl RoomSolution {
                 .zip(&file.conductors)
                 .all(|(a, b)| a.plane_z_m == b.plane_z_m && a.side == b.side);
         if !same {
-            return Err(
-                "the calibration's conductors are not rig.toml's (plane and side, in order)".into(),
-            );
+            return Err(RoomMismatch::Conductors);
         }
         let state = room::RoomState {
             delta_m: file
@@ -350,6 +348,22 @@ impl RoomSolution {
         };
         room::bound_at(&solved, used, pose, moment_am2, sigma_a_per_m)
     }
+}
+
+/// Why a calibration file's room estimates do not fit the room they are
+/// read with ([`RoomSolution::from_file`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RoomMismatch {
+    #[error(
+        "the calibration has {sensors} sensors, the room {surveyed} surveyed positions and {rotations} rotations"
+    )]
+    Sensors {
+        sensors: usize,
+        surveyed: usize,
+        rotations: usize,
+    },
+    #[error("the calibration's conductors are not rig.toml's (plane and side, in order)")]
+    Conductors,
 }
 
 /// Which geometry unknowns the room-aware joint calibration kept, and why.

@@ -43,7 +43,7 @@ pub enum PipelineError {
     #[error("the poses file has no row for point k={k} of the capture")]
     MissingPose { k: u32 },
     #[error("the room-aware calibration does not match rig.toml: {0}")]
-    RoomCalibration(String),
+    RoomCalibration(calib::joint::RoomMismatch),
 }
 
 /// The capture's sensors and the configuration's must be the same set.

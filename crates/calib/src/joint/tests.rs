@@ -722,3 +722,52 @@ fn a_start_outside_the_bounds_is_brought_in() {
         );
     }
 }
+
+/// A room-aware calibration file read with a room of other sensors or
+/// other conductors is refused, saying which; with its own room it gives
+/// the solution.
+#[test]
+fn a_room_solution_is_read_only_with_its_own_room() {
+    use crate::file::{CalibrationFile, RoomCovarianceRecord, SensorCalibration};
+    use localize::room::{Conductor, RoomModel, Side};
+    let mut file = CalibrationFile::new(
+        "joint",
+        vec![SensorCalibration::new(
+            SensorAddress(3),
+            &CMatrix3::identity(),
+            1.0,
+            4,
+        )],
+    );
+    let m = nalgebra::DMatrix::from_fn(30, 30, |i, j| if i == j { 1e-6 } else { 0.0 });
+    file.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(3)], 0, &m));
+    let terms = |sensors: usize, conductors: Vec<Conductor>| room::RoomTerms {
+        model: RoomModel {
+            conductors,
+            ..RoomModel::point_dipole()
+        },
+        rotations: vec![nalgebra::Rotation3::identity(); sensors],
+        survey_sigma_m: 0.005,
+        offset_sigma_m: 0.01,
+        geometry: room::GeometryUnknowns::All,
+    };
+    let surveyed = vec![Vector3::new(1.0, 2.0, 0.3)];
+    assert_eq!(
+        RoomSolution::from_file(&file, terms(2, vec![]), surveyed.clone()),
+        Err(RoomMismatch::Sensors {
+            sensors: 1,
+            surveyed: 1,
+            rotations: 2
+        })
+    );
+    let floor = Conductor::from_conductivity(-0.05, Side::Below, 4.0, 125e3);
+    assert_eq!(
+        RoomSolution::from_file(&file, terms(1, vec![floor]), surveyed.clone()),
+        Err(RoomMismatch::Conductors)
+    );
+    let solution = RoomSolution::from_file(&file, terms(1, vec![]), surveyed)
+        .expect("its own room")
+        .expect("a room covariance");
+    assert_eq!(solution.covariance, m);
+    assert_eq!(solution.addresses, vec![SensorAddress(3)]);
+}
