@@ -119,21 +119,6 @@ fn config_for(
     (config, path)
 }
 
-/// The faults of one harsh run.
-fn harsh(frame_loss: f64, reboot_address: u8, reboot_at: u32) -> Faults {
-    Faults {
-        frame_loss,
-        byte_corruption: 0.01,
-        no_target: 0.1,
-        reboot_node: Some(RebootNode {
-            address: reboot_address,
-            at_point: reboot_at,
-            plan: PlanFilter::Any,
-        }),
-        ..Faults::none()
-    }
-}
-
 /// The fault-free captures of a seed.
 fn baseline(scenario: &Scenario, seed: u64, dir: &Path, points: [u32; 2]) -> [Capture; 2] {
     let lab = lab_seeded(scenario, dir, Faults::none(), seed);
@@ -237,7 +222,7 @@ fn print_row(seed: u64, rate: f64, o: &Outcome) {
 fn harsh_faults_reduced_killed_and_resumed_lose_nothing() {
     let scenario = office();
     let address = scenario.sensors[3].address.0;
-    let faults = harsh(0.1, address, 2);
+    let faults = Faults::harsh_radio(0.1, address, 2);
     let outcomes = run_seed(&scenario, scenario.seed(), &faults, [6, 6], Some(30));
     for o in &outcomes {
         print_row(scenario.seed(), 0.1, o);
@@ -319,7 +304,7 @@ fn harsh_faults_report() {
         .unwrap_or_else(|| vec![0.1, 0.2]);
     for rate in rates {
         for seed in scenario.seed()..scenario.seed() + seeds {
-            let faults = harsh(rate, address, 10);
+            let faults = Faults::harsh_radio(rate, address, 10);
             for o in run_seed(&scenario, seed, &faults, [40, 100], timeout_ms) {
                 print_row(seed, rate, &o);
             }

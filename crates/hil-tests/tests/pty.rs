@@ -68,7 +68,7 @@ fn office_through_the_ptys_calibrates_and_localizes_as_offline() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = office();
     let started = std::time::Instant::now();
-    let result = rig::commands::run_demo_instruments(&scenario, dir.path(), None).unwrap();
+    let result = rig::experiment::run_demo_instruments(&scenario, dir.path(), None).unwrap();
     let row = |name: &str| {
         result
             .rows

@@ -25,11 +25,11 @@ fn child_track() {
         .unwrap()
         .parse()
         .unwrap();
-    let args = rig::cli::TrackArgs {
+    let args = rig::track::TrackCommandRequest {
         config: dir.join("rig.toml"),
         calibration: dir.join(rig::oracle::TRUE_CALIBRATION),
         out: Some(dir.join("track.jsonl")),
-        igtl: Some(port),
+        igtl_port: Some(port),
         capture: Some(dir.join("track.capture.jsonl")),
         epochs: None,
         duration_s: Some(60.0),

@@ -2,7 +2,8 @@
 //! connects to the server and reads one TRANSFORM, and a second client
 //! that speaks protocol version 3 reads its status from the metadata.
 //! Skipped (passing, with a note) where Python or pyigtl is absent
-//! (`pip install pyigtl`).
+//! (`pip install pyigtl`), except under CI, which installs it (.ci/run)
+//! and where a missing client is a failure.
 
 use igtl::Transform;
 use igtl::server::Server;
@@ -17,19 +18,28 @@ print(json.dumps({"matrix": msg.matrix.tolist(), "timestamp": msg.timestamp}))
 client.stop()
 "#;
 
+/// Whether the client can run; where it cannot, the test is skipped with a
+/// note, except under CI, where that is a failure.
 fn have_pyigtl() -> bool {
-    Command::new("python3")
+    let found = Command::new("python3")
         .args(["-c", "import pyigtl"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
-        .is_ok_and(|s| s.success())
+        .is_ok_and(|s| s.success());
+    assert!(
+        found || std::env::var_os("CI").is_none(),
+        "python3 with pyigtl is not available under CI"
+    );
+    if !found {
+        eprintln!("skipped: python3 with pyigtl is not available");
+    }
+    found
 }
 
 #[test]
 fn pyigtl_receives_the_position_normal_and_time() {
     if !have_pyigtl() {
-        eprintln!("skipped: python3 with pyigtl is not available");
         return;
     }
     let server = Server::bind("127.0.0.1:0").expect("binds");
@@ -98,7 +108,6 @@ client.stop()
 #[test]
 fn a_pyigtl_client_that_speaks_version_3_gets_the_transform_status() {
     if !have_pyigtl() {
-        eprintln!("skipped: python3 with pyigtl is not available");
         return;
     }
     let server = Server::bind("127.0.0.1:0").expect("binds");

@@ -1,6 +1,15 @@
 //! The command line of `rig`: one subcommand per step of the lab's work.
+//!
+//! The clap types stay in this module: each is turned into its command's
+//! validated request once, here ([`Request::try_from`]), and a combination
+//! of arguments that cannot work is refused before any file is read.
 
+use crate::commands::{self, Request};
+use crate::{faults_report, plan, serve, track};
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use localize::capture::CaptureKind;
+use localize::localizer::StartMode;
+use nalgebra::Vector3;
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
@@ -32,7 +41,7 @@ pub enum Command {
     Report(ReportArgs),
     /// Plan from the Cramér-Rao bound: the sensors' layout, the calibration poses, the TX drive.
     #[command(subcommand)]
-    Plan(crate::plan::PlanCommand),
+    Plan(PlanCommand),
     /// The virtual lab: `rig sim serve` serves the instruments on pseudo-terminals.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -336,4 +345,584 @@ pub struct DemoArgs {
     /// them through the instruments on pseudo-terminals.
     #[arg(long)]
     pub offline: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum PlanCommand {
+    /// Place N sensors (positions and rotations) to minimise the RMS bound
+    /// over the trajectory or a volume; write rig.toml (and from a scenario
+    /// the scenario) with that layout and the bound maps of both layouts.
+    Sensors(PlanSensorsArgs),
+    /// Choose K calibration poses (position and TX normal) that minimise the
+    /// RMS bound including the calibration's uncertainty over the trajectory
+    /// or a volume; write them for the positioner and, from a scenario, the
+    /// scenario with them.
+    Calibration(PlanCalibrationArgs),
+    /// The TX current (or turns) that brings the RMS bound over the targets to X cm.
+    Tx(PlanTxArgs),
+}
+
+/// Where the lab comes from: a scenario of the virtual lab or a rig.toml.
+#[derive(Debug, Args, Clone)]
+pub struct LabArgs {
+    /// Scenario file (TOML) of the virtual lab.
+    #[arg(long, conflicts_with = "config", required_unless_present = "config")]
+    pub scenario: Option<PathBuf>,
+    /// rig.toml of a lab.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Which poses the bound is planned for.
+#[derive(Debug, Args, Clone)]
+pub struct TargetArgs {
+    /// A box `x0,y0,z0,x1,y1,z1` (m): its grid points, each with the TX
+    /// normal along x, y and z.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        conflicts_with = "trajectory"
+    )]
+    pub volume: Option<Vec<f64>>,
+    /// Points per axis of the --volume grid.
+    #[arg(long, default_value_t = 4)]
+    pub grid: usize,
+    /// A trajectory: a truth file (.json) or a capture with references (.jsonl).
+    /// Default with --scenario: the scenario's trajectory.
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct PlanSensorsArgs {
+    #[command(flatten)]
+    pub lab: LabArgs,
+    #[command(flatten)]
+    pub target: TargetArgs,
+    /// Sensors to place.
+    #[arg(long)]
+    pub count: usize,
+    /// Folder for rig.toml, scenario.toml and the bound maps.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Surfaces a sensor may be mounted on: walls, ceiling, floor.
+    #[arg(long, value_delimiter = ',', default_value = "walls,ceiling,floor")]
+    pub surfaces: Vec<String>,
+    /// Distance of a sensor from its surface (and from the others), m.
+    #[arg(long, default_value_t = 0.3)]
+    pub offset: f64,
+    /// Spacing of the candidate grid on each surface, m.
+    #[arg(long, default_value_t = 0.25)]
+    pub spacing: f64,
+    /// Least distance of a sensor from every target pose, m (default: the
+    /// scenario's calibration.min_sensor_distance_m, else 1 m): a nearer
+    /// sensor saturates.
+    #[arg(long)]
+    pub min_distance: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct PlanTxArgs {
+    #[command(flatten)]
+    pub lab: LabArgs,
+    #[command(flatten)]
+    pub target: TargetArgs,
+    /// The RMS position bound to reach, cm.
+    #[arg(long)]
+    pub target_cm: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct PlanCalibrationArgs {
+    #[command(flatten)]
+    pub lab: LabArgs,
+    /// Calibration poses to choose.
+    #[arg(long)]
+    pub points: usize,
+    /// What the calibration is for: a trajectory (a truth file .json or a
+    /// capture with references .jsonl) or a box `x0,y0,z0,x1,y1,z1` (m).
+    /// Default with --scenario: the scenario's trajectory.
+    #[arg(long = "for", allow_hyphen_values = true)]
+    pub target: Option<String>,
+    /// Points per axis of a box's grid.
+    #[arg(long, default_value_t = 4)]
+    pub grid: usize,
+    /// Folder for the poses list and, from a scenario, the scenario.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Candidate poses drawn in the room.
+    #[arg(long, default_value_t = 400)]
+    pub candidates: usize,
+    /// Least distance of a pose from the room's walls, floor and ceiling, m
+    /// (default: the scenario's calibration.margin_m, else 0.4 m).
+    #[arg(long)]
+    pub margin: Option<f64>,
+    /// Least distance of a pose from every sensor, m (default: the
+    /// scenario's calibration.min_sensor_distance_m, else 1 m).
+    #[arg(long)]
+    pub min_distance: Option<f64>,
+    /// With --config: a calibration whose G the plan uses (else the nominal G).
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Seed of the candidate poses.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Passes of the exchange at most.
+    #[arg(long, default_value_t = 20)]
+    pub passes: usize,
+    /// Rounds of refinement: the exchange again over poses near the chosen
+    /// ones (the pool is a coarse sample of a continuous choice).
+    #[arg(long, default_value_t = 2)]
+    pub refine: usize,
+}
+
+/// An argument combination that cannot work, refused before any file is read.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(String);
+
+fn usage<T>(message: impl Into<String>) -> Result<T, UsageError> {
+    Err(UsageError(message.into()))
+}
+
+impl TryFrom<Cli> for Request {
+    type Error = UsageError;
+
+    fn try_from(cli: Cli) -> Result<Self, UsageError> {
+        Ok(match cli.command {
+            Command::Simulate(a) => Request::Simulate(commands::SimulateRequest {
+                scenario: a.scenario,
+                out: a.out,
+                seed: a.seed,
+                noise_free: a.noise_free,
+            }),
+            Command::Calibrate(a) => Request::Calibrate(a.try_into()?),
+            Command::Localize(a) => Request::Localize(a.try_into()?),
+            Command::Evaluate(a) => Request::Evaluate(commands::EvaluateRequest {
+                capture: a.capture,
+                poses: a.poses,
+                truth: a.truth,
+                json: a.json,
+            }),
+            Command::Bound(a) => Request::Bound(commands::BoundRequest {
+                config: a.config,
+                capture: a.capture,
+                truth: a.truth,
+                calibration: a.calibration,
+                json: a.json,
+            }),
+            Command::Demo(a) => Request::Demo(commands::DemoRequest {
+                scenario: a.scenario,
+                out: a.out,
+                seed: a.seed,
+                offline: a.offline,
+            }),
+            Command::Report(a) => Request::Report { dir: a.dir },
+            Command::Plan(p) => Request::Plan(p.try_into()?),
+            Command::Sim(SimCommand::Serve(a)) => {
+                if !(a.speed.is_finite() && a.speed >= 0.0) {
+                    return usage(format!(
+                        "--speed {}: expected 0 (as fast as possible) or a positive time scale",
+                        a.speed
+                    ));
+                }
+                Request::Serve(serve::ServeRequest {
+                    scenario: a.scenario,
+                    out: a.out,
+                    speed: a.speed,
+                    seed: a.seed,
+                    noise_free: a.noise_free,
+                    stop_at_eof: a.stop_at_eof,
+                })
+            }
+            Command::Sim(SimCommand::FaultsReport(a)) => {
+                Request::FaultsReport(faults_report::FaultsReportRequest {
+                    scenario: a.scenario,
+                    out: a.out,
+                    points: a.points,
+                    seed: a.seed,
+                    json: a.json,
+                    harsh: a.harsh,
+                })
+            }
+            Command::Devices(a) => Request::Devices(a.into()),
+            Command::Configure(a) => Request::Configure(a.into()),
+            Command::CaptureCalibration(a) => {
+                Request::Capture(capture_request(a, CaptureKind::Calibration))
+            }
+            Command::CaptureTrajectory(a) => {
+                Request::Capture(capture_request(a, CaptureKind::Trajectory))
+            }
+            Command::Track(a) => Request::Track(a.try_into()?),
+        })
+    }
+}
+
+impl From<LinkArgs> for crate::capture::LinkMode {
+    fn from(a: LinkArgs) -> Self {
+        match (a.record, a.replay) {
+            (_, Some(dir)) => Self::Replay(dir),
+            (Some(dir), None) => Self::Record(dir),
+            (None, None) => Self::Serial,
+        }
+    }
+}
+
+impl From<DevicesArgs> for commands::DevicesRequest {
+    fn from(a: DevicesArgs) -> Self {
+        Self {
+            config: a.config,
+            link: a.link.into(),
+        }
+    }
+}
+
+fn capture_request(a: CaptureArgs, kind: CaptureKind) -> commands::CaptureCommandRequest {
+    commands::CaptureCommandRequest {
+        kind,
+        config: a.config,
+        out: a.out,
+        points: a.points,
+        resume: a.resume,
+        no_tachymeter: a.no_tachymeter,
+        calibration: a.calibration,
+        link: a.link.into(),
+    }
+}
+
+impl From<ModelArg> for commands::Model {
+    fn from(m: ModelArg) -> Self {
+        match m {
+            ModelArg::Dipole => Self::Dipole,
+            ModelArg::Room => Self::Room,
+        }
+    }
+}
+
+impl TryFrom<CalibrateArgs> for commands::CalibrateRequest {
+    type Error = UsageError;
+
+    fn try_from(a: CalibrateArgs) -> Result<Self, UsageError> {
+        use commands::{Method, Model};
+        let model = a.model.map(Model::from);
+        let method = match a.method {
+            _ if a.anchors && a.method != MethodArg::SelfCal => {
+                return usage("--anchors applies to --method self only");
+            }
+            MethodArg::SelfCal if a.anchors && model == Some(Model::Room) => {
+                return usage(
+                    "--anchors applies to the point-dipole self-calibration only (--model dipole): the room-aware self-calibration uses no reference",
+                );
+            }
+            MethodArg::Paper if model == Some(Model::Room) => {
+                return usage(
+                    "--model room applies to --method joint and self only (the paper's calibration fits the point dipole)",
+                );
+            }
+            MethodArg::Paper => Method::Paper,
+            MethodArg::Joint => Method::Joint { model },
+            MethodArg::SelfCal => Method::SelfCal {
+                anchors: a.anchors,
+                model,
+            },
+        };
+        Ok(Self {
+            config: a.config,
+            capture: a.capture,
+            out: a.out,
+            method,
+        })
+    }
+}
+
+impl TryFrom<LocalizeArgs> for commands::LocalizeRequest {
+    type Error = UsageError;
+
+    fn try_from(a: LocalizeArgs) -> Result<Self, UsageError> {
+        let tracked = a.filter || a.smooth;
+        if tracked && !(a.interval_s.is_finite() && a.interval_s > 0.0) {
+            return usage(format!(
+                "--interval-s {}: expected a positive time between points",
+                a.interval_s
+            ));
+        }
+        Ok(Self {
+            config: a.config,
+            capture: a.capture,
+            calibration: a.calibration,
+            start: match a.start {
+                StartArg::Recursive => StartMode::Recursive,
+                StartArg::Reference => StartMode::Reference,
+            },
+            model: a.model.map(Into::into),
+            track: tracked.then_some(track::Tracked {
+                smooth: a.smooth,
+                interval_s: a.interval_s,
+            }),
+            out: a.out,
+        })
+    }
+}
+
+impl TryFrom<TrackArgs> for track::TrackCommandRequest {
+    type Error = UsageError;
+
+    fn try_from(a: TrackArgs) -> Result<Self, UsageError> {
+        if let Some(d) = a.duration_s.filter(|d| !(d.is_finite() && *d > 0.0)) {
+            return usage(format!("--duration-s {d}: expected a positive duration"));
+        }
+        Ok(Self {
+            config: a.config,
+            calibration: a.calibration,
+            out: a.out,
+            igtl_port: a.igtl,
+            capture: a.capture,
+            epochs: a.epochs,
+            duration_s: a.duration_s,
+        })
+    }
+}
+
+impl TryFrom<PlanCommand> for plan::PlanRequest {
+    type Error = UsageError;
+
+    fn try_from(c: PlanCommand) -> Result<Self, UsageError> {
+        Ok(match c {
+            PlanCommand::Sensors(a) => plan::PlanRequest::Sensors(plan::SensorsPlanRequest {
+                lab: a.lab.into(),
+                target: a.target.try_into()?,
+                count: a.count,
+                out: a.out,
+                surfaces: surfaces(&a.surfaces)?,
+                offset: a.offset,
+                spacing: a.spacing,
+                min_distance: a.min_distance,
+            }),
+            PlanCommand::Calibration(a) => {
+                if a.points < 3 {
+                    return usage(format!(
+                        "--points {}: at least 3 calibration poses are needed",
+                        a.points
+                    ));
+                }
+                plan::PlanRequest::Calibration(plan::CalibrationPlanRequest {
+                    lab: a.lab.into(),
+                    target: calibration_targets(a.target.as_deref(), a.grid)?,
+                    points: a.points,
+                    out: a.out,
+                    candidates: a.candidates,
+                    margin: a.margin,
+                    min_distance: a.min_distance,
+                    calibration: a.calibration,
+                    seed: a.seed,
+                    passes: a.passes,
+                    refine: a.refine,
+                })
+            }
+            PlanCommand::Tx(a) => {
+                if !(a.target_cm.is_finite() && a.target_cm > 0.0) {
+                    return usage(format!(
+                        "--target-cm {}: expected a positive bound",
+                        a.target_cm
+                    ));
+                }
+                plan::PlanRequest::Tx(plan::TxPlanRequest {
+                    lab: a.lab.into(),
+                    target: a.target.try_into()?,
+                    target_cm: a.target_cm,
+                })
+            }
+        })
+    }
+}
+
+impl From<LabArgs> for plan::LabSource {
+    fn from(a: LabArgs) -> Self {
+        // clap requires exactly one of the two.
+        match (a.scenario, a.config) {
+            (Some(s), _) => Self::Scenario(s),
+            (None, Some(c)) => Self::Config(c),
+            (None, None) => unreachable!("clap requires --scenario or --config"),
+        }
+    }
+}
+
+impl TryFrom<TargetArgs> for plan::Targets {
+    type Error = UsageError;
+
+    fn try_from(a: TargetArgs) -> Result<Self, UsageError> {
+        match (a.volume, a.trajectory) {
+            (Some(v), _) => volume(&v, a.grid),
+            (None, Some(t)) => Ok(Self::Trajectory(t)),
+            (None, None) => Ok(Self::ScenarioTrajectory),
+        }
+    }
+}
+
+/// A box `x0,y0,z0,x1,y1,z1` as the grid of targets it stands for.
+fn volume(v: &[f64], grid: usize) -> Result<plan::Targets, UsageError> {
+    if v.len() != 6 {
+        return usage(format!(
+            "--volume: expected six numbers x0,y0,z0,x1,y1,z1, got {}",
+            v.len()
+        ));
+    }
+    let lo = Vector3::new(v[0], v[1], v[2]);
+    let hi = Vector3::new(v[3], v[4], v[5]);
+    if (0..3).any(|i| lo[i] > hi[i]) {
+        return usage(format!("--volume {v:?}: expected x0,y0,z0 ≤ x1,y1,z1"));
+    }
+    Ok(plan::Targets::Volume { lo, hi, grid })
+}
+
+/// `--for`: a file, or a box of six numbers.
+fn calibration_targets(target: Option<&str>, grid: usize) -> Result<plan::Targets, UsageError> {
+    let Some(f) = target else {
+        return Ok(plan::Targets::ScenarioTrajectory);
+    };
+    let parts: Vec<&str> = f.split(',').collect();
+    if parts.len() == 1 {
+        return Ok(plan::Targets::Trajectory(PathBuf::from(f)));
+    }
+    match parts
+        .iter()
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+    {
+        Ok(v) => volume(&v, grid),
+        Err(e) => usage(format!(
+            "--for {f:?}: expected a file or six numbers x0,y0,z0,x1,y1,z1: {e}"
+        )),
+    }
+}
+
+fn surfaces(names: &[String]) -> Result<Vec<localize::design::Surface>, UsageError> {
+    use localize::design::Surface;
+    let mut out = Vec::new();
+    for n in names {
+        match n.trim() {
+            "walls" => out.extend(Surface::WALLS),
+            "ceiling" => out.push(Surface::Ceiling),
+            "floor" => out.push(Surface::Floor),
+            other => {
+                return usage(format!(
+                    "--surfaces: unknown surface {other:?}; expected walls, ceiling, floor"
+                ));
+            }
+        }
+    }
+    out.sort();
+    out.dedup();
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(args: &[&str]) -> Result<Request, UsageError> {
+        Request::try_from(Cli::try_parse_from(args).expect("clap accepts it"))
+    }
+
+    #[test]
+    fn combinations_that_cannot_work_are_refused_before_any_file_is_read() {
+        // None of these files exists: the refusal must not need them.
+        let calibrate = [
+            "rig",
+            "calibrate",
+            "--config",
+            "none.toml",
+            "--capture",
+            "none.jsonl",
+        ];
+        let out = ["--out", "none.out.toml"];
+        for (extra, expected) in [
+            (
+                &["--method", "paper", "--model", "room"][..],
+                "--model room applies",
+            ),
+            (
+                &["--method", "joint", "--anchors"][..],
+                "--anchors applies to --method self",
+            ),
+            (
+                &["--method", "self", "--anchors", "--model", "room"][..],
+                "point-dipole self",
+            ),
+        ] {
+            let args: Vec<&str> = calibrate.iter().chain(&out).chain(extra).copied().collect();
+            let e = request(&args).unwrap_err().to_string();
+            assert!(e.contains(expected), "{args:?}: {e}");
+        }
+        let e = request(&[
+            "rig",
+            "sim",
+            "serve",
+            "--scenario",
+            "s",
+            "--out",
+            "o",
+            "--speed=-1",
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--speed -1"), "{e}");
+    }
+
+    #[test]
+    fn a_method_without_a_model_is_left_for_the_room_to_decide() {
+        let args = [
+            "rig",
+            "calibrate",
+            "--config",
+            "c",
+            "--capture",
+            "k",
+            "--out",
+            "o",
+        ];
+        let Ok(Request::Calibrate(r)) = request(&args) else {
+            panic!("not calibrate");
+        };
+        assert_eq!(r.method, commands::Method::Joint { model: None });
+    }
+
+    #[test]
+    fn for_takes_a_file_or_a_box() {
+        let Ok(plan::Targets::Volume { lo, hi, grid: 3 }) =
+            calibration_targets(Some("1,2,1,3,3,1.5"), 3)
+        else {
+            panic!("not a box");
+        };
+        assert_eq!(
+            (lo, hi),
+            (Vector3::new(1.0, 2.0, 1.0), Vector3::new(3.0, 3.0, 1.5))
+        );
+        let e = calibration_targets(Some("1,2,x"), 4)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--for"), "{e}");
+        let e = calibration_targets(Some("1,2,3"), 4)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("six numbers"), "{e}");
+        assert!(matches!(
+            calibration_targets(Some("out/trajectory.jsonl"), 4),
+            Ok(plan::Targets::Trajectory(p)) if p == std::path::Path::new("out/trajectory.jsonl")
+        ));
+        assert!(matches!(
+            calibration_targets(None, 4),
+            Ok(plan::Targets::ScenarioTrajectory)
+        ));
+    }
+
+    #[test]
+    fn surfaces_are_named_once_each() {
+        let names: Vec<String> = ["walls", "floor", "walls"].map(String::from).into();
+        let s = surfaces(&names).unwrap();
+        assert_eq!(s.len(), localize::design::Surface::WALLS.len() + 1);
+        let e = surfaces(&["roof".to_owned()]).unwrap_err().to_string();
+        assert!(e.contains("\"roof\""), "{e}");
+    }
 }

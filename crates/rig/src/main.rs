@@ -4,7 +4,10 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     let cli = rig::cli::Cli::parse();
-    match rig::commands::run(cli) {
+    let run = rig::commands::Request::try_from(cli)
+        .map_err(anyhow::Error::from)
+        .and_then(rig::commands::run);
+    match run {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // `outer: inner: innermost`: no error repeats its source in its

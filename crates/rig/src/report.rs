@@ -1,9 +1,12 @@
-//! The demo's table: the paper's comparison of uncalibrated and calibrated
-//! sensors (Section VI), our figures beside the paper's measured ones.
+//! What the rig prints of its results: the demo's table, the paper's
+//! comparison of uncalibrated and calibrated sensors (Section VI) with our
+//! figures beside the paper's measured ones, and the summaries of a
+//! calibration and of a bound.
 
 pub mod figures;
 pub mod page;
 
+use crate::pipeline;
 use std::fmt::Write as _;
 
 /// One row of the table.
@@ -109,6 +112,78 @@ pub fn table(title: &str, rows: &[Row]) -> String {
         );
     }
     s
+}
+
+/// The bounds of a summary, one line each, RMS over its poses.
+pub fn bound_lines(b: &pipeline::BoundSummary) -> String {
+    let mut out = format!(
+        "Cramér-Rao bound at the {} poses: position {:.5} cm, angle {:.5}°, {} points\n",
+        b.at,
+        b.rmse_position_m * 100.0,
+        b.rmse_angle_deg,
+        b.points
+    );
+    if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
+        out += &format!(
+            "with the ADC's quantisation floor on every coil: position {:.5} cm, angle {:.5}°\n",
+            p * 100.0,
+            a
+        );
+    }
+    if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg) {
+        out += &format!(
+            "and the calibration's own uncertainty: position {:.5} cm, angle {:.5}°\n",
+            p * 100.0,
+            a
+        );
+    }
+    out
+}
+
+/// What `rig calibrate` prints: the χ² test, how a self-calibration went,
+/// the flagged points, each sensor's fit and the bound at the refined poses.
+pub fn calibration_summary(
+    report: &pipeline::CalibrationReport,
+    bound: Option<&pipeline::BoundSummary>,
+) -> String {
+    let mut out = String::new();
+    match (&report.diagnosis, report.consistency) {
+        (Some(d), _) => out += &d.to_string(),
+        (None, Some((chi2, dof, p))) => {
+            out += &format!("χ² {chi2:.1} for {dof:.0} degrees of freedom (p = {p:.3})\n");
+        }
+        (None, None) => {}
+    }
+    if let Some(s) = report.self_calibration {
+        let start = if s.started_from_anchors {
+            "G started from the anchors"
+        } else {
+            "G started from the field alone"
+        };
+        out += &format!(
+            "{start}; {} round{}; {} anchors with prisms in the fit\n",
+            s.rounds,
+            if s.rounds == 1 { "" } else { "s" },
+            s.anchors_used
+        );
+    }
+    if let Some(g) = &report.room_geometry {
+        out += &g.to_string();
+    }
+    for k in &report.flagged {
+        out +=
+            &format!("point k={k}: the prisms disagree with the field; its prisms were not used\n");
+    }
+    for s in &report.file.sensors {
+        out += &format!(
+            "sensor {:>3}: {} points, cost {:.1}\n",
+            s.address, s.points, s.residual
+        );
+    }
+    if let Some(b) = bound {
+        out += &bound_lines(b);
+    }
+    out
 }
 
 #[cfg(test)]

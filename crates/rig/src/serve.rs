@@ -2,7 +2,6 @@
 //! (`fixtures::serve`), with a rig.toml beside them that names the ports, so
 //! that every instrument command runs against it exactly as against the lab.
 
-use crate::cli::ServeArgs;
 use crate::config::{DevicesConfig, PortConfig, RigConfig, with_comment};
 use anyhow::{Context, Result};
 use fixtures::scenario::Scenario;
@@ -81,7 +80,21 @@ async fn stopped(stop_at_eof: bool) -> Result<&'static str> {
     })
 }
 
-pub fn serve(a: &ServeArgs) -> Result<()> {
+/// `rig sim serve`.
+#[derive(Debug)]
+pub struct ServeRequest {
+    pub scenario: PathBuf,
+    /// Folder for rig.toml and the truth files.
+    pub out: PathBuf,
+    /// Time scale: 1 real time, 0 as fast as possible.
+    pub speed: f64,
+    pub seed: Option<u64>,
+    pub noise_free: bool,
+    /// Also stop when standard input ends.
+    pub stop_at_eof: bool,
+}
+
+pub fn serve(a: &ServeRequest) -> Result<()> {
     let scenario = Scenario::load(&a.scenario)?;
     let seed = a.seed.unwrap_or(scenario.seed());
     let mut options = ServeOptions::new(seed);

@@ -3,7 +3,7 @@
 //! existed. The hashes are FNV-1a 64 of the files main's `rig simulate`
 //! wrote before the room model landed.
 
-use rig::commands::simulate_into;
+use rig::experiment::simulate_into;
 use std::path::Path;
 
 fn fnv1a(bytes: &[u8]) -> u64 {

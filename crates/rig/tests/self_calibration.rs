@@ -18,7 +18,7 @@ fn four_anchors_start_the_self_calibration_and_one_round_is_enough() {
     let config = RigConfig::from_host_view(&scenario.host_view());
     let sim = simulate(&scenario, 1, false).expect("simulates");
     let mut capture = sim.calibration.capture.clone();
-    rig::commands::resolve_labels(&config, &mut capture).expect("labels");
+    rig::inputs::resolve_labels(&config, &mut capture).expect("labels");
     for r in capture.records.iter_mut().skip(4) {
         r.reference = None;
     }
@@ -45,7 +45,7 @@ fn four_anchors_start_the_self_calibration_and_one_round_is_enough() {
         at_poses.calibrated_rmse_position_m.expect("covariance"),
     );
     assert!(at_poses.rmse_position_m < floors && floors < total);
-    insta::assert_snapshot!(rig::commands::calibration_summary(&report, Some(&at_poses)));
+    insta::assert_snapshot!(rig::report::calibration_summary(&report, Some(&at_poses)));
 
     let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
     let poses =

@@ -258,17 +258,7 @@ pub fn harsh_cases(scenario: &Scenario, n: u32) -> Vec<Case> {
     [0.1, 0.2]
         .into_iter()
         .map(|frame_loss| {
-            let faults = Faults {
-                frame_loss,
-                byte_corruption: 0.01,
-                no_target: 0.1,
-                reboot_node: Some(RebootNode {
-                    address: reboot_address,
-                    at_point: reboot_at,
-                    plan: PlanFilter::Any,
-                }),
-                ..Faults::none()
-            };
+            let faults = Faults::harsh_radio(frame_loss, reboot_address, reboot_at);
             Case {
                 fault: "harsh radio".into(),
                 setting: format!(

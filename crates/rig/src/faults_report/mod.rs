@@ -43,7 +43,6 @@ pub use table::{Ending, Injected, LinkQuality, Recoveries, Report, Row};
 use crate::capture::commands::run_capture;
 use crate::capture::progress::{CaptureEvent, Progress};
 use crate::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
-use crate::cli::FaultsReportArgs;
 use crate::config::RigConfig;
 use fixtures::faults::Faults;
 use fixtures::scenario::{Scenario, ScenarioError};
@@ -364,7 +363,21 @@ pub fn run_cases(
 
 /// `rig sim faults-report`: runs the report, prints the table (or JSON)
 /// and fails if any row broke a guarantee.
-pub fn command(a: &FaultsReportArgs) -> Result<(), FaultsReportError> {
+/// `rig sim faults-report`.
+#[derive(Debug)]
+pub struct FaultsReportRequest {
+    /// `None`: the office shipped with the rig.
+    pub scenario: Option<PathBuf>,
+    /// Folder for each case's lab and capture.
+    pub out: PathBuf,
+    pub points: u32,
+    pub seed: Option<u64>,
+    pub json: bool,
+    /// Also the harsher rows.
+    pub harsh: bool,
+}
+
+pub fn command(a: &FaultsReportRequest) -> Result<(), FaultsReportError> {
     let scenario = match &a.scenario {
         Some(p) => Scenario::load(p)?,
         None => Scenario::office()?,

@@ -13,12 +13,11 @@
 //! bound. `localize::design::calibration` chooses the points (greedy, then
 //! exchange, also from the given poses).
 
-use super::{LabArgs, TargetArgs, load_lab, targets};
+use super::{LabSource, Targets, load_lab, targets};
 use crate::config::RigConfig;
 use anyhow::{Context, Result, bail};
 use calib::joint::problem::{G_PARAMS, g_to_params};
 use calib::joint::residuals::{field_block, whitening};
-use clap::Args;
 use fixtures::poses::TxPose;
 use localize::capture::SignalPath;
 use localize::design::calibration::{
@@ -31,47 +30,28 @@ use std::f64::consts::PI;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-#[derive(Debug, Args)]
-pub struct PlanCalibrationArgs {
-    #[command(flatten)]
-    pub lab: LabArgs,
-    /// Calibration poses to choose.
-    #[arg(long)]
+/// `rig plan calibration`.
+#[derive(Debug)]
+pub struct CalibrationPlanRequest {
+    pub lab: LabSource,
+    /// Calibration poses to choose (at least 3).
     pub points: usize,
-    /// What the calibration is for: a trajectory (a truth file .json or a
-    /// capture with references .jsonl) or a box `x0,y0,z0,x1,y1,z1` (m).
-    /// Default with --scenario: the scenario's trajectory.
-    #[arg(long = "for", allow_hyphen_values = true)]
-    pub target: Option<String>,
-    /// Points per axis of a box's grid.
-    #[arg(long, default_value_t = 4)]
-    pub grid: usize,
-    /// Folder for the poses list and, from a scenario, the scenario.
-    #[arg(long)]
+    /// What the calibration is for.
+    pub target: Targets,
     pub out: PathBuf,
     /// Candidate poses drawn in the room.
-    #[arg(long, default_value_t = 400)]
     pub candidates: usize,
-    /// Least distance of a pose from the room's walls, floor and ceiling, m
-    /// (default: the scenario's calibration.margin_m, else 0.4 m).
-    #[arg(long)]
+    /// Least distance of a pose from the room's surfaces, m.
     pub margin: Option<f64>,
-    /// Least distance of a pose from every sensor, m (default: the
-    /// scenario's calibration.min_sensor_distance_m, else 1 m).
-    #[arg(long)]
+    /// Least distance of a pose from every sensor, m.
     pub min_distance: Option<f64>,
-    /// With --config: a calibration whose G the plan uses (else the nominal G).
-    #[arg(long)]
+    /// With a rig.toml: a calibration whose G the plan uses.
     pub calibration: Option<PathBuf>,
     /// Seed of the candidate poses.
-    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Passes of the exchange at most.
-    #[arg(long, default_value_t = 20)]
     pub passes: usize,
-    /// Rounds of refinement: the exchange again over poses near the chosen
-    /// ones (the pool is a coarse sample of a continuous choice).
-    #[arg(long, default_value_t = 2)]
+    /// Rounds of refinement over poses near the chosen ones.
     pub refine: usize,
 }
 
@@ -523,36 +503,10 @@ impl CalibrationPlan {
     }
 }
 
-fn target_args(a: &PlanCalibrationArgs) -> Result<TargetArgs> {
-    let mut t = TargetArgs {
-        volume: None,
-        grid: a.grid,
-        trajectory: None,
-    };
-    if let Some(f) = &a.target {
-        let parts: Vec<&str> = f.split(',').collect();
-        if parts.len() > 1 {
-            let v: Result<Vec<f64>, _> = parts.iter().map(|p| p.trim().parse::<f64>()).collect();
-            t.volume = Some(v.with_context(|| {
-                format!("--for {f:?}: expected a file or six numbers x0,y0,z0,x1,y1,z1")
-            })?);
-        } else {
-            t.trajectory = Some(PathBuf::from(f));
-        }
-    }
-    Ok(t)
-}
-
 /// Plan the calibration poses and write them (module doc).
-pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
-    if a.points < 3 {
-        bail!(
-            "--points {}: at least 3 calibration poses are needed",
-            a.points
-        );
-    }
+pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
     let lab = load_lab(&a.lab)?;
-    let targets = targets(&target_args(a)?, &lab)?;
+    let targets = targets(&a.target, &lab)?;
     if targets.is_empty() {
         bail!("no target poses to plan for");
     }

@@ -8,112 +8,82 @@ pub mod calibration;
 
 use crate::config::{RigConfig, SensorConfig};
 use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand};
 use localize::Pose;
 use localize::design::{self, Surface};
 use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Subcommand)]
-pub enum PlanCommand {
-    /// Place N sensors (positions and rotations) to minimise the RMS bound
-    /// over the trajectory or a volume; write rig.toml (and from a scenario
-    /// the scenario) with that layout and the bound maps of both layouts.
-    Sensors(PlanSensorsArgs),
-    /// Choose K calibration poses (position and TX normal) that minimise the
-    /// RMS bound including the calibration's uncertainty over the trajectory
-    /// or a volume; write them for the positioner and, from a scenario, the
-    /// scenario with them.
-    Calibration(calibration::PlanCalibrationArgs),
-    /// The TX current (or turns) that brings the RMS bound over the targets to X cm.
-    Tx(PlanTxArgs),
+/// `rig plan`, its arguments checked.
+#[derive(Debug)]
+pub enum PlanRequest {
+    Sensors(SensorsPlanRequest),
+    Calibration(calibration::CalibrationPlanRequest),
+    Tx(TxPlanRequest),
 }
 
-/// Where the lab comes from: a scenario of the virtual lab or a rig.toml.
-#[derive(Debug, Args, Clone)]
-pub struct LabArgs {
-    /// Scenario file (TOML) of the virtual lab.
-    #[arg(long, conflicts_with = "config", required_unless_present = "config")]
-    pub scenario: Option<PathBuf>,
-    /// rig.toml of a lab.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+pub use calibration::CalibrationPlanRequest;
+
+/// Where the lab comes from.
+#[derive(Debug, Clone)]
+pub enum LabSource {
+    /// A scenario of the virtual lab.
+    Scenario(PathBuf),
+    /// A lab's rig.toml.
+    Config(PathBuf),
 }
 
 /// Which poses the bound is planned for.
-#[derive(Debug, Args, Clone)]
-pub struct TargetArgs {
-    /// A box `x0,y0,z0,x1,y1,z1` (m): its grid points, each with the TX
-    /// normal along x, y and z.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        allow_hyphen_values = true,
-        conflicts_with = "trajectory"
-    )]
-    pub volume: Option<Vec<f64>>,
-    /// Points per axis of the --volume grid.
-    #[arg(long, default_value_t = 4)]
-    pub grid: usize,
-    /// A trajectory: a truth file (.json) or a capture with references (.jsonl).
-    /// Default with --scenario: the scenario's trajectory.
-    #[arg(long)]
-    pub trajectory: Option<PathBuf>,
+#[derive(Debug, Clone)]
+pub enum Targets {
+    /// A box's grid points, each with the TX normal along x, y and z.
+    Volume {
+        lo: Vector3<f64>,
+        hi: Vector3<f64>,
+        grid: usize,
+    },
+    /// A truth file (.json) or a capture with references (.jsonl).
+    Trajectory(PathBuf),
+    /// The scenario's own trajectory.
+    ScenarioTrajectory,
 }
 
-#[derive(Debug, Args)]
-pub struct PlanSensorsArgs {
-    #[command(flatten)]
-    pub lab: LabArgs,
-    #[command(flatten)]
-    pub target: TargetArgs,
-    /// Sensors to place.
-    #[arg(long)]
+/// `rig plan sensors`.
+#[derive(Debug)]
+pub struct SensorsPlanRequest {
+    pub lab: LabSource,
+    pub target: Targets,
     pub count: usize,
-    /// Folder for rig.toml, scenario.toml and the bound maps.
-    #[arg(long)]
     pub out: PathBuf,
-    /// Surfaces a sensor may be mounted on: walls, ceiling, floor.
-    #[arg(long, value_delimiter = ',', default_value = "walls,ceiling,floor")]
-    pub surfaces: Vec<String>,
-    /// Distance of a sensor from its surface (and from the others), m.
-    #[arg(long, default_value_t = 0.3)]
+    pub surfaces: Vec<Surface>,
+    /// Distance of a sensor from its surface, m.
     pub offset: f64,
-    /// Spacing of the candidate grid on each surface, m.
-    #[arg(long, default_value_t = 0.25)]
+    /// Spacing of the candidate grid, m.
     pub spacing: f64,
-    /// Least distance of a sensor from every target pose, m (default: the
-    /// scenario's calibration.min_sensor_distance_m, else 1 m): a nearer
-    /// sensor saturates.
-    #[arg(long)]
     pub min_distance: Option<f64>,
 }
 
-#[derive(Debug, Args)]
-pub struct PlanTxArgs {
-    #[command(flatten)]
-    pub lab: LabArgs,
-    #[command(flatten)]
-    pub target: TargetArgs,
-    /// The RMS position bound to reach, cm.
-    #[arg(long)]
+/// `rig plan tx`.
+#[derive(Debug)]
+pub struct TxPlanRequest {
+    pub lab: LabSource,
+    pub target: Targets,
     pub target_cm: f64,
 }
 
-pub fn command(c: &PlanCommand) -> Result<()> {
+pub fn command(c: &PlanRequest) -> Result<()> {
     match c {
-        PlanCommand::Sensors(a) => {
+        PlanRequest::Sensors(a) => {
             let plan = plan_sensors(a)?;
             print!("{}", plan.summary());
             Ok(())
         }
-        PlanCommand::Calibration(a) => {
+        PlanRequest::Calibration(a) => {
             let plan = calibration::plan_calibration(a)?;
             print!("{}", plan.summary());
             Ok(())
         }
-        PlanCommand::Tx(a) => {
+        PlanRequest::Tx(a) => {
             print!("{}", plan_tx(a)?);
             Ok(())
         }
@@ -127,72 +97,45 @@ struct Lab {
     scenario: Option<fixtures::scenario::Scenario>,
 }
 
-fn load_lab(a: &LabArgs) -> Result<Lab> {
-    match (&a.scenario, &a.config) {
-        (Some(s), _) => {
+fn load_lab(a: &LabSource) -> Result<Lab> {
+    match a {
+        LabSource::Scenario(s) => {
             let scenario = fixtures::scenario::Scenario::load(s)?;
             Ok(Lab {
                 config: RigConfig::from_host_view(&scenario.host_view()),
                 scenario: Some(scenario),
             })
         }
-        (None, Some(c)) => Ok(Lab {
+        LabSource::Config(c) => Ok(Lab {
             config: RigConfig::read(c)?,
             scenario: None,
         }),
-        (None, None) => bail!("give --scenario or --config"),
     }
 }
 
-fn targets(a: &TargetArgs, lab: &Lab) -> Result<Vec<Pose>> {
-    if let Some(v) = &a.volume {
-        if v.len() != 6 {
-            bail!(
-                "--volume: expected six numbers x0,y0,z0,x1,y1,z1, got {}",
-                v.len()
-            );
-        }
-        let lo = Vector3::new(v[0], v[1], v[2]);
-        let hi = Vector3::new(v[3], v[4], v[5]);
-        if (0..3).any(|i| lo[i] > hi[i]) {
-            bail!("--volume {v:?}: expected x0,y0,z0 ≤ x1,y1,z1");
-        }
-        return Ok(design::volume_targets(lo, hi, a.grid));
-    }
-    if let Some(t) = &a.trajectory {
-        if t.extension().is_some_and(|e| e == "jsonl") {
-            let capture = crate::commands::read_capture(t)?;
-            return Ok(crate::pipeline::reference_poses(&capture, None)
+fn targets(a: &Targets, lab: &Lab) -> Result<Vec<Pose>> {
+    match (a, &lab.scenario) {
+        (Targets::Volume { lo, hi, grid }, _) => Ok(design::volume_targets(*lo, *hi, *grid)),
+        (Targets::Trajectory(t), _) if t.extension().is_some_and(|e| e == "jsonl") => {
+            let capture = crate::inputs::read_capture(t)?;
+            Ok(crate::pipeline::reference_poses(&capture, None)
                 .with_context(|| format!("{} as a trajectory", t.display()))?
                 .into_iter()
                 .map(|(_, p)| p)
-                .collect());
+                .collect())
         }
-        let truth = localize::truth::Truth::read(t)?;
-        return Ok(truth.points.iter().map(|p| p.pose()).collect());
-    }
-    match &lab.scenario {
-        Some(s) => Ok(fixtures::poses::trajectory_poses(s)?
+        (Targets::Trajectory(t), _) => {
+            let truth = localize::truth::Truth::read(t)?;
+            Ok(truth.points.iter().map(|p| p.pose()).collect())
+        }
+        (Targets::ScenarioTrajectory, Some(s)) => Ok(fixtures::poses::trajectory_poses(s)?
             .into_iter()
             .map(|p| p.pose)
             .collect()),
-        None => bail!("with --config, give --volume or --trajectory"),
-    }
-}
-
-fn parse_surfaces(names: &[String]) -> Result<Vec<Surface>> {
-    let mut out = Vec::new();
-    for n in names {
-        match n.trim() {
-            "walls" => out.extend(Surface::WALLS),
-            "ceiling" => out.push(Surface::Ceiling),
-            "floor" => out.push(Surface::Floor),
-            other => bail!("--surfaces: unknown surface {other:?}; expected walls, ceiling, floor"),
+        (Targets::ScenarioTrajectory, None) => {
+            bail!("with --config, give --volume or --trajectory")
         }
     }
-    out.sort();
-    out.dedup();
-    Ok(out)
 }
 
 /// One planned sensor.
@@ -273,10 +216,10 @@ impl SensorPlan {
 }
 
 /// Plan the sensors and write the plan's files (module doc).
-pub fn plan_sensors(a: &PlanSensorsArgs) -> Result<SensorPlan> {
+pub fn plan_sensors(a: &SensorsPlanRequest) -> Result<SensorPlan> {
     let lab = load_lab(&a.lab)?;
     let targets = targets(&a.target, &lab)?;
-    let surfaces = parse_surfaces(&a.surfaces)?;
+    let surfaces = &a.surfaces;
     let config = &lab.config;
     let room = Vector3::from(config.room.size_m);
     let min_d = a.min_distance.unwrap_or_else(|| {
@@ -285,7 +228,7 @@ pub fn plan_sensors(a: &PlanSensorsArgs) -> Result<SensorPlan> {
             .map_or(1.0, |s| s.file.calibration.min_sensor_distance_m)
     });
     let candidates: Vec<design::Candidate> =
-        design::surface_candidates(room, &surfaces, a.offset, a.spacing)
+        design::surface_candidates(room, surfaces, a.offset, a.spacing)
             .into_iter()
             .filter(|c| {
                 targets
@@ -491,10 +434,7 @@ pub fn map_csv(map: &[design::MapCell], z_m: f64) -> String {
 }
 
 /// `rig plan tx`: the bound now and the TX drive for the target.
-pub fn plan_tx(a: &PlanTxArgs) -> Result<String> {
-    if !(a.target_cm.is_finite() && a.target_cm > 0.0) {
-        bail!("--target-cm {}: expected a positive bound", a.target_cm);
-    }
+pub fn plan_tx(a: &TxPlanRequest) -> Result<String> {
     let lab = load_lab(&a.lab)?;
     let targets = targets(&a.target, &lab)?;
     let config = &lab.config;
@@ -540,13 +480,10 @@ mod tests {
     use super::*;
 
     /// The shipped office as `--scenario` names it.
-    pub(super) fn office_lab() -> LabArgs {
-        LabArgs {
-            scenario: Some(
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml"),
-            ),
-            config: None,
-        }
+    pub(super) fn office_lab() -> LabSource {
+        LabSource::Scenario(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office.toml"),
+        )
     }
 
     /// The office's rig.toml written into `dir`, as a lab's own would be.
@@ -559,21 +496,20 @@ mod tests {
     }
 
     /// The targets as by default: the scenario's trajectory.
-    fn default_targets() -> TargetArgs {
-        TargetArgs {
-            volume: None,
-            grid: 4,
-            trajectory: None,
-        }
+    /// The walls and `more`, as `--surfaces` gives them (sorted).
+    fn walls_and<const N: usize>(more: [Surface; N]) -> Vec<Surface> {
+        let mut all: Vec<Surface> = Surface::WALLS.into_iter().chain(more).collect();
+        all.sort();
+        all
     }
 
-    fn args(out: &Path, surfaces: &str, spacing: f64) -> PlanSensorsArgs {
-        PlanSensorsArgs {
+    fn args(out: &Path, surfaces: &[Surface], spacing: f64) -> SensorsPlanRequest {
+        SensorsPlanRequest {
             lab: office_lab(),
-            target: default_targets(),
+            target: Targets::ScenarioTrajectory,
             count: 8,
             out: out.to_owned(),
-            surfaces: surfaces.split(',').map(str::to_owned).collect(),
+            surfaces: surfaces.to_vec(),
             offset: 0.3,
             spacing,
             min_distance: None,
@@ -583,7 +519,7 @@ mod tests {
     #[test]
     fn a_coarse_office_plan_beats_the_edges_and_writes_a_loadable_lab() {
         let dir = tempfile::tempdir().unwrap();
-        let plan = plan_sensors(&args(dir.path(), "walls,ceiling", 1.2)).unwrap();
+        let plan = plan_sensors(&args(dir.path(), &walls_and([Surface::Ceiling]), 1.2)).unwrap();
         assert!(plan.ratio() < 0.5, "{}", plan.summary());
         let scenario =
             fixtures::scenario::Scenario::load(&dir.path().join("scenario.toml")).unwrap();
@@ -621,15 +557,17 @@ mod tests {
     #[test]
     #[ignore = "the full office plans and two demos, about 10 s"]
     fn office_plans_and_their_labs() {
-        for (surfaces, most) in [("walls,ceiling,floor", 0.15), ("walls,ceiling", 0.25)] {
+        let every = walls_and([Surface::Ceiling, Surface::Floor]);
+        let no_floor = walls_and([Surface::Ceiling]);
+        for (surfaces, most) in [(every, 0.15), (no_floor, 0.25)] {
             let dir = tempfile::tempdir().unwrap();
-            let plan = plan_sensors(&args(dir.path(), surfaces, 0.25)).unwrap();
-            print!("{surfaces}:\n{}", plan.summary());
-            assert!(plan.ratio() <= most, "{surfaces}: {}", plan.ratio());
+            let plan = plan_sensors(&args(dir.path(), &surfaces, 0.25)).unwrap();
+            print!("{surfaces:?}:\n{}", plan.summary());
+            assert!(plan.ratio() <= most, "{surfaces:?}: {}", plan.ratio());
             let scenario =
                 fixtures::scenario::Scenario::load(&dir.path().join("scenario.toml")).unwrap();
             let out = dir.path().join("lab");
-            let demo = crate::commands::run_demo(&scenario, &out, None).unwrap();
+            let demo = crate::experiment::run_demo(&scenario, &out, None).unwrap();
             let row = |name: &str| {
                 demo.rows
                     .iter()
@@ -648,7 +586,7 @@ mod tests {
                 sigma_only * 100.0,
                 plan.planned_rms_m * 100.0
             );
-            assert!(joint <= 1.2 * bound, "{surfaces}: {joint} vs {bound}");
+            assert!(joint <= 1.2 * bound, "{surfaces:?}: {joint} vs {bound}");
             assert!((sigma_only / plan.planned_rms_m - 1.0).abs() < 0.05);
         }
     }
@@ -679,7 +617,9 @@ mod tests {
             out.to_str().unwrap(),
         ])
         .unwrap();
-        let crate::cli::Command::Plan(PlanCommand::Sensors(a)) = cli.command else {
+        let Ok(crate::commands::Request::Plan(PlanRequest::Sensors(a))) =
+            crate::commands::Request::try_from(cli)
+        else {
             panic!("not plan sensors");
         };
         let plan = plan_sensors(&a).unwrap();
@@ -707,18 +647,18 @@ mod tests {
             "1",
         ])
         .unwrap();
-        let crate::cli::Command::Plan(PlanCommand::Tx(t)) = bad.command else {
-            panic!("not plan tx");
-        };
-        let e = plan_tx(&t).unwrap_err().to_string();
-        assert!(e.contains("x.toml") || e.contains("--volume"), "{e}");
+        // Refused where it is parsed, before x.toml is looked for.
+        let e = crate::commands::Request::try_from(bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--volume"), "{e}");
     }
 
     #[test]
     fn tx_plan_scales_the_current_by_the_bound_ratio() {
-        let a = PlanTxArgs {
+        let a = TxPlanRequest {
             lab: office_lab(),
-            target: default_targets(),
+            target: Targets::ScenarioTrajectory,
             target_cm: 0.007,
         };
         let text = plan_tx(&a).unwrap();

@@ -301,7 +301,7 @@ impl Page {
     pub fn from_dir(dir: &Path) -> Result<Self> {
         let config = RigConfig::read(&dir.join("rig.toml"))?;
         let traj_path = dir.join("trajectory.jsonl");
-        let traj = crate::commands::read_capture(&traj_path)?;
+        let traj = crate::inputs::read_capture(&traj_path)?;
         let truth_path = dir.join("trajectory.truth.json");
         let truth = truth_path
             .exists()
@@ -445,7 +445,7 @@ impl Page {
                 .map(|p| p.position_m)
                 .collect()
         } else if cal_path.exists() {
-            crate::commands::read_capture(&cal_path)?
+            crate::inputs::read_capture(&cal_path)?
                 .records
                 .iter()
                 .filter_map(|r| r.reference.as_ref().map(|x| point(&x.pose())))
@@ -860,7 +860,7 @@ mod tests {
     fn the_demo_page_says_what_the_demo_table_says() {
         let dir = tempfile::tempdir().unwrap();
         let scenario = fixtures::scenario::Scenario::office().unwrap();
-        let demo = crate::commands::run_demo(&scenario, dir.path(), None).unwrap();
+        let demo = crate::experiment::run_demo(&scenario, dir.path(), None).unwrap();
         let page = Page::from_dir(dir.path()).unwrap();
         let cases: Vec<_> = demo.rows.iter().filter(|r| r.converged.is_some()).collect();
         assert_eq!(page.methods.len(), cases.len());
@@ -912,6 +912,11 @@ mod tests {
     #[test]
     fn every_figure_shows_its_data_in_a_browser() {
         let Some(chromium) = browser() else {
+            // CI installs the browser (.ci/run): there a missing one is a failure.
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "no chromium on PATH under CI (set MLPS_CHROMIUM to one)"
+            );
             eprintln!("skipped: no chromium on PATH (set MLPS_CHROMIUM to one)");
             return;
         };

@@ -5,7 +5,6 @@
 
 pub mod live;
 
-use crate::cli::{LocalizeArgs, TrackArgs};
 use crate::config::RigConfig;
 use crate::pipeline::{self, PipelineError};
 use anyhow::Context;
@@ -13,13 +12,37 @@ use calib::CalibrationFile;
 use localize::capture::Capture;
 use localize::poses_csv::PoseRow;
 use localize::track::{TrackOutput, settings_for, track_capture_with};
+use std::path::PathBuf;
+
+/// `rig localize --filter` or `--smooth`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracked {
+    /// The fixed-interval smoother after the filter.
+    pub smooth: bool,
+    /// The time between points where the capture records none, s.
+    pub interval_s: f64,
+}
+
+/// `rig track`.
+#[derive(Debug)]
+pub struct TrackCommandRequest {
+    pub config: PathBuf,
+    pub calibration: PathBuf,
+    /// JSON lines; `None`: standard output.
+    pub out: Option<PathBuf>,
+    /// Serve OpenIGTLink on this TCP port (0: any free port).
+    pub igtl_port: Option<u16>,
+    pub capture: Option<PathBuf>,
+    pub epochs: Option<u32>,
+    pub duration_s: Option<f64>,
+}
 
 /// The capture's poses from the filter, or from the smoother.
 pub fn localize_tracked(
     config: &RigConfig,
     capture: &Capture,
     calibration: Option<&CalibrationFile>,
-    args: &LocalizeArgs,
+    args: &Tracked,
 ) -> Result<Vec<PoseRow>, PipelineError> {
     let localizer = pipeline::localizer(config, calibration)?;
     let output = if args.smooth {
@@ -62,11 +85,11 @@ pub fn localize_tracked(
 }
 
 /// `rig track`.
-pub fn command(a: &TrackArgs) -> anyhow::Result<()> {
+pub fn command(a: &TrackCommandRequest) -> anyhow::Result<()> {
     let config = RigConfig::read(&a.config)?;
     let calibration = CalibrationFile::read_without_covariances(&a.calibration)?;
     let igtl = a
-        .igtl
+        .igtl_port
         .map(|port| {
             igtl::server::Server::bind(&format!("0.0.0.0:{port}"))
                 .with_context(|| format!("cannot serve OpenIGTLink on port {port}"))

@@ -164,7 +164,7 @@ fn in_the_lab(s: &Scenario, seed: u64) -> (f64, f64) {
     let sim = fixtures::simulate::simulate(s, seed, false).unwrap();
     let config = RigConfig::from_host_view(&s.host_view());
     let mut cal = sim.calibration.capture.clone();
-    crate::commands::resolve_labels(&config, &mut cal).unwrap();
+    crate::inputs::resolve_labels(&config, &mut cal).unwrap();
     let joint = pipeline::calibrate_with(&config, &cal, CalibrationMethod::Joint)
         .unwrap()
         .file;
@@ -176,12 +176,11 @@ fn in_the_lab(s: &Scenario, seed: u64) -> (f64, f64) {
     (b.calibrated_rmse_position_m.unwrap(), e.rmse_position_m)
 }
 
-fn args(out: &Path, candidates: usize, passes: usize, refine: usize) -> PlanCalibrationArgs {
-    PlanCalibrationArgs {
+fn args(out: &Path, candidates: usize, passes: usize, refine: usize) -> CalibrationPlanRequest {
+    CalibrationPlanRequest {
         lab: office_lab(),
         points: 40,
-        target: None,
-        grid: 4,
+        target: Targets::ScenarioTrajectory,
         out: out.to_owned(),
         candidates,
         margin: None,
@@ -330,23 +329,6 @@ fn office_calibration_plan_in_the_lab() {
 }
 
 #[test]
-fn for_takes_a_file_or_a_box() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut a = args(dir.path(), 10, 1, 0);
-    a.target = Some("1,2,1,3,3,1.5".into());
-    let t = target_args(&a).unwrap();
-    assert_eq!(t.volume, Some(vec![1.0, 2.0, 1.0, 3.0, 3.0, 1.5]));
-    a.target = Some("1,2,x".into());
-    let e = target_args(&a).unwrap_err().to_string();
-    assert!(e.contains("--for"), "{e}");
-    a.target = Some("out/trajectory.jsonl".into());
-    assert_eq!(
-        target_args(&a).unwrap().trajectory,
-        Some(PathBuf::from("out/trajectory.jsonl"))
-    );
-}
-
-#[test]
 fn candidates_keep_the_margins_and_the_sensor_distance() {
     let office = Scenario::office().unwrap();
     let sensors: Vec<_> = office.sensors.iter().map(|s| s.position_m).collect();
@@ -393,7 +375,9 @@ fn a_rig_toml_plans_from_the_command_line() {
         out.to_str().unwrap(),
     ])
     .unwrap();
-    let crate::cli::Command::Plan(super::super::PlanCommand::Calibration(a)) = cli.command else {
+    let Ok(crate::commands::Request::Plan(crate::plan::PlanRequest::Calibration(a))) =
+        crate::commands::Request::try_from(cli)
+    else {
         panic!("not plan calibration");
     };
     let plan = plan_calibration(&a).unwrap();

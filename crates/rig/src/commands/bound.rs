@@ -1,0 +1,53 @@
+//! `rig bound`: the Cramér-Rao bound at every point of a capture.
+
+use crate::inputs::{read_capture, read_config};
+use crate::pipeline;
+use anyhow::Result;
+use calib::CalibrationFile;
+use localize::truth::Truth;
+use std::path::PathBuf;
+
+#[derive(Debug)]
+pub struct BoundRequest {
+    pub config: PathBuf,
+    pub capture: PathBuf,
+    pub truth: Option<PathBuf>,
+    pub calibration: Option<PathBuf>,
+    pub json: bool,
+}
+
+pub(super) fn run(a: &BoundRequest) -> Result<()> {
+    let config = read_config(&a.config)?;
+    let capture = read_capture(&a.capture)?;
+    pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
+    let truth = a.truth.as_deref().map(Truth::read).transpose()?;
+    let calibration = a
+        .calibration
+        .as_deref()
+        .map(CalibrationFile::read)
+        .transpose()?;
+    // A room-aware calibration's bound is the room's, with every estimate's
+    // uncertainty; any other's is model.md's point dipole.
+    let room = match &calibration {
+        Some(c) => pipeline::room_bound(&config, &capture, truth.as_ref(), c)?,
+        None => None,
+    };
+    let b = match room {
+        Some(b) => b,
+        None => pipeline::bound(&config, &capture, truth.as_ref(), calibration.as_ref())?,
+    };
+    if let (Some(c), Some(path)) = (&calibration, &a.calibration) {
+        if c.holds_room_estimates() && c.room_covariance.is_none() {
+            eprintln!(
+                "note: {} has room estimates but no [room_covariance]: these bounds are the point dipole's at the surveyed positions with its G covariance alone",
+                path.display()
+            );
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&b)?);
+    } else {
+        print!("{}", crate::report::bound_lines(&b));
+    }
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `rig localize`: the TX at every point of a capture (eq. 38), each point
+//! fitted alone, or the capture tracked by the filter or the smoother.
+
+use super::Model;
+use crate::config::RigConfig;
+use crate::inputs::read_config;
+use crate::pipeline;
+use crate::track::Tracked;
+use anyhow::{Context, Result};
+use calib::CalibrationFile;
+use localize::localizer::StartMode;
+use std::path::PathBuf;
+
+#[derive(Debug)]
+pub struct LocalizeRequest {
+    pub config: PathBuf,
+    pub capture: PathBuf,
+    /// Without it the nominal G is used (the uncalibrated case).
+    pub calibration: Option<PathBuf>,
+    pub start: StartMode,
+    /// `None`: the room where rig.toml names one, else the point dipole.
+    pub model: Option<Model>,
+    /// The filter or the smoother instead of a fit at each point.
+    pub track: Option<Tracked>,
+    pub out: PathBuf,
+}
+
+pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
+    let config = read_config(&a.config)?;
+    // Parsed, fitted and formatted on every core (localize::batch).
+    let threads = localize::batch::threads();
+    let calibration = || {
+        a.calibration
+            .as_deref()
+            .map(CalibrationFile::read_without_covariances)
+            .transpose()
+    };
+    let with_model = |config: RigConfig, calibration| match a.model {
+        Some(Model::Dipole) => pipeline::point_dipole_host(&config, calibration),
+        _ => (config, calibration),
+    };
+    let config_name = a.config.display().to_string();
+    let (rows, csv) = if let Some(tracked) = &a.track {
+        // The filter needs the whole capture in memory.
+        let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+        pipeline::check_sensors(&config, &capture, &config_name)?;
+        let (config, calibration) = with_model(config, calibration()?);
+        let rows =
+            crate::track::localize_tracked(&config, &capture, calibration.as_ref(), tracked)?;
+        let csv = localize::batch::poses_csv(&rows, threads);
+        (rows, csv)
+    } else {
+        // Each record is parsed, fitted and formatted by one thread in one
+        // pass. The header is checked first; the calibration is read while
+        // the other threads read the first chunks, and its errors come
+        // before the capture body's, as when one followed the other.
+        let file = localize::batch::CaptureFile::open(&a.capture)?;
+        pipeline::check_header_sensors(&config, file.header(), &config_name)?;
+        let make = || -> Result<localize::localizer::Localizer> {
+            let (config, calibration) = with_model(config, calibration()?);
+            let mut localizer = pipeline::localizer(&config, calibration.as_ref())?;
+            // Each fit stops within a thirtieth of its σ of the minimum,
+            // not at the arithmetic's precision: the same poses to well
+            // below their bound, in a third of the iterations.
+            localizer.options = localize::solver::SolverOptions::statistical();
+            Ok(localizer)
+        };
+        let done = file.localize_with(make, a.start, threads)??;
+        for w in &done.warnings {
+            eprintln!("warning: {w}");
+        }
+        (done.rows, done.csv)
+    };
+    std::fs::write(&a.out, csv).with_context(|| format!("writing {}", a.out.display()))?;
+    let converged = rows.iter().filter(|r| r.converged).count();
+    let dropped: usize = rows.iter().map(|r| r.sensors_dropped).sum();
+    println!(
+        "{} points, {} converged, {} sensor readings dropped (saturated); wrote {}",
+        rows.len(),
+        converged,
+        dropped,
+        a.out.display()
+    );
+    Ok(())
+}
