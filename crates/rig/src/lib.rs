@@ -12,7 +12,7 @@ pub mod faults_report;
 pub mod inputs;
 pub mod oracle;
 pub mod pipeline;
-pub mod plan;
+mod plan;
 pub mod report;
 pub mod serve;
 pub mod track;
