@@ -1,0 +1,146 @@
+//! The host side of the positioner: [`Positioner`], one typed method per
+//! command over any [`Transport`], with a move's own, longer timeout; a
+//! broken exchange drops whatever late reply may still arrive.
+
+use std::time::Duration;
+
+use super::wire::{Command, DecodeError, Plan, Reply, TERMINATOR};
+use crate::line::{LineError, LineIo};
+use crate::scpi::{Identity, ScpiError};
+use crate::transport::Transport;
+
+/// Why a positioner exchange failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PositionerError {
+    #[error(transparent)]
+    Line(#[from] LineError),
+
+    #[error("{device}: bad reply to {command}: {reason}")]
+    BadReply {
+        device: String,
+        command: String,
+        reason: DecodeError,
+    },
+
+    #[error("{device}: {command} failed: {error}")]
+    Device {
+        device: String,
+        command: String,
+        error: ScpiError,
+    },
+}
+
+/// Timing of the positioner driver.
+#[derive(Debug, Clone)]
+pub struct PositionerConfig {
+    /// Wait for the reply of a query.
+    pub timeout: Duration,
+    /// Wait for a move to finish.
+    pub move_timeout: Duration,
+}
+
+impl Default for PositionerConfig {
+    fn default() -> Self {
+        PositionerConfig {
+            timeout: Duration::from_secs(2),
+            move_timeout: Duration::from_secs(120),
+        }
+    }
+}
+
+/// The host-side driver of the positioner.
+#[derive(Debug)]
+pub struct Positioner<T> {
+    io: LineIo<T>,
+    config: PositionerConfig,
+    desync: bool,
+}
+
+impl<T: Transport> Positioner<T> {
+    pub fn new(transport: T, config: PositionerConfig) -> Self {
+        Positioner {
+            io: LineIo::new(transport),
+            config,
+            desync: false,
+        }
+    }
+
+    pub fn into_transport(self) -> T {
+        self.io.into_inner()
+    }
+
+    pub fn identify(&mut self) -> Result<Identity, PositionerError> {
+        match self.exchange(&Command::Identify)? {
+            Reply::Identity(id) => Ok(id),
+            other => Err(self.unexpected(&Command::Identify, &other)),
+        }
+    }
+
+    /// How many poses `plan` holds.
+    pub fn plan_count(&mut self, plan: Plan) -> Result<u32, PositionerError> {
+        let cmd = Command::PlanCount(plan);
+        match self.exchange(&cmd)? {
+            Reply::Count(n) => Ok(n),
+            other => Err(self.unexpected(&cmd, &other)),
+        }
+    }
+
+    /// Moves to pose `index` of `plan` and returns once it has arrived.
+    pub fn move_to(&mut self, plan: Plan, index: u32) -> Result<(), PositionerError> {
+        let cmd = Command::Move(plan, index);
+        match self.exchange(&cmd)? {
+            Reply::Ok => Ok(()),
+            other => Err(self.unexpected(&cmd, &other)),
+        }
+    }
+
+    /// The pose the stage stands at, if any.
+    pub fn position_index(&mut self) -> Result<Option<(Plan, u32)>, PositionerError> {
+        let cmd = Command::PositionIndex;
+        match self.exchange(&cmd)? {
+            Reply::Index(i) => Ok(i),
+            other => Err(self.unexpected(&cmd, &other)),
+        }
+    }
+
+    fn exchange(&mut self, cmd: &Command) -> Result<Reply, PositionerError> {
+        if self.desync {
+            self.io.discard_input().map_err(LineError::from)?;
+            self.desync = false;
+        }
+        self.io
+            .write_line(&cmd.to_line(), TERMINATOR)
+            .map_err(|e| PositionerError::Line(e.into()))?;
+        let timeout = match cmd {
+            Command::Move(..) => self.config.move_timeout,
+            _ => self.config.timeout,
+        };
+        let line = self.io.read_nonblank_line(timeout).inspect_err(|_| {
+            self.desync = true;
+        })?;
+        let reply = Reply::parse(cmd, &line).map_err(|reason| {
+            self.desync = true;
+            PositionerError::BadReply {
+                device: self.io.name().to_owned(),
+                command: cmd.to_line(),
+                reason,
+            }
+        })?;
+        match reply {
+            Reply::Error(error) => Err(PositionerError::Device {
+                device: self.io.name().to_owned(),
+                command: cmd.to_line(),
+                error,
+            }),
+            r => Ok(r),
+        }
+    }
+
+    fn unexpected(&self, cmd: &Command, got: &Reply) -> PositionerError {
+        PositionerError::BadReply {
+            device: self.io.name().to_owned(),
+            command: cmd.to_line(),
+            reason: DecodeError::Unexpected(got.to_line()),
+        }
+    }
+}
