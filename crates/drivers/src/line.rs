@@ -41,6 +41,10 @@ pub struct LineIo<T> {
     max_line: usize,
     /// Set after an over-long line until its LF has gone by.
     skipping: bool,
+    /// Set when a host's exchange broke off (no reply in time, or one that
+    /// made no sense): a late reply may still arrive and must not be read as
+    /// the answer to the next request.
+    stale: bool,
 }
 
 impl<T: Transport> LineIo<T> {
@@ -54,6 +58,7 @@ impl<T: Transport> LineIo<T> {
             pending: Vec::new(),
             max_line,
             skipping: false,
+            stale: false,
         }
     }
 
@@ -87,11 +92,22 @@ impl<T: Transport> LineIo<T> {
         self.transport.write_all(&bytes)
     }
 
-    /// Drops buffered and pending input, to resynchronise after a timeout.
-    pub(crate) fn discard_input(&mut self) -> Result<(), TransportError> {
-        self.pending.clear();
-        self.skipping = false;
-        self.transport.clear_input()
+    /// Marks the input stale, for [`drop_stale`](Self::drop_stale).
+    pub(crate) fn mark_stale(&mut self) {
+        self.stale = true;
+    }
+
+    /// Drops buffered and pending input if it is stale, to resynchronise
+    /// before the next request; true when it was.
+    pub(crate) fn drop_stale(&mut self) -> Result<bool, LineError> {
+        let stale = self.stale;
+        if stale {
+            self.pending.clear();
+            self.skipping = false;
+            self.transport.clear_input()?;
+            self.stale = false;
+        }
+        Ok(stale)
     }
 
     /// Reads one line (without CR LF), waiting at most `timeout` in total.
@@ -112,12 +128,15 @@ impl<T: Transport> LineIo<T> {
     }
 
     /// Like [`read_line`](Self::read_line) but skips empty lines, which the
-    /// ASCII protocols here never use as a reply.
+    /// ASCII protocols here never use as a reply; a host reads its replies
+    /// with it, so a failure marks the input stale.
     pub(crate) fn read_nonblank_line(&mut self, timeout: Duration) -> Result<String, LineError> {
         let deadline = Instant::now() + timeout;
         loop {
             let remaining = deadline.saturating_duration_since(Instant::now());
-            let line = self.read_line(remaining)?;
+            let line = self
+                .read_line(remaining)
+                .inspect_err(|_| self.stale = true)?;
             if !line.trim().is_empty() {
                 return Ok(line);
             }

@@ -92,19 +92,18 @@ pub struct GeoCom<T> {
     io: LineIo<T>,
     config: GeoComConfig,
     trid: u16,
-    /// Set at start and after a broken exchange: the next request is
-    /// preceded by an LF (which clears the instrument's receive buffer) and
-    /// stale input is dropped.
-    resync: bool,
 }
 
 impl<T: Transport> GeoCom<T> {
     pub fn new(transport: T, config: GeoComConfig) -> Self {
+        let mut io = LineIo::new(transport);
+        // Stale from the start, as after a broken exchange: the request is
+        // preceded by an LF, which clears the instrument's receive buffer.
+        io.mark_stale();
         GeoCom {
-            io: LineIo::new(transport),
+            io,
             config,
             trid: 0,
-            resync: true,
         }
     }
 
@@ -305,10 +304,8 @@ impl<T: Transport> GeoCom<T> {
         self.trid = self.trid % 7 + 1;
         let trid = self.trid;
         let mut line = String::new();
-        if self.resync {
-            self.io.discard_input().map_err(LineError::from)?;
+        if self.io.drop_stale()? {
             line.push('\n');
-            self.resync = false;
         }
         line.push_str(&req.to_line(trid));
         line.push_str("\r\n");
@@ -323,16 +320,10 @@ impl<T: Transport> GeoCom<T> {
             | rpc::BAP_MEAS_DISTANCE_ANGLE => self.config.motion_timeout,
             _ => self.config.timeout,
         };
-        let reply_line = match self.io.read_nonblank_line(timeout) {
-            Ok(l) => l,
-            Err(e) => {
-                self.resync = true;
-                return Err(e.into());
-            }
-        };
+        let reply_line = self.io.read_nonblank_line(timeout)?;
         let device = self.io.name().to_owned();
         let raw = parse_reply_line(&reply_line).map_err(|reason| {
-            self.resync = true;
+            self.io.mark_stale();
             GeoComError::BadReply {
                 device: device.clone(),
                 rpc: rpc_no,
@@ -342,7 +333,7 @@ impl<T: Transport> GeoCom<T> {
             }
         })?;
         if raw.trid != trid {
-            self.resync = true;
+            self.io.mark_stale();
             return Err(GeoComError::TrIdMismatch {
                 device,
                 rpc: rpc_no,

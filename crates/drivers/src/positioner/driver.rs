@@ -53,7 +53,6 @@ impl Default for PositionerConfig {
 pub struct Positioner<T> {
     io: LineIo<T>,
     config: PositionerConfig,
-    desync: bool,
 }
 
 impl<T: Transport> Positioner<T> {
@@ -61,7 +60,6 @@ impl<T: Transport> Positioner<T> {
         Positioner {
             io: LineIo::new(transport),
             config,
-            desync: false,
         }
     }
 
@@ -104,10 +102,7 @@ impl<T: Transport> Positioner<T> {
     }
 
     fn exchange(&mut self, cmd: &Command) -> Result<Reply, PositionerError> {
-        if self.desync {
-            self.io.discard_input().map_err(LineError::from)?;
-            self.desync = false;
-        }
+        self.io.drop_stale()?;
         self.io
             .write_line(&cmd.to_line(), TERMINATOR)
             .map_err(|e| PositionerError::Line(e.into()))?;
@@ -115,11 +110,9 @@ impl<T: Transport> Positioner<T> {
             Command::Move(..) => self.config.move_timeout,
             _ => self.config.timeout,
         };
-        let line = self.io.read_nonblank_line(timeout).inspect_err(|_| {
-            self.desync = true;
-        })?;
+        let line = self.io.read_nonblank_line(timeout)?;
         let reply = Reply::parse(cmd, &line).map_err(|reason| {
-            self.desync = true;
+            self.io.mark_stale();
             PositionerError::BadReply {
                 device: self.io.name().to_owned(),
                 command: cmd.to_line(),

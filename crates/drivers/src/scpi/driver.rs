@@ -61,9 +61,6 @@ impl Default for TxBoardConfig {
 pub struct TxBoard<T> {
     pub(super) io: LineIo<T>,
     config: TxBoardConfig,
-    /// Set when an exchange broke off: a late reply may still arrive and must
-    /// not be read as the answer to the next query.
-    desync: bool,
 }
 
 impl<T: Transport> TxBoard<T> {
@@ -71,7 +68,6 @@ impl<T: Transport> TxBoard<T> {
         TxBoard {
             io: LineIo::new(transport),
             config,
-            desync: false,
         }
     }
 
@@ -93,16 +89,10 @@ impl<T: Transport> TxBoard<T> {
                 Ok(id) => return Ok(id),
                 Err(_) if skipped < STALE_LINES => {
                     skipped += 1;
-                    line = match self.io.read_nonblank_line(self.config.timeout) {
-                        Ok(l) => l,
-                        Err(e) => {
-                            self.desync = true;
-                            return Err(e.into());
-                        }
-                    };
+                    line = self.io.read_nonblank_line(self.config.timeout)?;
                 }
                 Err(reason) => {
-                    self.desync = true;
+                    self.io.mark_stale();
                     return Err(TxBoardError::BadReply {
                         device: self.io.name().to_owned(),
                         command: cmd.to_line(),
@@ -203,13 +193,7 @@ impl<T: Transport> TxBoard<T> {
     /// Sends a query and returns its reply line.
     pub fn query(&mut self, cmd: &Command) -> Result<String, TxBoardError> {
         self.send(cmd)?;
-        match self.io.read_nonblank_line(self.config.timeout) {
-            Ok(line) => Ok(line),
-            Err(e) => {
-                self.desync = true;
-                Err(e.into())
-            }
-        }
+        Ok(self.io.read_nonblank_line(self.config.timeout)?)
     }
 
     fn query_parsed<R>(
@@ -219,7 +203,7 @@ impl<T: Transport> TxBoard<T> {
     ) -> Result<R, TxBoardError> {
         let line = self.query(cmd)?;
         parse(&line).map_err(|reason| {
-            self.desync = true;
+            self.io.mark_stale();
             TxBoardError::BadReply {
                 device: self.io.name().to_owned(),
                 command: cmd.to_line(),
@@ -229,10 +213,7 @@ impl<T: Transport> TxBoard<T> {
     }
 
     fn send(&mut self, cmd: &Command) -> Result<(), TxBoardError> {
-        if self.desync {
-            self.io.discard_input().map_err(LineError::from)?;
-            self.desync = false;
-        }
+        self.io.drop_stale()?;
         self.io
             .write_line(&cmd.to_line(), TERMINATOR)
             .map_err(|e| TxBoardError::Line(e.into()))
