@@ -68,40 +68,43 @@ impl<T: Transport> Positioner<T> {
     }
 
     pub fn identify(&mut self) -> Result<Identity, PositionerError> {
-        match self.exchange(&Command::Identify)? {
+        self.exchange(&Command::Identify, |r| match r {
             Reply::Identity(id) => Ok(id),
-            other => Err(self.unexpected(&Command::Identify, &other)),
-        }
+            other => Err(other),
+        })
     }
 
     /// How many poses `plan` holds.
     pub fn plan_count(&mut self, plan: Plan) -> Result<u32, PositionerError> {
-        let cmd = Command::PlanCount(plan);
-        match self.exchange(&cmd)? {
+        self.exchange(&Command::PlanCount(plan), |r| match r {
             Reply::Count(n) => Ok(n),
-            other => Err(self.unexpected(&cmd, &other)),
-        }
+            other => Err(other),
+        })
     }
 
     /// Moves to pose `index` of `plan` and returns once it has arrived.
     pub fn move_to(&mut self, plan: Plan, index: u32) -> Result<(), PositionerError> {
-        let cmd = Command::Move(plan, index);
-        match self.exchange(&cmd)? {
+        self.exchange(&Command::Move(plan, index), |r| match r {
             Reply::Ok => Ok(()),
-            other => Err(self.unexpected(&cmd, &other)),
-        }
+            other => Err(other),
+        })
     }
 
     /// The pose the stage stands at, if any.
     pub fn position_index(&mut self) -> Result<Option<(Plan, u32)>, PositionerError> {
-        let cmd = Command::PositionIndex;
-        match self.exchange(&cmd)? {
+        self.exchange(&Command::PositionIndex, |r| match r {
             Reply::Index(i) => Ok(i),
-            other => Err(self.unexpected(&cmd, &other)),
-        }
+            other => Err(other),
+        })
     }
 
-    fn exchange(&mut self, cmd: &Command) -> Result<Reply, PositionerError> {
+    /// Sends `cmd` and reads its reply, which `pick` takes apart (or hands
+    /// back when it is another command's).
+    fn exchange<R>(
+        &mut self,
+        cmd: &Command,
+        pick: impl FnOnce(Reply) -> Result<R, Reply>,
+    ) -> Result<R, PositionerError> {
         self.io.drop_stale()?;
         self.io
             .write_line(&cmd.to_line(), TERMINATOR)
@@ -125,15 +128,11 @@ impl<T: Transport> Positioner<T> {
                 command: cmd.to_line(),
                 error,
             }),
-            r => Ok(r),
-        }
-    }
-
-    fn unexpected(&self, cmd: &Command, got: &Reply) -> PositionerError {
-        PositionerError::BadReply {
-            device: self.io.name().to_owned(),
-            command: cmd.to_line(),
-            reason: DecodeError::Unexpected(got.to_line()),
+            r => pick(r).map_err(|other| PositionerError::BadReply {
+                device: self.io.name().to_owned(),
+                command: cmd.to_line(),
+                reason: DecodeError::Unexpected(other.to_line()),
+            }),
         }
     }
 }

@@ -7,8 +7,8 @@ use std::fmt;
 
 use crate::scpi::{self, Identity, ScpiError};
 
-/// The line terminator the host sends.
-pub const TERMINATOR: &str = "\n";
+/// The line terminator the host sends: SCPI's.
+pub use crate::scpi::TERMINATOR;
 
 /// Why a reply line is not what its command allows: each names what came.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -56,35 +56,26 @@ pub trait Transport: Send {
     fn clear_input(&mut self) -> Result<(), TransportError>;
 }
 
-impl<T: Transport + ?Sized> Transport for Box<T> {
-    fn name(&self) -> &str {
-        (**self).name()
-    }
-    fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
-        (**self).write_all(bytes)
-    }
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
-        (**self).read(buf, timeout)
-    }
-    fn clear_input(&mut self) -> Result<(), TransportError> {
-        (**self).clear_input()
-    }
+/// A box or a borrow of a transport is the transport it points to.
+macro_rules! forward_transport {
+    ($($pointer:ty),*) => {$(
+        impl<T: Transport + ?Sized> Transport for $pointer {
+            fn name(&self) -> &str {
+                (**self).name()
+            }
+            fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+                (**self).write_all(bytes)
+            }
+            fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
+                (**self).read(buf, timeout)
+            }
+            fn clear_input(&mut self) -> Result<(), TransportError> {
+                (**self).clear_input()
+            }
+        }
+    )*};
 }
-
-impl<T: Transport + ?Sized> Transport for &mut T {
-    fn name(&self) -> &str {
-        (**self).name()
-    }
-    fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
-        (**self).write_all(bytes)
-    }
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
-        (**self).read(buf, timeout)
-    }
-    fn clear_input(&mut self) -> Result<(), TransportError> {
-        (**self).clear_input()
-    }
-}
+forward_transport!(Box<T>, &mut T);
 
 /// A boxed transport, for code that picks the kind of link at run time
 /// (serial port, recorder, replay).
