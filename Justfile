@@ -64,6 +64,10 @@ plan-sensors SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/plan" COU
 plan-calibration SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/plancal" POINTS="40" *ARGS:
     cargo run --release -p rig -- plan calibration --scenario {{SCENARIO}} --points {{POINTS}} --out {{OUT}} {{ARGS}}
 
+# Write docs/results.md from the demo's Markdown (rig/tests/results_doc.rs holds the file equal to it).
+results:
+    bash -c 'set -e; cargo build --release -p rig; { target/release/rig demo --markdown --out out/results; echo; target/release/rig demo --markdown --offline --scenario crates/fixtures/scenarios/office-real.toml --out out/results-real; } > docs/results.md'
+
 # One HTML page with the paper's figures of a demo's or a capture's folder.
 report DIR="out/demo":
     cargo run --release -p rig -- report --dir {{DIR}}

@@ -336,4 +336,22 @@ pub struct DemoArgs {
     /// them through the instruments on pseudo-terminals.
     #[arg(long)]
     pub offline: bool,
+    /// Print the result as Markdown (docs/results.md), without the report
+    /// page and the timing.
+    #[arg(long)]
+    pub markdown: bool,
+}
+
+impl DemoArgs {
+    /// The command line that prints this demo's Markdown, as it names itself.
+    pub fn markdown_command(&self) -> String {
+        let scenario = self
+            .scenario
+            .as_ref()
+            .map(|p| format!(" --scenario {}", p.display()));
+        let seed = self.seed.map(|s| format!(" --seed {s}"));
+        let offline = if self.offline { " --offline" } else { "" };
+        let [scenario, seed] = [scenario, seed].map(Option::unwrap_or_default);
+        format!("rig demo --markdown{offline}{scenario}{seed}")
+    }
 }

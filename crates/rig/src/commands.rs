@@ -10,7 +10,7 @@ use crate::cli::{
 };
 use crate::config::RigConfig;
 use crate::pipeline;
-use crate::report::{Row, table};
+use crate::report::{self, Row, table};
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
 use localize::capture::Capture;
@@ -809,25 +809,26 @@ fn demo(a: &DemoArgs) -> Result<()> {
         run_demo_instruments(&scenario, &a.out, a.seed)?
     };
     let seed = a.seed.unwrap_or(scenario.seed());
-    print!(
-        "{}",
-        table(
-            &format!(
-                "The paper's experiment in the virtual lab ({}): scenario {}, noise seed {seed}",
-                if a.offline {
-                    "offline"
-                } else {
-                    "captured through the instruments on pseudo-terminals"
-                },
-                scenario.name()
-            ),
-            &result.rows
-        )
+    let title = format!(
+        "The paper's experiment in the virtual lab ({}): scenario {}, noise seed {seed}",
+        if a.offline {
+            "offline"
+        } else {
+            "captured through the instruments on pseudo-terminals"
+        },
+        scenario.name()
     );
+    if a.markdown {
+        let (command, rows) = (a.markdown_command(), &result.rows);
+        print!(
+            "{}",
+            report::markdown(&command, &title, rows, &result.notes)
+        );
+        return Ok(());
+    }
+    print!("{}", table(&title, &result.rows));
     println!();
-    println!(
-        "Errors against the virtual lab's truth; the paper's figures are its measurements in a real office."
-    );
+    println!("{}", report::AGAINST_TRUTH);
     for note in &result.notes {
         println!("{note}");
     }

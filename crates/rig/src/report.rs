@@ -76,6 +76,18 @@ fn deg(d: f64) -> String {
     }
 }
 
+/// The sentence under the table: what the figures are measured against.
+pub const AGAINST_TRUTH: &str = "Errors against the virtual lab's truth; the paper's figures are its measurements in a real office.";
+
+/// A row's figures as printed: position, angle, converged, the paper's.
+fn cells(r: &Row) -> [String; 4] {
+    let conv = r.converged.map_or("-".into(), |(c, n)| format!("{c}/{n}"));
+    let paper = r.paper.map_or("-".into(), |(p, a)| {
+        format!("{:.1} cm / {:.1}°", p * 100.0, a)
+    });
+    [cm(r.rmse_position_m), deg(r.rmse_angle_deg), conv, paper]
+}
+
 /// The table, one line per row, aligned in columns.
 pub fn table(title: &str, rows: &[Row]) -> String {
     let mut s = String::new();
@@ -92,21 +104,37 @@ pub fn table(title: &str, rows: &[Row]) -> String {
             let _ = writeln!(s, "{:<44} {note}", r.case);
             continue;
         }
-        let conv = r
-            .converged
-            .map_or("-".to_owned(), |(c, n)| format!("{c}/{n}"));
-        let paper = r.paper.map_or("-".to_owned(), |(p, a)| {
-            format!("{:.1} cm / {:.1}°", p * 100.0, a)
-        });
-        let _ = writeln!(
-            s,
-            "{:<44} {:>13} {:>11} {:>11}   {}",
-            r.case,
-            cm(r.rmse_position_m),
-            deg(r.rmse_angle_deg),
-            conv,
-            paper
-        );
+        let [p, a, conv, paper] = cells(r);
+        let _ = writeln!(s, "{:<44} {p:>13} {a:>11} {conv:>11}   {paper}", r.case);
+    }
+    s
+}
+
+/// The demo's result as a Markdown section for docs/results.md: the table
+/// and the notes under it, no timing and no paths, so that the same command
+/// prints the same bytes on every run; `command` is the line that prints it.
+pub fn markdown(command: &str, title: &str, rows: &[Row], notes: &[String]) -> String {
+    let mut s = format!("## {title}\n\nPrinted by `{command}`.\n\n");
+    s += "| case | position RMSE | angle RMSE | converged | paper (measured) |\n";
+    s += "|---|--:|--:|--:|---|\n";
+    for r in rows {
+        let [p, a, conv, paper] = match &r.note {
+            Some(note) => [note.clone(), String::new(), String::new(), String::new()],
+            None => cells(r),
+        };
+        let _ = writeln!(s, "| {} | {p} | {a} | {conv} | {paper} |", r.case.trim());
+    }
+    let _ = writeln!(
+        s,
+        "\n{AGAINST_TRUTH} \"converged\" counts the poses whose fit converged and whose cost passes a χ² test at the expected noise."
+    );
+    let lines = notes.iter().flat_map(|n| n.lines());
+    let mut lines = lines.filter(|l| !l.trim().is_empty()).peekable();
+    s += if lines.peek().is_some() { "\n" } else { "" };
+    // A note's indented lines are details of its first line.
+    for line in lines {
+        let indent = if line.starts_with(' ') { "  " } else { "" };
+        let _ = writeln!(s, "{indent}- {}", line.trim());
     }
     s
 }
@@ -114,6 +142,37 @@ pub fn table(title: &str, rows: &[Row]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn markdown_nests_a_notes_details_and_says_nothing_of_time() {
+        let rows = vec![
+            Row::figures(
+                "joint, recursive",
+                0.000_488,
+                0.0157,
+                Some((100, 100)),
+                None,
+            ),
+            Row::figures("  and its uncertainty", 0.000_517, 0.0162, None, None),
+            Row::without_figures("self-calibration", "refused (below)"),
+        ];
+        let notes = vec!["joint: χ² fails\n  sensor 3 stands out\n".to_owned()];
+        let md = markdown("rig demo --markdown", "The experiment", &rows, &notes);
+        let lines: Vec<&str> = md.lines().collect();
+        assert_eq!(lines[0], "## The experiment");
+        assert_eq!(lines[2], "Printed by `rig demo --markdown`.");
+        assert!(lines.contains(&"| joint, recursive | 0.0488 cm | 0.0157° | 100/100 | - |"));
+        assert!(lines.contains(&"| and its uncertainty | 0.0517 cm | 0.0162° | - | - |"));
+        assert!(lines.contains(&"| self-calibration | refused (below) |  |  |  |"));
+        assert_eq!(
+            lines[lines.len() - 2..],
+            ["- joint: χ² fails", "  - sensor 3 stands out"]
+        );
+        assert!(!md.contains("took"));
+        // Without notes the section ends with its sentence, one newline.
+        let bare = markdown("rig demo --markdown", "The experiment", &rows, &[]);
+        assert!(bare.ends_with("expected noise.\n"));
+    }
 
     #[test]
     fn layout_is_pinned() {
