@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-/// The epoch interval the radio allows for eight nodes (docs/tracking.md).
+/// The epoch interval the radio allows for eight nodes (docs/live.md).
 const EPOCH_S: f64 = 0.15;
 
 fn settings() -> TrackerSettings {

@@ -10,7 +10,7 @@
 //! The trigger and the reads are the capture's own ([`nodes::acquire`]:
 //! retries, re-triggers, lost settings put back); a node that reboots is
 //! re-configured by it or by the status read of one node per second, and
-//! the track goes on. docs/tracking.md has the timing and the rate.
+//! the track goes on. docs/live.md has the timing and the rate.
 
 use crate::capture::CaptureError;
 use crate::capture::instruments::Instruments;
@@ -35,7 +35,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
-/// The radio's air rate and framing (docs/tracking.md): 38 400 bit/s, ten
+/// The radio's air rate and framing (docs/live.md): 38 400 bit/s, ten
 /// bits on air per byte.
 pub const AIR_S_PER_BYTE: f64 = 10.0 / 38_400.0;
 /// A node's time from the end of a request to the start of its reply.
@@ -51,7 +51,7 @@ pub const READ_MARGIN_S: f64 = 0.0005;
 /// track and the capture rather than taken at a wrong time (1.5 ms: 0.75 mm
 /// at 0.5 m/s).
 pub const TIMING_TOLERANCE_S: f64 = 0.0015;
-/// A result reply on air: 52 bytes (docs/tracking.md).
+/// A result reply on air: 52 bytes (docs/live.md).
 const RESULT_BYTES: f64 = 52.0;
 /// How often one node's status is read (round robin) to notice a reboot
 /// that left no other trace.
@@ -121,7 +121,7 @@ fn ack_air_s(point: u32, address: u8) -> f64 {
 /// The epoch the radio allows for `nodes` nodes: one broadcast trigger on
 /// air, the acquisition, then for each node a read, the turnaround and the
 /// 52-byte result, the first read sent so that it reaches its node as the
-/// acquisition ends (docs/tracking.md).
+/// acquisition ends (docs/live.md).
 pub fn radio_epoch_s(config: &RigConfig, nodes: usize) -> f64 {
     let t = RadioTiming::new(config);
     let read = trigger_air_s(0);
