@@ -345,6 +345,10 @@ pub struct DemoArgs {
     /// them through the instruments on pseudo-terminals.
     #[arg(long)]
     pub offline: bool,
+    /// Print the result as Markdown (docs/results.md), without the report
+    /// page and the timing.
+    #[arg(long)]
+    pub markdown: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -517,6 +521,7 @@ impl TryFrom<Cli> for Request {
                 out: a.out,
                 seed: a.seed,
                 offline: a.offline,
+                markdown: a.markdown,
             }),
             Command::Report(a) => Request::Report { dir: a.dir },
             Command::Plan(p) => Request::Plan(p.try_into()?),

@@ -1,7 +1,7 @@
 //! `rig demo`: the paper's experiment in the virtual lab, with its table.
 
 use crate::experiment;
-use crate::report::table;
+use crate::report::{self, table};
 use anyhow::Result;
 use std::path::PathBuf;
 
@@ -11,6 +11,23 @@ pub struct DemoRequest {
     pub out: PathBuf,
     pub seed: Option<u64>,
     pub offline: bool,
+    /// The result as Markdown (docs/results.md), without the report page
+    /// and the timing.
+    pub markdown: bool,
+}
+
+impl DemoRequest {
+    /// The command line that prints this demo's Markdown, as it names itself.
+    fn markdown_command(&self) -> String {
+        let scenario = self
+            .scenario
+            .as_ref()
+            .map(|p| format!(" --scenario {}", p.display()));
+        let seed = self.seed.map(|s| format!(" --seed {s}"));
+        let offline = if self.offline { " --offline" } else { "" };
+        let [scenario, seed] = [scenario, seed].map(Option::unwrap_or_default);
+        format!("rig demo --markdown{offline}{scenario}{seed}")
+    }
 }
 
 pub(super) fn run(a: &DemoRequest) -> Result<()> {
@@ -25,25 +42,26 @@ pub(super) fn run(a: &DemoRequest) -> Result<()> {
         experiment::run_demo_instruments(&scenario, &a.out, a.seed)?
     };
     let seed = a.seed.unwrap_or(scenario.seed());
-    print!(
-        "{}",
-        table(
-            &format!(
-                "The paper's experiment in the virtual lab ({}): scenario {}, noise seed {seed}",
-                if a.offline {
-                    "offline"
-                } else {
-                    "captured through the instruments on pseudo-terminals"
-                },
-                scenario.name()
-            ),
-            &result.rows
-        )
+    let title = format!(
+        "The paper's experiment in the virtual lab ({}): scenario {}, noise seed {seed}",
+        if a.offline {
+            "offline"
+        } else {
+            "captured through the instruments on pseudo-terminals"
+        },
+        scenario.name()
     );
+    if a.markdown {
+        let (command, rows) = (a.markdown_command(), &result.rows);
+        print!(
+            "{}",
+            report::markdown(&command, &title, rows, &result.notes)
+        );
+        return Ok(());
+    }
+    print!("{}", table(&title, &result.rows));
     println!();
-    println!(
-        "Errors against the virtual lab's truth; the paper's figures are its measurements in a real office."
-    );
+    println!("{}", report::AGAINST_TRUTH);
     for note in &result.notes {
         println!("{note}");
     }
