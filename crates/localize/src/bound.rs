@@ -6,9 +6,10 @@
 //! real, so the unknown phases cost no information and the pose block is
 //! `(2/σ²)·Σ_η J_ηᵀ J_η` with `J_η = ∂H_η/∂(x, y, z, a, b)` (model.md).
 
-use crate::Pose;
-use crate::dipole::{field_with_jacobian, field_with_pose_columns};
+use crate::dipole::field_with_jacobian;
 use crate::pose::tangent_basis;
+use crate::solver::{FieldModel, FitProblem, ModelField, Observation};
+use crate::{CMatrix3, Complex64, Pose};
 use nalgebra::{Matrix3, Matrix5, SMatrix, Vector3};
 use std::borrow::Borrow;
 
@@ -80,42 +81,26 @@ pub fn pose_bound(
     })
 }
 
-/// The Fisher information of the pose when each sensor's noise has its own
-/// whitening `W` (crate::noise). The noise is then no longer isotropic, so a
-/// sensor's phase α and the pose are coupled; α is eliminated per sensor by
-/// its Schur complement: `F = Σ_η (F_pp − F_pα F_αp / F_αα)` with
-/// `F_pp = 2 Re((WJ)ᴴWJ)`, `F_pα = −2 Im((WJ)ᴴWh)`, `F_αα = 2‖Wh‖²`.
-pub fn fisher_information_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
-    sensors: impl IntoIterator<Item = S>,
-    pose: &Pose,
-    moment_am2: f64,
-) -> Matrix5<f64> {
-    let (u, v) = tangent_basis(&pose.normal);
+/// The Fisher information of the pose from the sensors of `model`'s
+/// observations, each with its noise whitening `W` (crate::noise; `I/σ`
+/// where it has none), in the field model's arithmetic. With a whitening
+/// or a complex field a sensor's phase α and the pose are coupled; α is
+/// eliminated per sensor by its Schur complement:
+/// `F = Σ_η (F_pp − F_pα F_αp / F_αα)` with `F_pp = 2 Re((WJ)ᴴWJ)`,
+/// `F_pα = −2 Im((WJ)ᴴWh)`, `F_αα = 2‖Wh‖²` ([`ModelField::information`]).
+pub fn fisher_information_whitened<M: FieldModel>(model: &M, pose: &Pose) -> Matrix5<f64> {
+    let basis = tangent_basis(&pose.normal);
+    let problem = model.problem();
+    let isotropic = CMatrix3::identity() * Complex64::new(problem.sigma_a_per_m.recip(), 0.0);
     let mut info = Matrix5::zeros();
-    for sensor in sensors {
-        let (s, w) = sensor.borrow();
-        // The five pose columns of ∂H as the fit has them: no 3×3 Jacobians.
-        let (h, cols) = field_with_pose_columns(s, pose, moment_am2, &u, &v);
-        // Every term is `(Wa)ᴴ(Wb) = aᵀ·WᴴW·b` of real vectors: with
-        // `WᴴW = M + jN` (M symmetric, N antisymmetric) the information
-        // takes real 3×3 products only, half the complex ones' work.
-        let (m, n) = gram(w);
-        let mh = m * h;
-        let nh = n * h;
-        let f_aa = 2.0 * h.dot(&mh);
-        let mcols = [
-            m * cols[0],
-            m * cols[1],
-            m * cols[2],
-            m * cols[3],
-            m * cols[4],
-        ];
-        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * cols[i].dot(&nh));
+    for (i, o) in problem.observations.iter().enumerate() {
+        let (h, cols) = model.field_with_pose_columns(i, pose, &basis);
+        let (f_aa, f_pa, f_pp) =
+            M::Field::information(&o.whitening.unwrap_or(isotropic), &h, &cols);
         // The upper triangle only: the information is symmetric.
         for i in 0..5 {
             for j in i..5 {
-                let f_pp = 2.0 * cols[i].dot(&mcols[j]);
-                info[(i, j)] += f_pp
+                info[(i, j)] += f_pp[(i, j)]
                     - if f_aa > 0.0 {
                         f_pa[i] * f_pa[j] / f_aa
                     } else {
@@ -124,16 +109,12 @@ pub fn fisher_information_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
             }
         }
     }
-    for i in 0..5 {
-        for j in 0..i {
-            info[(i, j)] = info[(j, i)];
-        }
-    }
+    crate::solver::mirror_upper(&mut info);
     info
 }
 
 /// `WᴴW` as its real part (symmetric) and imaginary part (antisymmetric).
-fn gram(w: &crate::CMatrix3) -> (Matrix3<f64>, Matrix3<f64>) {
+pub(crate) fn gram(w: &CMatrix3) -> (Matrix3<f64>, Matrix3<f64>) {
     let mut m = Matrix3::zeros();
     let mut n = Matrix3::zeros();
     for k in 0..3 {
@@ -153,21 +134,59 @@ fn gram(w: &crate::CMatrix3) -> (Matrix3<f64>, Matrix3<f64>) {
     (m, n)
 }
 
-/// [`pose_bound`] for whitened sensors (a slice of them, or an iterator
-/// that makes them).
-pub fn pose_bound_whitened<S: Borrow<(Vector3<f64>, crate::CMatrix3)>>(
+/// The bound of [`fisher_information_whitened`]: the one bound of a fit with
+/// any field model (the localizer's, at each estimate).
+pub fn pose_bound_of<M: FieldModel>(model: &M, pose: &Pose) -> Option<PoseBound> {
+    PoseBound::of_information(fisher_information_whitened(model, pose))
+}
+
+/// [`pose_bound_of`] the point dipole at the sensors of `sensors` with
+/// their whitenings.
+pub fn pose_bound_whitened<S: Borrow<(Vector3<f64>, CMatrix3)>>(
     sensors: impl IntoIterator<Item = S>,
     pose: &Pose,
     moment_am2: f64,
 ) -> Option<PoseBound> {
-    PoseBound::of_information(fisher_information_whitened(sensors, pose, moment_am2))
+    let observations: Vec<_> = sensors
+        .into_iter()
+        .map(|s| {
+            let (p, w) = s.borrow();
+            Observation {
+                whitening: Some(*w),
+                ..Observation::new(*p, Vector3::zeros())
+            }
+        })
+        .collect();
+    let problem = FitProblem {
+        observations: &observations,
+        moment_am2,
+        sigma_a_per_m: f64::NAN,
+    };
+    pose_bound_of(&problem, pose)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dipole::field_with_pose_columns;
     use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
-    use crate::{CMatrix3, Complex64};
+
+    /// The point dipole's information from sensors with their whitenings.
+    fn information(sensors: &[(Vector3<f64>, CMatrix3)], pose: &Pose, moment: f64) -> Matrix5<f64> {
+        let obs: Vec<_> = sensors
+            .iter()
+            .map(|(p, w)| Observation {
+                whitening: Some(*w),
+                ..Observation::new(*p, Vector3::zeros())
+            })
+            .collect();
+        let problem = FitProblem {
+            observations: &obs,
+            moment_am2: moment,
+            sigma_a_per_m: f64::NAN,
+        };
+        fisher_information_whitened(&problem, pose)
+    }
 
     /// The real Gram form of the information against the complex products
     /// it stands for, `F_pp = 2 Re((WJ)ᴴWJ)` and the rest, on random
@@ -207,7 +226,7 @@ mod tests {
                 }
             }
         }
-        let got = fisher_information_whitened(&sensors, &pose, office_moment_am2());
+        let got = information(&sensors, &pose, office_moment_am2());
         assert!(
             (got - expect).norm() <= 1e-12 * expect.norm(),
             "{got} against {expect}"

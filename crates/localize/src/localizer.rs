@@ -6,7 +6,8 @@
 
 use crate::capture::{Capture, CaptureRecord};
 use crate::poses_csv::PoseRow;
-use crate::solver::{FitProblem, Observation, SolverOptions, fit_pose, fit_pose_global};
+use crate::room_fit::RoomFitProblem;
+use crate::solver::{FieldModel, Fit, FitProblem, Observation, SolverOptions};
 use crate::{Pose, Sensor, SensorAddress};
 use nalgebra::Vector3;
 
@@ -174,71 +175,21 @@ impl Localizer {
     ) -> Result<PoseRow, LocalizeError> {
         let (po, used) = self.observations_of_sensors(record, cache)?;
         let problem = self.problem(&po.observations);
-        let room = self.room.as_ref().filter(|r| !r.is_point_dipole());
-        let geometry: Vec<_> = room.map_or_else(Vec::new, |r| {
-            used.iter()
-                .map(|s| r.geometry(s.address, s.position_m, s.rotation))
-                .collect()
-        });
-        let room_problem = room.map(|r| crate::room_fit::RoomFitProblem {
-            base: problem,
-            model: &r.model,
-            geometry: &geometry,
-        });
-        let fit = if po.observations.len() < 2 {
-            // Two sensors give 12 real equations for 5 + 2 unknowns; fewer
-            // cannot determine a pose.
-            crate::solver::Fit {
-                pose: start
-                    .copied()
-                    .unwrap_or(Pose::new(self.search_box_m.0, Vector3::z())),
-                cost: f64::NAN,
-                iterations: 0,
-                converged: false,
-            }
-        } else if let Some(rp) = &room_problem {
-            match start {
-                Some(s) => crate::room_fit::fit_pose(rp, s, &self.options),
-                None => crate::room_fit::fit_pose_global(
-                    rp,
-                    &self.search_box_m.0,
-                    &self.search_box_m.1,
-                    &self.options,
-                ),
-            }
-        } else {
-            match start {
-                Some(s) => fit_pose(&problem, s, &self.options),
-                None => fit_pose_global(
-                    &problem,
-                    &self.search_box_m.0,
-                    &self.search_box_m.1,
-                    &self.options,
-                ),
-            }
-        };
-        let pose = match start {
-            Some(s) => fit.pose.in_hemisphere_of(&s.normal),
-            None => fit.pose,
-        };
-        // The bound at the estimate, from the sensors the fit used with their
-        // weights: the uncertainty of this pose if the model holds.
-        let isotropic =
-            crate::CMatrix3::identity() * crate::Complex64::new(self.sigma_a_per_m.recip(), 0.0);
-        let weighted = po
-            .observations
-            .iter()
-            .map(|o| (o.position_m, o.whitening.unwrap_or(isotropic)));
-        let bound = match room {
+        // The field model, chosen once for the fit and its bound.
+        let (fit, pose, bound) = match self.room.as_ref().filter(|r| !r.is_point_dipole()) {
             Some(r) => {
-                let sensors: Vec<_> = geometry
+                let geometry: Vec<_> = used
                     .iter()
-                    .zip(weighted)
-                    .map(|(g, (_, w))| (*g, w))
+                    .map(|s| r.geometry(s.address, s.position_m, s.rotation))
                     .collect();
-                crate::room_fit::pose_bound(&r.model, &sensors, &pose, self.moment_am2)
+                let room = RoomFitProblem {
+                    base: problem,
+                    model: &r.model,
+                    geometry: &geometry,
+                };
+                self.fit_and_bound(&room, start)
             }
-            None => crate::bound::pose_bound_whitened(weighted, &pose, self.moment_am2),
+            None => self.fit_and_bound(&problem, start),
         };
         let chi2_p = consistency_p_value(fit.cost, po.observations.len());
         Ok(PoseRow {
@@ -253,6 +204,34 @@ impl Localizer {
             bound_position_m: bound.map_or(f64::NAN, |b| b.position_m),
             bound_angle_rad: bound.map_or(f64::NAN, |b| b.angle_rad),
         })
+    }
+
+    /// The fit of one point with `model`, the normal turned into `start`'s
+    /// hemisphere, and the bound there from the sensors the fit used with
+    /// their weights: the uncertainty of this pose if the model holds.
+    fn fit_and_bound<M: FieldModel>(
+        &self,
+        model: &M,
+        start: Option<&Pose>,
+    ) -> (Fit, Pose, Option<crate::bound::PoseBound>) {
+        let (min_m, max_m) = &self.search_box_m;
+        let fit = match start {
+            // Two sensors give 12 real equations for 5 + 2 unknowns; fewer
+            // cannot determine a pose.
+            _ if model.problem().observations.len() < 2 => Fit {
+                pose: start.copied().unwrap_or(Pose::new(*min_m, Vector3::z())),
+                cost: f64::NAN,
+                iterations: 0,
+                converged: false,
+            },
+            Some(s) => model.fit(s, &self.options),
+            None => model.fit_global(min_m, max_m, &self.options),
+        };
+        let pose = match start {
+            Some(s) => fit.pose.in_hemisphere_of(&s.normal),
+            None => fit.pose,
+        };
+        (fit, pose, crate::bound::pose_bound_of(model, &pose))
     }
 
     /// Fit every point of a capture.

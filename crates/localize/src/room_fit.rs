@@ -1,17 +1,19 @@
-//! The pose fit of eq. (38) and its Cramér-Rao bound with the room's field
-//! model (crate::room): the same variable projection of the phases
-//! (eq. 42) and the same Levenberg-Marquardt driver as crate::solver, but
-//! the model field is complex (a conductor's image is), so the residual and
-//! its Jacobian are formed in complex arithmetic, and the phases no longer
-//! decouple from the pose in the bound (eliminated by their Schur
-//! complement, as crate::bound does for whitened sensors).
+//! The room's field model (crate::room) as the field model of the one pose
+//! fit and bound of crate::solver and crate::bound: complex (a conductor's
+//! image is), so the phases no longer decouple from the pose in the bound.
+//! Its field costs up to a hundred point-dipole evaluations per sensor, so
+//! its fit runs on an anchored surrogate ([`fit_anchored`]).
 
-use crate::bound::PoseBound;
+pub use crate::solver::{fit_pose, fit_pose_global};
+
 use crate::pose::tangent_basis;
-use crate::room::{Quadrature, RoomModel, SensorGeometry};
-use crate::solver::{Fit, FitProblem, Observation, SolverOptions, retract, whitened_terms};
-use crate::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
-use nalgebra::{Matrix5, SMatrix, Vector3, Vector5, Vector6};
+use crate::room::{FieldColumns, Quadrature, RoomModel, SensorGeometry};
+use crate::solver::{
+    Basis, FieldModel, Fit, FitProblem, ModelField, SolverOptions, add_normal, fit_lm,
+    mirror_upper, retract,
+};
+use crate::{CVector3, Complex64, Pose, SensorAddress};
+use nalgebra::{Matrix5, Vector3, Vector5};
 use std::collections::BTreeMap;
 
 /// What the host knows of the room beyond the sensors' positions and
@@ -62,67 +64,59 @@ pub struct RoomFitProblem<'a> {
     pub geometry: &'a [SensorGeometry],
 }
 
-/// The six projected residuals `W(z e^{-jα} − h)` of one sensor and their
-/// derivatives, for a complex model field `h` with columns `cols`;
-/// `α = arg((Wh)ᴴ(Wz))` (eq. 42), `W = I/σ` where the observation has no
-/// whitening.
-pub fn complex_terms(
-    obs: &Observation,
-    h: &CVector3,
-    cols: &[CVector3; 5],
-    inv_sigma: f64,
-) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
-    match &obs.whitening {
-        // W = I/σ: scalings, not the seven products of a 3×3 complex matrix.
-        None => whitened_terms(
-            obs.field * Complex64::new(inv_sigma, 0.0),
-            |x: &CVector3| x * Complex64::new(inv_sigma, 0.0),
-            h,
-            cols,
-        ),
-        Some(w) => whitened_terms(w * obs.field, |x: &CVector3| w * x, h, cols),
+/// The room's field with the full disc rules of its model: the field model
+/// of a fit ([`FieldModel::fit`] is the anchored search of [`fit_anchored`])
+/// and of its bound.
+impl FieldModel for RoomFitProblem<'_> {
+    type Field = CVector3;
+    fn problem(&self) -> &FitProblem<'_> {
+        &self.base
+    }
+    fn field(&self, i: usize, pose: &Pose) -> CVector3 {
+        ByRules(self, None).field(i, pose)
+    }
+    fn field_with_pose_columns(&self, i: usize, pose: &Pose, b: &Basis) -> FieldColumns {
+        ByRules(self, None).field_with_pose_columns(i, pose, b)
+    }
+    fn fit(&self, start: &Pose, options: &SolverOptions) -> Fit {
+        fit_anchored(self, start, options)
+    }
+    /// The point dipole's coarse search of the box (the room's field differs
+    /// from it by centimetres, well inside its basin), then the room's fit
+    /// from there.
+    fn fit_global(&self, min_m: &Vector3<f64>, max_m: &Vector3<f64>, o: &SolverOptions) -> Fit {
+        self.fit(&self.base.fit_global(min_m, max_m, o).pose, o)
     }
 }
 
-/// `min_α ‖W(z − h e^{jα})‖²` for a complex model field.
-pub fn complex_observation_cost(obs: &Observation, h: &CVector3, inv_sigma: f64) -> f64 {
-    let w = obs
-        .whitening
-        .unwrap_or_else(|| CMatrix3::identity() * Complex64::new(inv_sigma, 0.0));
-    let wz = w * obs.field;
-    let wh = w * h;
-    (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm()).max(0.0)
+/// The room's field with each sensor's disc rules (the model's own where
+/// `None`); [`fit_lm`] on it is the reference the anchored fit is held
+/// against (the same minimum, at several times the cost).
+#[derive(Debug, Clone, Copy)]
+pub struct ByRules<'a>(pub &'a RoomFitProblem<'a>, pub Option<&'a [Quadrature]>);
+
+impl ByRules<'_> {
+    fn rule(&self, i: usize) -> Quadrature {
+        self.1.map_or(self.0.model.quadrature, |r| r[i])
+    }
 }
 
-/// model.md's cost at `pose` with the room's field.
-pub fn cost(problem: &RoomFitProblem<'_>, pose: &Pose) -> f64 {
-    cost_over(problem, std::iter::repeat(problem.model.quadrature), pose)
-}
-
-/// [`cost`] with each sensor's disc rules `rules`.
-pub fn cost_by(problem: &RoomFitProblem<'_>, rules: &[Quadrature], pose: &Pose) -> f64 {
-    cost_over(problem, rules.iter().copied(), pose)
-}
-
-fn cost_over(
-    problem: &RoomFitProblem<'_>,
-    rules: impl Iterator<Item = Quadrature>,
-    pose: &Pose,
-) -> f64 {
-    let inv_sigma = problem.base.sigma_a_per_m.recip();
-    problem
-        .base
-        .observations
-        .iter()
-        .zip(problem.geometry)
-        .zip(rules)
-        .map(|((o, g), rule)| {
-            let h = problem
-                .model
-                .sensor_field_by(rule, g, pose, problem.base.moment_am2);
-            complex_observation_cost(o, &h, inv_sigma)
-        })
-        .sum()
+impl FieldModel for ByRules<'_> {
+    type Field = CVector3;
+    fn problem(&self) -> &FitProblem<'_> {
+        &self.0.base
+    }
+    fn field(&self, i: usize, pose: &Pose) -> CVector3 {
+        let p = self.0;
+        p.model
+            .sensor_field_by(self.rule(i), &p.geometry[i], pose, p.base.moment_am2)
+    }
+    fn field_with_pose_columns(&self, i: usize, pose: &Pose, b: &Basis) -> FieldColumns {
+        let p = self.0;
+        let (g, m) = (&p.geometry[i], p.base.moment_am2);
+        p.model
+            .sensor_field_with_pose_columns_by(self.rule(i), g, pose, m, &b.0, &b.1)
+    }
 }
 
 /// Each sensor's disc rules for a fit from `start`: the smallest whose error
@@ -141,66 +135,6 @@ pub fn fit_rules(problem: &RoomFitProblem<'_>, start: &Pose) -> Vec<Quadrature> 
             )
         })
         .collect()
-}
-
-fn normal_equations(
-    problem: &RoomFitProblem<'_>,
-    rules: &[Quadrature],
-    pose: &Pose,
-) -> (f64, Matrix5<f64>, Vector5<f64>) {
-    let (u, v) = tangent_basis(&pose.normal);
-    let inv_sigma = problem.base.sigma_a_per_m.recip();
-    let mut jtj = Matrix5::zeros();
-    let mut jtr = Vector5::zeros();
-    let mut cost = 0.0;
-    for ((o, g), rule) in problem
-        .base
-        .observations
-        .iter()
-        .zip(problem.geometry)
-        .zip(rules)
-    {
-        let (h, cols) = problem.model.sensor_field_with_pose_columns_by(
-            *rule,
-            g,
-            pose,
-            problem.base.moment_am2,
-            &u,
-            &v,
-        );
-        let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
-        cost += r.norm_squared();
-        jtj += j.tr_mul(&j);
-        jtr += j.tr_mul(&r);
-    }
-    (cost, jtj, jtr)
-}
-
-/// Levenberg-Marquardt on the room's field at every step, with the disc
-/// rules `rules` (one per sensor; [`fit_rules`] for those [`fit_pose`]
-/// takes): the reference [`fit_pose`] is held against (the same minimum, at
-/// several times the cost).
-pub fn fit_pose_direct(
-    problem: &RoomFitProblem<'_>,
-    rules: &[Quadrature],
-    start: &Pose,
-    options: &SolverOptions,
-) -> Fit {
-    let settings = crate::solver::lm_settings(options);
-    let done = crate::solver::stopping_rule(options);
-    let out = crate::lm::minimize(
-        *start,
-        &settings,
-        |p| normal_equations(problem, rules, p),
-        retract,
-        done,
-    );
-    Fit {
-        pose: out.state,
-        cost: out.cost,
-        iterations: out.iterations,
-        converged: out.converged,
-    }
 }
 
 /// How far apart two poses are: position, m, and normal, rad.
@@ -249,10 +183,9 @@ impl Correction {
                 let (h, cols) = problem
                     .model
                     .sensor_field_with_pose_columns_by(*rule, g, anchor, m, &basis.0, &basis.1);
-                cost += complex_observation_cost(o, &h, inv_sigma);
-                let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
-                jtj += j.tr_mul(&j);
-                jtr += j.tr_mul(&r);
+                cost += CVector3::cost(o, &h, inv_sigma);
+                let (r, j) = CVector3::terms(o, &h, &cols, inv_sigma);
+                add_normal(&mut jtj, &mut jtr, &r, &j);
                 let (hd, cd) = crate::dipole::field_with_pose_columns(
                     &g.position_m,
                     anchor,
@@ -266,6 +199,7 @@ impl Correction {
                 )
             })
             .collect();
+        mirror_upper(&mut jtj);
         (
             Self {
                 anchor: *anchor,
@@ -276,58 +210,51 @@ impl Correction {
             (jtj, jtr),
         )
     }
+}
 
-    /// The normal equations of the surrogate: the point dipole at `pose`
-    /// plus the room's difference at the anchor, carried to first order.
-    fn normal_equations(
-        &self,
-        problem: &RoomFitProblem<'_>,
-        pose: &Pose,
-    ) -> (f64, Matrix5<f64>, Vector5<f64>) {
-        let (u, v) = tangent_basis(&pose.normal);
-        let (ua, va) = self.basis;
-        let dn = pose.normal.into_inner() - self.anchor.normal.into_inner();
-        let dp = pose.position_m - self.anchor.position_m;
+/// The surrogate of [`fit_anchored`]: the point dipole at a pose plus the
+/// room's difference at the anchor, carried to first order.
+struct Surrogate<'a>(&'a RoomFitProblem<'a>, Correction);
+
+impl FieldModel for Surrogate<'_> {
+    type Field = CVector3;
+    fn problem(&self) -> &FitProblem<'_> {
+        &self.0.base
+    }
+    fn field(&self, i: usize, pose: &Pose) -> CVector3 {
+        self.field_with_pose_columns(i, pose, &tangent_basis(&pose.normal))
+            .0
+    }
+    #[inline]
+    fn field_with_pose_columns(&self, i: usize, pose: &Pose, (u, v): &Basis) -> FieldColumns {
+        let Self(problem, c) = self;
+        let (ua, va) = c.basis;
+        let dn = pose.normal.into_inner() - c.anchor.normal.into_inner();
+        let dp = pose.position_m - c.anchor.position_m;
         let delta = [dp.x, dp.y, dp.z, dn.dot(&ua), dn.dot(&va)];
-        let inv_sigma = problem.base.sigma_a_per_m.recip();
-        let mut jtj = Matrix5::zeros();
-        let mut jtr = Vector5::zeros();
-        let mut cost = 0.0;
-        for ((o, g), (dh, dcols)) in problem
-            .base
-            .observations
-            .iter()
-            .zip(problem.geometry)
-            .zip(&self.terms)
-        {
-            let (hd, cd) = crate::dipole::field_with_pose_columns(
-                &g.position_m,
-                pose,
-                problem.base.moment_am2,
-                &u,
-                &v,
-            );
-            let mut h = to_c(&hd) + dh;
-            for (c, d) in dcols.iter().zip(delta) {
-                h += c * Complex64::new(d, 0.0);
-            }
-            let turn = |w: &Vector3<f64>| {
-                dcols[3] * Complex64::new(w.dot(&ua), 0.0)
-                    + dcols[4] * Complex64::new(w.dot(&va), 0.0)
-            };
-            let cols = [
-                to_c(&cd[0]) + dcols[0],
-                to_c(&cd[1]) + dcols[1],
-                to_c(&cd[2]) + dcols[2],
-                to_c(&cd[3]) + turn(&u),
-                to_c(&cd[4]) + turn(&v),
-            ];
-            let (r, j) = complex_terms(o, &h, &cols, inv_sigma);
-            cost += r.norm_squared();
-            jtj += j.tr_mul(&j);
-            jtr += j.tr_mul(&r);
+        let (dh, dcols) = &c.terms[i];
+        let (hd, cd) = crate::dipole::field_with_pose_columns(
+            &problem.geometry[i].position_m,
+            pose,
+            problem.base.moment_am2,
+            u,
+            v,
+        );
+        let mut h = to_c(&hd) + dh;
+        for (c, d) in dcols.iter().zip(delta) {
+            h += c * Complex64::new(d, 0.0);
         }
-        (cost, jtj, jtr)
+        let turn = |w: &Vector3<f64>| {
+            dcols[3] * Complex64::new(w.dot(&ua), 0.0) + dcols[4] * Complex64::new(w.dot(&va), 0.0)
+        };
+        let cols = [
+            to_c(&cd[0]) + dcols[0],
+            to_c(&cd[1]) + dcols[1],
+            to_c(&cd[2]) + dcols[2],
+            to_c(&cd[3]) + turn(u),
+            to_c(&cd[4]) + turn(v),
+        ];
+        (h, cols)
     }
 }
 
@@ -352,10 +279,9 @@ impl Correction {
 /// The cost reported is the room's cost at the returned pose, by those
 /// rules, to a thousandth of a unit of χ² (after a last step that lowers it
 /// by less than a hundredth, its Gauss-Newton model's).
-pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
+pub fn fit_anchored(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
     const MAX_ANCHORS: u32 = 12;
     const PREDICTED_DECREASE: f64 = 0.01;
-    let settings = crate::solver::lm_settings(options);
     // The first anchor's surrogate is itself a few micrometres off the
     // room's minimum, and the Gauss-Newton step after it converges
     // quadratically: a run on it to 1e-9 only chases the cost's rounding
@@ -366,11 +292,6 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
         step_tolerance_rad: options.step_tolerance_rad.max(1e-7),
         ..*options
     };
-    // Both rules on locals declared before either, so that they are one
-    // type.
-    let base = *options;
-    let first_done = crate::solver::stopping_rule(&first);
-    let done = crate::solver::stopping_rule(&base);
     // The anchors stop when the surrogate's minimum is the anchor itself to
     // well below any error the noise allows (the bound is 1e-4 m and above).
     let (tol_m, tol_rad) = (
@@ -379,6 +300,7 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
     );
     // Chosen once, so that every anchor sees the same model and they settle.
     let rules = fit_rules(problem, start);
+    let by_rules = ByRules(problem, Some(&rules));
     let mut anchor = *start;
     let mut iterations = 0;
     let mut converged = false;
@@ -419,7 +341,7 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
                     converged = true;
                     break;
                 }
-                let next_cost = cost_by(problem, &rules, &next);
+                let next_cost = crate::solver::cost(&by_rules, &next);
                 if next_cost <= cost {
                     iterations += 1;
                     anchor = next;
@@ -433,21 +355,16 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
                 }
             }
         }
-        let rule = if previous.is_none() {
-            &first_done
-        } else {
-            &done
+        // The surrogate's runs stop by the step and cost rules alone.
+        let run = if previous.is_none() { first } else { *options };
+        let run = SolverOptions {
+            decrease_tolerance: 0.0,
+            ..run
         };
-        let out = crate::lm::minimize(
-            anchor,
-            &settings,
-            |p| correction.normal_equations(problem, p),
-            retract,
-            rule,
-        );
+        let out = fit_lm(&Surrogate(problem, correction), &anchor, &run);
         iterations += out.iterations;
-        let (dm, da) = moved(&anchor, &out.state);
-        if !out.state.position_m.iter().all(|x| x.is_finite()) {
+        let (dm, da) = moved(&anchor, &out.pose);
+        if !out.pose.position_m.iter().all(|x| x.is_finite()) {
             break;
         }
         if dm < tol_m && da < tol_rad {
@@ -456,14 +373,14 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
         }
         if let Some((pm, pa)) = previous {
             if settled(dm, pm, tol_m) && settled(da, pa, tol_rad) {
-                anchor = out.state;
-                cost = cost_by(problem, &rules, &anchor);
+                anchor = out.pose;
+                cost = crate::solver::cost(&by_rules, &anchor);
                 converged = out.converged;
                 break;
             }
         }
         previous = Some((dm, da));
-        anchor = out.state;
+        anchor = out.pose;
     }
     Fit {
         pose: anchor,
@@ -473,57 +390,52 @@ pub fn fit_pose(problem: &RoomFitProblem<'_>, start: &Pose, options: &SolverOpti
     }
 }
 
-/// A start from nowhere: the point dipole's coarse search of the box (the
-/// room's field differs from it by centimetres, well inside its basin),
-/// then the room's fit from there.
-pub fn fit_pose_global(
-    problem: &RoomFitProblem<'_>,
-    box_min_m: &Vector3<f64>,
-    box_max_m: &Vector3<f64>,
-    options: &SolverOptions,
-) -> Fit {
-    let coarse = crate::solver::fit_pose_global(&problem.base, box_min_m, box_max_m, options);
-    fit_pose(problem, &coarse.pose, options)
-}
-
-/// The Cramér-Rao bound of the pose from sensors of `geometry` with noise
-/// whitenings `W` (one per sensor, same order): `F = Σ (F_pp − F_pα F_αp / F_αα)`
-/// with `F_pp = 2 Re((WJ)ᴴWJ)`, `F_pα = −2 Im((WJ)ᴴWh)`, `F_αα = 2‖Wh‖²`.
-pub fn pose_bound(
-    model: &RoomModel,
-    sensors: &[(SensorGeometry, CMatrix3)],
-    pose: &Pose,
-    moment_am2: f64,
-) -> Option<PoseBound> {
-    let (u, v) = tangent_basis(&pose.normal);
-    let mut info = Matrix5::zeros();
-    for (g, w) in sensors {
-        let (h, cols) = model.sensor_field_with_pose_columns(g, pose, moment_am2, &u, &v);
-        let wh = w * h;
-        let wc = cols.map(|c| w * c);
-        let f_aa = 2.0 * wh.norm_squared();
-        let f_pa: [f64; 5] = std::array::from_fn(|i| -2.0 * wc[i].dotc(&wh).im);
-        for i in 0..5 {
-            for j in 0..5 {
-                let f_pp = 2.0 * wc[i].dotc(&wc[j]).re;
-                info[(i, j)] += f_pp
-                    - if f_aa > 0.0 {
-                        f_pa[i] * f_pa[j] / f_aa
-                    } else {
-                        0.0
-                    };
-            }
-        }
-    }
-    PoseBound::of_information(info)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bound::PoseBound;
     use crate::room::{CoilModel, Conductor, Side, TxModel};
+    use crate::solver::Observation;
     use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
+    use crate::{CMatrix3, CVector3};
     use nalgebra::Rotation3;
+
+    fn fit_pose_direct(
+        problem: &RoomFitProblem<'_>,
+        rules: &[Quadrature],
+        start: &Pose,
+        options: &SolverOptions,
+    ) -> Fit {
+        fit_lm(&ByRules(problem, Some(rules)), start, options)
+    }
+
+    /// The room's bound from sensors of `geometry` with their whitenings.
+    fn pose_bound(
+        model: &RoomModel,
+        sensors: &[(SensorGeometry, CMatrix3)],
+        pose: &Pose,
+        moment: f64,
+    ) -> Option<PoseBound> {
+        let geometry: Vec<_> = sensors.iter().map(|s| s.0).collect();
+        let obs: Vec<_> = sensors
+            .iter()
+            .map(|(g, w)| Observation {
+                whitening: Some(*w),
+                ..Observation::new(g.position_m, CVector3::zeros())
+            })
+            .collect();
+        let base = FitProblem {
+            observations: &obs,
+            moment_am2: moment,
+            sigma_a_per_m: f64::NAN,
+        };
+        let problem = RoomFitProblem {
+            base,
+            model,
+            geometry: &geometry,
+        };
+        crate::bound::pose_bound_of(&problem, pose)
+    }
 
     fn room() -> RoomModel {
         RoomModel {

@@ -6,10 +6,17 @@
 //!
 //! The normal is moved in its tangent plane (`n' = normalize(n + a·u + b·v)`)
 //! rather than in (θ, φ), so poses at the poles are no harder than others.
+//!
+//! The fit is generic over the field model ([`FieldModel`]): model.md's point
+//! dipole ([`FitProblem`], a real field) and the room's (crate::room_fit, a
+//! complex one) are each a monomorphised instance of the same search.
 
 use crate::pose::tangent_basis;
 use crate::{CMatrix3, CVector3, Complex64, Pose};
 use nalgebra::{Matrix5, SMatrix, Unit, Vector3, Vector5, Vector6};
+
+/// The tangent basis `(u, v)` of a pose's normal.
+pub type Basis = (Vector3<f64>, Vector3<f64>);
 
 /// One sensor's contribution to a fit: where it is, its field estimate
 /// `z = G·V_RX = (H + w)·e^{jα}` in the navigation frame, and the whitening
@@ -106,26 +113,172 @@ pub(crate) fn apply(w: &CMatrix3, x: &Vector3<f64>) -> CVector3 {
     )
 }
 
-/// Real and imaginary parts of the six whitened, projected residuals
-/// `W(z·e^{-jα} − h)` of one sensor, and their derivative with respect to
-/// `(x, y, z, a, b)`, α following eq. (42): `α = arg((Wh)ᴴ(Wz))`.
-#[inline]
-pub(crate) fn sensor_terms(
-    obs: &Observation,
-    pose: &Pose,
-    basis: &(Vector3<f64>, Vector3<f64>),
-    moment: f64,
-    inv_sigma: f64,
-) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
-    let (h, cols) =
-        crate::dipole::field_with_pose_columns(&obs.position_m, pose, moment, &basis.0, &basis.1);
-    match &obs.whitening {
-        None => isotropic_terms(&obs.field, &h, &cols, inv_sigma),
-        Some(w) => whitened_terms(w * obs.field, |x: &Vector3<f64>| apply(w, x), &h, &cols),
+/// The forward model of a fit and of its bound: the model field `H` at each
+/// observation's sensor for a pose, and its five pose columns
+/// `∂H/∂(x, y, z, a, b)`, the normal moved along a tangent [`Basis`].
+pub trait FieldModel {
+    /// One sensor's model field: real for the point dipole, complex where a
+    /// conductor's image is in it.
+    type Field: ModelField;
+    /// The observations, the moment and σ.
+    fn problem(&self) -> &FitProblem<'_>;
+    /// `H` at observation `i`'s sensor.
+    fn field(&self, i: usize, pose: &Pose) -> Self::Field;
+    /// `H` at observation `i`'s sensor with its pose columns.
+    fn field_with_pose_columns(
+        &self,
+        i: usize,
+        pose: &Pose,
+        basis: &Basis,
+    ) -> (Self::Field, [Self::Field; 5]);
+    /// The fit from `start`: Levenberg-Marquardt on this field.
+    fn fit(&self, start: &Pose, options: &SolverOptions) -> Fit
+    where
+        Self: Sized,
+    {
+        fit_lm(self, start, options)
+    }
+    /// The fit from nowhere: [`GlobalSearch::default`]'s search of the box.
+    fn fit_global(&self, min_m: &Vector3<f64>, max_m: &Vector3<f64>, o: &SolverOptions) -> Fit
+    where
+        Self: Sized,
+    {
+        fit_pose_multistart(self, min_m, max_m, &GlobalSearch::default(), o)
     }
 }
 
-/// [`sensor_terms`] for `W = I/σ`, in real arithmetic: with a real model
+/// What a fit and a bound take from one sensor's model field `h` and its pose
+/// columns `cols`, in the arithmetic of its kind.
+pub trait ModelField: Sized {
+    /// Real and imaginary parts of the six whitened, projected residuals
+    /// `W(z·e^{-jα} − h)` and their derivative with respect to
+    /// `(x, y, z, a, b)`, α following eq. (42): `α = arg((Wh)ᴴ(Wz))`;
+    /// `W = I/σ` where the observation has no whitening.
+    fn terms(
+        obs: &Observation,
+        h: &Self,
+        cols: &[Self; 5],
+        inv_sigma: f64,
+    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>);
+    /// `min_α ‖W(z − h e^{jα})‖²`.
+    fn cost(obs: &Observation, h: &Self, inv_sigma: f64) -> f64;
+    /// One sensor's Fisher information with the whitening `W`:
+    /// `F_αα = 2‖Wh‖²`, `F_pα = −2 Im((WJ)ᴴWh)` and the upper triangle of
+    /// `F_pp = 2 Re((WJ)ᴴWJ)` (crate::bound).
+    fn information(w: &CMatrix3, h: &Self, cols: &[Self; 5]) -> (f64, [f64; 5], Matrix5<f64>);
+}
+
+impl ModelField for Vector3<f64> {
+    #[inline]
+    fn terms(
+        obs: &Observation,
+        h: &Self,
+        cols: &[Self; 5],
+        inv_sigma: f64,
+    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+        match &obs.whitening {
+            None => isotropic_terms(&obs.field, h, cols, inv_sigma),
+            Some(w) => whitened_terms(w * obs.field, |x: &Vector3<f64>| apply(w, x), h, cols),
+        }
+    }
+
+    fn cost(obs: &Observation, h: &Self, inv_sigma: f64) -> f64 {
+        match &obs.whitening {
+            None => crate::phase::phase_free_residual(h, &obs.field) * inv_sigma * inv_sigma,
+            Some(w) => {
+                let wz = w * obs.field;
+                let wh = apply(w, h);
+                (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm_sqr().sqrt())
+                    .max(0.0)
+            }
+        }
+    }
+
+    #[inline]
+    fn information(w: &CMatrix3, h: &Self, cols: &[Self; 5]) -> (f64, [f64; 5], Matrix5<f64>) {
+        // Every term is `(Wa)ᴴ(Wb) = aᵀ·WᴴW·b` of real vectors: with
+        // `WᴴW = M + jN` (M symmetric, N antisymmetric) the information
+        // takes real 3×3 products only, half the complex ones' work.
+        let (m, n) = crate::bound::gram(w);
+        let nh = n * h;
+        let mcols = cols.map(|c| m * c);
+        let mut f_pp = Matrix5::zeros();
+        for i in 0..5 {
+            for j in i..5 {
+                f_pp[(i, j)] = 2.0 * cols[i].dot(&mcols[j]);
+            }
+        }
+        let f_pa = std::array::from_fn(|i| -2.0 * cols[i].dot(&nh));
+        (2.0 * h.dot(&(m * h)), f_pa, f_pp)
+    }
+}
+
+impl ModelField for CVector3 {
+    #[inline]
+    fn terms(
+        obs: &Observation,
+        h: &Self,
+        cols: &[Self; 5],
+        inv_sigma: f64,
+    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+        match &obs.whitening {
+            // W = I/σ: scalings, not the seven products of a 3×3 complex matrix.
+            None => whitened_terms(
+                obs.field * Complex64::new(inv_sigma, 0.0),
+                |x: &CVector3| x * Complex64::new(inv_sigma, 0.0),
+                h,
+                cols,
+            ),
+            Some(w) => whitened_terms(w * obs.field, |x: &CVector3| w * x, h, cols),
+        }
+    }
+
+    fn cost(obs: &Observation, h: &Self, inv_sigma: f64) -> f64 {
+        let w = obs
+            .whitening
+            .unwrap_or_else(|| CMatrix3::identity() * Complex64::new(inv_sigma, 0.0));
+        let wz = w * obs.field;
+        let wh = w * h;
+        (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm()).max(0.0)
+    }
+
+    fn information(w: &CMatrix3, h: &Self, cols: &[Self; 5]) -> (f64, [f64; 5], Matrix5<f64>) {
+        let wh = w * h;
+        let wc = cols.map(|c| w * c);
+        let mut f_pp = Matrix5::zeros();
+        for i in 0..5 {
+            for j in i..5 {
+                f_pp[(i, j)] = 2.0 * wc[i].dotc(&wc[j]).re;
+            }
+        }
+        let f_pa = std::array::from_fn(|i| -2.0 * wc[i].dotc(&wh).im);
+        (2.0 * wh.norm_squared(), f_pa, f_pp)
+    }
+}
+
+/// model.md's point dipole at each observation's position.
+impl FieldModel for FitProblem<'_> {
+    type Field = Vector3<f64>;
+    fn problem(&self) -> &FitProblem<'_> {
+        self
+    }
+    #[inline]
+    fn field(&self, i: usize, pose: &Pose) -> Vector3<f64> {
+        crate::dipole::field(&self.observations[i].position_m, pose, self.moment_am2)
+    }
+    #[inline]
+    fn field_with_pose_columns(
+        &self,
+        i: usize,
+        pose: &Pose,
+        b: &Basis,
+    ) -> (Vector3<f64>, [Vector3<f64>; 5]) {
+        let p = &self.observations[i].position_m;
+        crate::dipole::field_with_pose_columns(p, pose, self.moment_am2, &b.0, &b.1)
+    }
+}
+
+/// [`ModelField::terms`] of a real field for `W = I/σ`, in real arithmetic: with a real model
 /// field, `c = hᵀz`, and the residual's imaginary part is that of `z·e`.
 #[inline]
 fn isotropic_terms(
@@ -165,7 +318,7 @@ fn isotropic_terms(
     (res, jac)
 }
 
-/// [`sensor_terms`] with a whitening matrix (crate::noise), from `wz = Wz`
+/// [`ModelField::terms`] with a whitening matrix (crate::noise), from `wz = Wz`
 /// and `whiten`, `x ↦ Wx`: for the point dipole's real model field, and for
 /// the room's complex one (crate::room_fit).
 #[inline(always)]
@@ -213,51 +366,45 @@ pub(crate) fn whitened_terms<H>(
     (res, jac)
 }
 
-/// `min_α ‖W(z − h e^{jα})‖²` for one observation.
-pub fn observation_cost(obs: &Observation, h: &Vector3<f64>, inv_sigma: f64) -> f64 {
-    match &obs.whitening {
-        None => crate::phase::phase_free_residual(h, &obs.field) * inv_sigma * inv_sigma,
-        Some(w) => {
-            let wz = w * obs.field;
-            let wh = apply(w, h);
-            (wz.norm_squared() + wh.norm_squared() - 2.0 * wh.dotc(&wz).norm_sqr().sqrt()).max(0.0)
-        }
-    }
-}
-
 /// The cost at `pose`: model.md's `Σ min_α ‖z − H e^{jα}‖²/σ²`, each term
 /// weighted by its observation's whitening where it has one.
-pub fn cost(problem: &FitProblem<'_>, pose: &Pose) -> f64 {
+pub fn cost<M: FieldModel>(model: &M, pose: &Pose) -> f64 {
+    let problem = model.problem();
     let inv_sigma = problem.sigma_a_per_m.recip();
-    problem
-        .observations
-        .iter()
-        .map(|o| {
-            observation_cost(
-                o,
-                &crate::dipole::field(&o.position_m, pose, problem.moment_am2),
-                inv_sigma,
-            )
-        })
+    let obs = problem.observations.iter().enumerate();
+    obs.map(|(i, o)| M::Field::cost(o, &model.field(i, pose), inv_sigma))
         .sum()
 }
 
 /// The stacked projected residual vector (6 per sensor) and its Jacobian in
 /// the local coordinates `(x, y, z, a, b)` around `pose`; for tests and for
 /// callers that need the full matrices.
-pub fn residuals_and_jacobian(problem: &FitProblem<'_>, pose: &Pose) -> (Vec<f64>, Vec<[f64; 5]>) {
-    let basis = tangent_basis(&pose.normal);
-    let inv_sigma = problem.sigma_a_per_m.recip();
-    let mut res = Vec::with_capacity(6 * problem.observations.len());
-    let mut jac = Vec::with_capacity(6 * problem.observations.len());
-    for o in problem.observations {
-        let (r, j) = sensor_terms(o, pose, &basis, problem.moment_am2, inv_sigma);
+pub fn residuals_and_jacobian<M: FieldModel>(model: &M, pose: &Pose) -> (Vec<f64>, Vec<[f64; 5]>) {
+    let (mut res, mut jac) = (Vec::new(), Vec::new());
+    each_sensor_terms(model, pose, |r, j| {
         for i in 0..6 {
             res.push(r[i]);
             jac.push([j[(i, 0)], j[(i, 1)], j[(i, 2)], j[(i, 3)], j[(i, 4)]]);
         }
-    }
+    });
     (res, jac)
+}
+
+/// [`ModelField::terms`] of every observation at `pose`, in order.
+#[inline(always)]
+fn each_sensor_terms<M: FieldModel>(
+    model: &M,
+    pose: &Pose,
+    mut each: impl FnMut(&Vector6<f64>, &SMatrix<f64, 6, 5>),
+) {
+    let basis = tangent_basis(&pose.normal);
+    let problem = model.problem();
+    let inv_sigma = problem.sigma_a_per_m.recip();
+    for (i, o) in problem.observations.iter().enumerate() {
+        let (h, cols) = model.field_with_pose_columns(i, pose, &basis);
+        let (r, j) = M::Field::terms(o, &h, &cols, inv_sigma);
+        each(&r, &j);
+    }
 }
 
 /// Move `pose` by the local step `(dx, dy, dz, a, b)`.
@@ -270,39 +417,57 @@ pub fn retract(pose: &Pose, step: &Vector5<f64>) -> Pose {
     }
 }
 
-fn normal_equations(problem: &FitProblem<'_>, pose: &Pose) -> (f64, Matrix5<f64>, Vector5<f64>) {
-    let basis = tangent_basis(&pose.normal);
-    let inv_sigma = problem.sigma_a_per_m.recip();
+fn normal_equations<M: FieldModel>(model: &M, pose: &Pose) -> (f64, Matrix5<f64>, Vector5<f64>) {
     let mut jtj = Matrix5::zeros();
     let mut jtr = Vector5::zeros();
     let mut cost = 0.0;
-    for o in problem.observations {
-        let (r, j) = sensor_terms(o, pose, &basis, problem.moment_am2, inv_sigma);
+    each_sensor_terms(model, pose, |r, j| {
         cost += r.norm_squared();
-        // The upper triangle only: JᵀJ is symmetric.
-        for a in 0..5 {
-            let ja = j.column(a);
-            jtr[a] += ja.dot(&r);
-            for b in a..5 {
-                jtj[(a, b)] += ja.dot(&j.column(b));
-            }
-        }
-    }
-    for a in 0..5 {
-        for b in 0..a {
-            jtj[(a, b)] = jtj[(b, a)];
-        }
-    }
+        add_normal(&mut jtj, &mut jtr, r, j);
+    });
+    mirror_upper(&mut jtj);
     (cost, jtj, jtr)
 }
 
-/// Levenberg-Marquardt from `start`.
-pub fn fit_pose(problem: &FitProblem<'_>, start: &Pose, options: &SolverOptions) -> Fit {
+/// Adds one sensor's `Jᵀr` and the upper triangle of its `JᵀJ` (symmetric).
+#[inline(always)]
+pub(crate) fn add_normal(
+    jtj: &mut Matrix5<f64>,
+    jtr: &mut Vector5<f64>,
+    r: &Vector6<f64>,
+    j: &SMatrix<f64, 6, 5>,
+) {
+    for a in 0..5 {
+        let ja = j.column(a);
+        jtr[a] += ja.dot(r);
+        for b in a..5 {
+            jtj[(a, b)] += ja.dot(&j.column(b));
+        }
+    }
+}
+
+/// The lower triangle of a symmetric matrix from its upper one.
+pub(crate) fn mirror_upper(m: &mut Matrix5<f64>) {
+    for a in 0..5 {
+        for b in 0..a {
+            m[(a, b)] = m[(b, a)];
+        }
+    }
+}
+
+/// The fit from `start` with `model`'s own search: Levenberg-Marquardt for
+/// the point dipole, the anchored surrogate for the room (crate::room_fit).
+pub fn fit_pose<M: FieldModel>(model: &M, start: &Pose, options: &SolverOptions) -> Fit {
+    model.fit(start, options)
+}
+
+/// Levenberg-Marquardt from `start` on `model`'s field at every step.
+pub fn fit_lm<M: FieldModel>(model: &M, start: &Pose, options: &SolverOptions) -> Fit {
     let rule = stopping_rule(options);
     let out = crate::lm::minimize_seeing(
         *start,
         &lm_settings(options),
-        |p| normal_equations(problem, p),
+        |p| normal_equations(model, p),
         retract,
         |step, before, after, jtj, jtr| {
             rule(step, before, after)
@@ -385,27 +550,22 @@ impl GlobalSearch {
     }
 }
 
-/// A coarse search over a box for a start when no prior pose is known: the
-/// cost on a grid of positions × normals, then Levenberg-Marquardt from the
-/// best few, keeping the best result.
-pub fn fit_pose_global(
-    problem: &FitProblem<'_>,
+/// A coarse search over a box for a start when no prior pose is known
+/// ([`FieldModel::fit_global`]; for the point dipole the cost on a grid of
+/// positions × normals, then Levenberg-Marquardt from the best few, keeping
+/// the best result).
+pub fn fit_pose_global<M: FieldModel>(
+    model: &M,
     box_min_m: &Vector3<f64>,
     box_max_m: &Vector3<f64>,
     options: &SolverOptions,
 ) -> Fit {
-    fit_pose_multistart(
-        problem,
-        box_min_m,
-        box_max_m,
-        &GlobalSearch::default(),
-        options,
-    )
+    model.fit_global(box_min_m, box_max_m, options)
 }
 
-/// [`fit_pose_global`] with the grid and the number of starts of `search`.
-pub fn fit_pose_multistart(
-    problem: &FitProblem<'_>,
+/// A search of the box with the grid and the number of starts of `search`.
+pub fn fit_pose_multistart<M: FieldModel>(
+    problem: &M,
     box_min_m: &Vector3<f64>,
     box_max_m: &Vector3<f64>,
     search: &GlobalSearch,
@@ -441,7 +601,7 @@ pub fn fit_pose_multistart(
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut best: Option<Fit> = None;
     for (_, start) in candidates.iter().take(search.starts.max(1)) {
-        let fit = fit_pose(problem, start, options);
+        let fit = problem.fit(start, options);
         if best.as_ref().is_none_or(|b| fit.cost < b.cost) {
             best = Some(fit);
         }

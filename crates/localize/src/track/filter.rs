@@ -32,8 +32,9 @@
 //! twice its minimum is the innovations' χ² with `5·N` degrees of freedom
 //! (six real residuals less one phase per sensor).
 
+use crate::dipole::field_with_pose_columns;
 use crate::pose::tangent_basis;
-use crate::solver::{Observation, sensor_terms};
+use crate::solver::{ModelField, Observation};
 use crate::{Pose, chi2};
 use nalgebra::{Matrix2, SMatrix, SVector, Unit, Vector3};
 
@@ -453,7 +454,9 @@ impl TrackState {
                 // The prior's tangent directions as they move the normal at
                 // this sensor's time.
                 let basis = (project(&u0, &nt), project(&v0, &nt));
-                let (r, j) = sensor_terms(&m.observation, &pose, &basis, moment_am2, inv_sigma);
+                let (o, (u, v)) = (&m.observation, &basis);
+                let (h, cols) = field_with_pose_columns(&o.position_m, &pose, moment_am2, u, v);
+                let (r, j) = ModelField::terms(o, &h, &cols, inv_sigma);
                 cost += r.norm_squared();
                 let jtj = j.tr_mul(&j);
                 let jtr = j.tr_mul(&r);
