@@ -17,6 +17,8 @@ use nalgebra::{Matrix5, SMatrix, Unit, Vector3, Vector5, Vector6};
 
 /// The tangent basis `(u, v)` of a pose's normal.
 pub type Basis = (Vector3<f64>, Vector3<f64>);
+/// One sensor's six real residuals and their derivatives in `(x, y, z, a, b)`.
+pub type Terms = (Vector6<f64>, SMatrix<f64, 6, 5>);
 
 /// One sensor's contribution to a fit: where it is, its field estimate
 /// `z = G·V_RX = (H + w)·e^{jα}` in the navigation frame, and the whitening
@@ -116,7 +118,7 @@ pub(crate) fn apply(w: &CMatrix3, x: &Vector3<f64>) -> CVector3 {
 /// The forward model of a fit and of its bound: the model field `H` at each
 /// observation's sensor for a pose, and its five pose columns
 /// `∂H/∂(x, y, z, a, b)`, the normal moved along a tangent [`Basis`].
-pub trait FieldModel {
+pub trait FieldModel: Sized {
     /// One sensor's model field: real for the point dipole, complex where a
     /// conductor's image is in it.
     type Field: ModelField;
@@ -132,17 +134,11 @@ pub trait FieldModel {
         basis: &Basis,
     ) -> (Self::Field, [Self::Field; 5]);
     /// The fit from `start`: Levenberg-Marquardt on this field.
-    fn fit(&self, start: &Pose, options: &SolverOptions) -> Fit
-    where
-        Self: Sized,
-    {
+    fn fit(&self, start: &Pose, options: &SolverOptions) -> Fit {
         fit_lm(self, start, options)
     }
     /// The fit from nowhere: [`GlobalSearch::default`]'s search of the box.
-    fn fit_global(&self, min_m: &Vector3<f64>, max_m: &Vector3<f64>, o: &SolverOptions) -> Fit
-    where
-        Self: Sized,
-    {
+    fn fit_global(&self, min_m: &Vector3<f64>, max_m: &Vector3<f64>, o: &SolverOptions) -> Fit {
         fit_pose_multistart(self, min_m, max_m, &GlobalSearch::default(), o)
     }
 }
@@ -154,12 +150,7 @@ pub trait ModelField: Sized {
     /// `W(z·e^{-jα} − h)` and their derivative with respect to
     /// `(x, y, z, a, b)`, α following eq. (42): `α = arg((Wh)ᴴ(Wz))`;
     /// `W = I/σ` where the observation has no whitening.
-    fn terms(
-        obs: &Observation,
-        h: &Self,
-        cols: &[Self; 5],
-        inv_sigma: f64,
-    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>);
+    fn terms(obs: &Observation, h: &Self, cols: &[Self; 5], inv_sigma: f64) -> Terms;
     /// `min_α ‖W(z − h e^{jα})‖²`.
     fn cost(obs: &Observation, h: &Self, inv_sigma: f64) -> f64;
     /// One sensor's Fisher information with the whitening `W`:
@@ -170,12 +161,7 @@ pub trait ModelField: Sized {
 
 impl ModelField for Vector3<f64> {
     #[inline]
-    fn terms(
-        obs: &Observation,
-        h: &Self,
-        cols: &[Self; 5],
-        inv_sigma: f64,
-    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+    fn terms(obs: &Observation, h: &Self, cols: &[Self; 5], inv_sigma: f64) -> Terms {
         match &obs.whitening {
             None => isotropic_terms(&obs.field, h, cols, inv_sigma),
             Some(w) => whitened_terms(w * obs.field, |x: &Vector3<f64>| apply(w, x), h, cols),
@@ -215,12 +201,7 @@ impl ModelField for Vector3<f64> {
 
 impl ModelField for CVector3 {
     #[inline]
-    fn terms(
-        obs: &Observation,
-        h: &Self,
-        cols: &[Self; 5],
-        inv_sigma: f64,
-    ) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+    fn terms(obs: &Observation, h: &Self, cols: &[Self; 5], inv_sigma: f64) -> Terms {
         match &obs.whitening {
             // W = I/σ: scalings, not the seven products of a 3×3 complex matrix.
             None => whitened_terms(
@@ -286,7 +267,7 @@ fn isotropic_terms(
     h: &Vector3<f64>,
     cols: &[Vector3<f64>; 5],
     inv_sigma: f64,
-) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+) -> Terms {
     let c = z[0] * h[0] + z[1] * h[1] + z[2] * h[2];
     let c2 = c.norm_sqr();
     let e = if c2 > 0.0 {
@@ -327,7 +308,7 @@ pub(crate) fn whitened_terms<H>(
     whiten: impl Fn(&H) -> CVector3,
     h: &H,
     cols: &[H; 5],
-) -> (Vector6<f64>, SMatrix<f64, 6, 5>) {
+) -> Terms {
     let wh = whiten(h);
     let c = wh.dotc(&wz);
     // |c| as √|c|², not hypot: no overflow is possible at these magnitudes.
