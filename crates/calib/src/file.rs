@@ -528,6 +528,18 @@ impl CalibrationFile {
         self.room_covariance.as_ref().and_then(|r| r.matrix().ok())
     }
 
+    /// The calibration without what a room-aware calibration estimated
+    /// (conductors, sensor positions, coil centres): as model.md's point
+    /// dipole reads it.
+    pub fn without_room(mut self) -> Self {
+        self.conductors.clear();
+        for s in &mut self.sensors {
+            s.position_m = None;
+            s.coil_offsets_m = None;
+        }
+        self
+    }
+
     /// The G covariance, when the file has one (a joint calibration).
     pub fn covariance(&self) -> Option<GCovariance> {
         // `parse` has checked it.

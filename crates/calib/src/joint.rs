@@ -67,6 +67,7 @@ pub use problem::{
     SolveOptions, SolveReport,
 };
 pub use residuals::{BlockResiduals, ConsistencyTest};
+pub use room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomTerms};
 
 use crate::file::{
     CalibrationFile, CovarianceRecord, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration,
@@ -749,6 +750,32 @@ pub fn calibrate_joint(
         None,
         options,
     )
+    .map(|(c, ..)| c)
+}
+
+/// [`calibrate_joint`] with the diagnosis of the fit it solved
+/// ([`diagnosis::diagnose`]); `left_out` is what the host names of the
+/// room that the point dipole leaves out.
+pub(crate) fn calibrate_joint_diagnosed(
+    capture: &Capture,
+    sensors: &[SensorStart],
+    (moment_am2, sigma_a_per_m): (f64, f64),
+    prisms: ([[f64; 3]; 3], f64),
+    options: &JointOptions,
+    left_out: &diagnosis::LeftOut,
+) -> Result<(JointCalibration, diagnosis::Diagnosis), JointError> {
+    let (joint, problem, state) = calibrate_joint_in(
+        capture,
+        sensors,
+        moment_am2,
+        sigma_a_per_m,
+        prisms,
+        None,
+        options,
+    )?;
+    let addresses: Vec<SensorAddress> = sensors.iter().map(|s| s.address).collect();
+    let diagnosis = diagnosis::diagnose(&problem, &state, &addresses, left_out);
+    Ok((joint, diagnosis))
 }
 
 /// The room-aware joint calibration ([`room`]): as [`calibrate_joint`],
@@ -779,6 +806,7 @@ pub fn calibrate_joint_room(
         Some(room),
         options,
     )
+    .map(|(c, ..)| c)
 }
 
 fn calibrate_joint_in(
@@ -789,7 +817,7 @@ fn calibrate_joint_in(
     (prism_offsets_m, prism_sigma_m): ([[f64; 3]; 3], f64),
     room: Option<room::RoomTerms>,
     options: &JointOptions,
-) -> Result<JointCalibration, JointError> {
+) -> Result<(JointCalibration, JointProblem, JointState), JointError> {
     if let Some(r) = &room {
         if !room_terms_usable(r, sensors.len()) {
             return Err(JointError::BadRoom {
@@ -1028,7 +1056,7 @@ fn calibrate_joint_in(
     };
     let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
     debug_assert_eq!(covariance.matrix.nrows(), G_PARAMS * sensors.len());
-    Ok(JointCalibration {
+    let calibration = JointCalibration {
         sensors: joint_sensors,
         poses: refined,
         flagged,
@@ -1041,7 +1069,8 @@ fn calibrate_joint_in(
         converged: report.converged,
         unreferenced_points: unreferenced,
         room: room_estimate,
-    })
+    };
+    Ok((calibration, problem, state))
 }
 
 /// Whether `terms` hold a rotation for each of `sensors` sensors and

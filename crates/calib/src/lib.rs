@@ -9,6 +9,7 @@
 //! tachymeter at all: the field, the sensors' positions and the moment.
 
 pub mod file;
+pub mod host;
 pub mod joint;
 pub mod paper;
 pub mod selfcal;

@@ -105,9 +105,30 @@ pub struct CaptureRecord {
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
+/// The record key holding the other labelling of the prisms where the
+/// prism mount's symmetry leaves it open (three identical prisms in an
+/// equilateral triangle fit a measurement two ways).
+pub const MIRROR_KEY: &str = "prisms_mirror_m";
+
 impl CaptureRecord {
     pub fn reading(&self, address: SensorAddress) -> Option<&SensorReading> {
         self.sensors.iter().find(|s| s.address == address)
+    }
+
+    /// The other labelling of this point's prisms, where it is open.
+    pub fn mirror_prisms_m(&self) -> Option<[[f64; 3]; 3]> {
+        self.extra
+            .get(MIRROR_KEY)
+            .and_then(|v| serde_json::from_value(v.clone()).ok())
+    }
+
+    /// Takes `other` as the point's reference and keeps the labelling it
+    /// replaces as the open one.
+    pub fn swap_labelling(&mut self, other: Reference) {
+        if let Some(current) = self.reference.replace(other) {
+            self.extra
+                .insert(MIRROR_KEY.into(), serde_json::json!(current.prisms_m));
+        }
     }
 }
 

@@ -14,6 +14,7 @@ pub mod capture;
 pub mod chi2;
 pub mod design;
 pub mod dipole;
+pub mod host;
 pub mod lm;
 pub mod localizer;
 pub mod metrics;

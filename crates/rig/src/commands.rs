@@ -130,11 +130,11 @@ fn capture(a: &CaptureArgs, kind: CaptureKind) -> Result<()> {
 
 /// Where a capture through the instruments left the prism labelling of
 /// some points open (a symmetric mount), decides it by the field
-/// (`capture::handedness`) before calibrating.
+/// (`calib::host::resolve_labels`) before calibrating.
 pub fn resolve_labels(config: &RigConfig, capture: &mut Capture) -> Result<()> {
-    let open = crate::capture::handedness::ambiguous_points(capture);
+    let calib::host::Labelling { open, swapped } =
+        calib::host::resolve_labels(&config.host(), capture, 8)?;
     if open > 0 {
-        let swapped = crate::capture::handedness::resolve(config, capture, 8)?;
         eprintln!(
             "note: {open} points had two possible prism labellings; {swapped} were swapped to the one the field fits"
         );
@@ -259,8 +259,9 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     report.file.write(&a.out)?;
     let bound = report
-        .room_bound
-        .clone()
+        .room_calibration
+        .as_ref()
+        .and_then(|c| pipeline::room_calibration_bound(&config, &capture, c))
         .or_else(|| pipeline::calibration_bound(&config, &capture, &report.file));
     print!("{}", calibration_summary(&report, bound.as_ref()));
     println!("wrote {}", a.out.display());
@@ -630,7 +631,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         pipeline::CalibrationMethod::SelfCal { anchors: false },
     ) {
         Ok(r) => Ok(r.file),
-        Err(pipeline::PipelineError::SelfCal(e)) if room => Err(e),
+        Err(pipeline::PipelineError::Host(calib::host::HostError::SelfCal(e))) if room => Err(e),
         Err(e) => return Err(e.into()),
     };
     if let Ok(selfcal) = &selfcal {
@@ -745,7 +746,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
                     None,
                 )?;
             }
-            Err(pipeline::PipelineError::SelfCal(e)) => {
+            Err(pipeline::PipelineError::Host(calib::host::HostError::SelfCal(e))) => {
                 table.without_figures(ROOM_SELF, "refused: its χ² test failed (below)");
                 table.note(format!("room-aware self-calibration refused: {e}"));
             }

@@ -610,9 +610,61 @@ impl RigConfig {
         }
     }
 
+    /// What the science needs of this configuration (`localize::host`):
+    /// the one conversion of rig.toml into the libraries' terms.
+    pub fn host(&self) -> localize::host::Host {
+        localize::host::Host {
+            moment_am2: self.moment_am2,
+            sigma_a_per_m: self.sigma_a_per_m(),
+            room_size_m: Vector3::from(self.room.size_m),
+            sensors: self
+                .sensors
+                .iter()
+                .map(|s| localize::host::HostSensor {
+                    address: s.sensor_address(),
+                    position_m: s.position(),
+                    rotation: localize::rotation::sensor_rotation_from_deg(s.rotation_deg),
+                    nominal_g: s.nominal_g(),
+                    floors: coil_floors(s, quantization_v(self)),
+                })
+                .collect(),
+            adc_noise_floor: self.node.adc_noise_floor,
+            adc_full_scale_v: self.node.adc_full_scale_v,
+            mux_threshold: self.node.mux_threshold,
+            tachymeter: self.tachymeter.clone(),
+            room: self.room_model(&[]),
+            survey_sigma_m: self.room.survey_sigma_m,
+            coil_offset_sigma_m: self.room.coil_offset_sigma_m,
+        }
+    }
+
     /// Whether the host knows of anything beyond model.md's point dipole.
     pub fn names_a_room(&self) -> bool {
         !self.room_model(&[]).is_free_space_dipole()
+    }
+}
+
+/// κ·LSB, the RMS error of a node's DFT value from quantisation, V; `None`
+/// where the configuration weighs by the field noise alone.
+pub fn dft_error_v(config: &RigConfig) -> Option<f64> {
+    config.node.adc_noise_floor.then(|| quantization_v(config))
+}
+
+fn quantization_v(config: &RigConfig) -> f64 {
+    localize::noise::dft_quantization_rms_lsb(
+        config.frequency_hz,
+        config.node.sample_rate_hz,
+        config.node.dft_length as usize,
+    ) * config.node.lsb_v()
+}
+
+/// A sensor's ADC floors from its configured path gains.
+pub fn coil_floors(s: &SensorConfig, dft_error_v: f64) -> localize::noise::CoilFloors {
+    let abs = |g: &[[f64; 2]; 3]| g.map(|x| x[0].hypot(x[1]));
+    localize::noise::CoilFloors {
+        dft_error_v,
+        amp_gain_abs: abs(&s.amp_gain),
+        at_gain_abs: abs(&s.at_gain),
     }
 }
 

@@ -4,15 +4,13 @@
 //! configuration speak of the same sensors.
 
 use crate::config::RigConfig;
-use calib::paper::{PaperOptions, SensorStart, calibrate_capture};
-use calib::{CalibrationFile, SensorCalibration};
+use calib::CalibrationFile;
 use localize::capture::{Capture, CaptureRecord};
 use localize::localizer::{Localizer, StartMode};
 use localize::metrics::{angle_error_rad, position_error_m, rms};
 use localize::poses_csv::PoseRow;
-use localize::solver::SolverOptions;
 use localize::truth::Truth;
-use localize::{Pose, Sensor, SensorAddress};
+use localize::{Pose, SensorAddress};
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::collections::BTreeSet;
@@ -26,16 +24,8 @@ pub enum PipelineError {
     },
     #[error("sensor {address} is configured but not in the capture")]
     SensorNotCaptured { address: SensorAddress },
-    #[error("sensor {address} has no entry in the calibration file")]
-    SensorNotCalibrated { address: SensorAddress },
-    #[error("calibration")]
-    Calibrate(#[from] calib::CalibrateError),
-    #[error("joint calibration")]
-    Joint(#[from] calib::joint::JointError),
-    #[error("self-calibration")]
-    SelfCal(#[from] calib::selfcal::SelfCalError),
-    #[error("the joint calibration needs the prisms: rig.toml has no [tachymeter] table")]
-    NoTachymeter,
+    #[error(transparent)]
+    Host(#[from] calib::host::HostError),
     #[error("localization")]
     Localize(#[from] localize::localizer::LocalizeError),
     #[error("point k={k} has neither a truth nor a reference pose to compare with")]
@@ -76,392 +66,36 @@ pub fn check_header_sensors(
     Ok(())
 }
 
-/// A pose whose cost has a χ² probability below this is flagged: about one
-/// good pose in a million is flagged by chance.
-pub const CONSISTENCY_P: f64 = 1e-6;
-
-/// How the sensors are calibrated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CalibrationMethod {
-    /// The paper's eq. (36), each sensor alone, the tachymeter poses taken
-    /// as exact, and each coil weighed by the field noise σ alone, as the
-    /// paper does (the file says `adc_noise_floor = false`, so a
-    /// localization with it weighs as eq. 38 does).
-    Paper,
-    /// All G and all calibration poses at once, the prisms as a prior (calib::joint).
-    Joint,
-    /// As `Joint` with the room's field model as rig.toml describes it, and
-    /// every sensor's position, its coils' centres and each conductor's
-    /// depth estimated too (calib::joint::room), the geometry the data do
-    /// not show then held (calib::joint::GeometrySelection).
-    JointRoom,
-    /// From the field alone (calib::selfcal); with `anchors` the capture's
-    /// reference poses, where it holds some, serve as anchors: four or more
-    /// seen by every sensor start G, and with a `[tachymeter]` in rig.toml
-    /// their prisms enter the fit.
-    SelfCal { anchors: bool },
-    /// As `SelfCal` without anchors, with the room's field model as rig.toml
-    /// describes it and the room's unknowns estimated as `JointRoom` does
-    /// (calib::selfcal::room): every reference stripped.
-    SelfCalRoom,
-}
-
-/// What a calibration found besides the file: for reports.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CalibrationReport {
-    pub file: CalibrationFile,
-    /// Points whose prisms disagree with the field (joint only), by k.
-    pub flagged: Vec<u32>,
-    /// χ² of the whole fit, its degrees of freedom and p-value (joint and
-    /// self only).
-    pub consistency: Option<(f64, f64, f64)>,
-    /// The self-calibration's rounds, anchors whose prisms were used, and
-    /// whether the anchors started G.
-    pub self_calibration: Option<SelfCalSummary>,
-    /// Where the joint calibration's χ² sits and what a failed test
-    /// suggests (joint only).
-    pub diagnosis: Option<calib::joint::diagnosis::Diagnosis>,
-    /// The room-aware calibrations' bound at their refined poses, with the
-    /// room's field and the uncertainty of every estimate (G, positions,
-    /// coil centres, depths), from the covariance the file keeps too.
-    pub room_bound: Option<BoundSummary>,
-    /// Which geometry unknowns a room-aware calibration (joint or self)
-    /// kept, and the tests that chose them.
-    pub room_geometry: Option<calib::joint::GeometrySelection>,
-}
-
-/// How a self-calibration went, for the operator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SelfCalSummary {
-    pub rounds: u32,
-    pub anchors_used: usize,
-    pub started_from_anchors: bool,
-}
-
-/// The calibration starts of every configured sensor, with their ADC floors.
-pub fn sensor_starts(config: &RigConfig) -> Vec<SensorStart> {
-    let adc_error_v = dft_error_v(config);
-    config
-        .sensors
-        .iter()
-        .map(|s| SensorStart {
-            address: s.sensor_address(),
-            position_m: s.position(),
-            g_start: s.nominal_g(),
-            adc: adc_error_v.map(|e| coil_floors(s, e)),
-        })
-        .collect()
-}
+pub use crate::config::{coil_floors, dft_error_v};
+pub use calib::host::{CalibrationMethod, CalibrationReport, SelfCalSummary};
 
 /// The paper's calibration of every configured sensor.
 pub fn calibrate(config: &RigConfig, capture: &Capture) -> Result<CalibrationFile, PipelineError> {
     Ok(calibrate_with(config, capture, CalibrationMethod::Paper)?.file)
 }
 
-/// Calibrate every configured sensor by `method`.
+/// Calibrate every configured sensor by `method` (`calib::host::calibrate`).
 pub fn calibrate_with(
     config: &RigConfig,
     capture: &Capture,
     method: CalibrationMethod,
 ) -> Result<CalibrationReport, PipelineError> {
-    let starts = sensor_starts(config);
-    match method {
-        CalibrationMethod::Paper => {
-            let sigma_alone: Vec<SensorStart> = starts
-                .into_iter()
-                .map(|s| SensorStart { adc: None, ..s })
-                .collect();
-            let fits = calibrate_capture(
-                capture,
-                &sigma_alone,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                &PaperOptions::default(),
-            )?;
-            let mut file = CalibrationFile::new(
-                "paper",
-                fits.iter()
-                    .map(|f| SensorCalibration::new(f.address, &f.fit.g, f.fit.cost, f.fit.points))
-                    .collect(),
-            );
-            file.adc_noise_floor = Some(false);
-            Ok(CalibrationReport::of_file(file))
-        }
-        CalibrationMethod::Joint => {
-            let t = tachymeter(config)?;
-            let joint = calib::joint::calibrate_joint(
-                capture,
-                &starts,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                t.prisms_m,
-                t.sigma_m,
-                &calib::joint::JointOptions::default(),
-            )?;
-            let (problem, state) = calib::joint::diagnosis::joint_problem(
-                capture,
-                &starts,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                t.prisms_m,
-                t.sigma_m,
-                &joint,
-            );
-            let addresses: Vec<SensorAddress> = starts.iter().map(|s| s.address).collect();
-            let diagnosis =
-                calib::joint::diagnosis::diagnose(&problem, &state, &addresses, &left_out(config));
-            let mut file = joint.to_file();
-            file.consistency = Some(calib::file::ConsistencyRecord {
-                statistic: joint.consistency.statistic,
-                dof: joint.consistency.dof,
-                p_value: joint.consistency.p_value,
-                rounds: 0,
-                verdict: diagnosis.verdict(),
-            });
-            Ok(CalibrationReport {
-                flagged: joint.flagged.iter().map(|f| f.k).collect(),
-                consistency: Some(chi2(&joint.consistency)),
-                diagnosis: Some(diagnosis),
-                ..CalibrationReport::of_file(file)
-            })
-        }
-        CalibrationMethod::JointRoom => {
-            let t = tachymeter(config)?;
-            let joint = calib::joint::calibrate_joint_room(
-                capture,
-                &starts,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                t.prisms_m,
-                t.sigma_m,
-                room_terms(config),
-                &calib::joint::JointOptions::default(),
-            )?;
-            // No diagnosis: it reads a point-dipole residual; the room
-            // model's own χ² verdict is in the file.
-            Ok(CalibrationReport {
-                flagged: joint.flagged.iter().map(|f| f.k).collect(),
-                consistency: Some(chi2(&joint.consistency)),
-                room_bound: room_calibration_bound(config, capture, &joint),
-                room_geometry: joint.room.as_ref().and_then(|r| r.selection.clone()),
-                ..CalibrationReport::of_file(joint.to_file())
-            })
-        }
-        CalibrationMethod::SelfCal { anchors } => {
-            let options = selfcal_options(config, anchors);
-            let cal = calib::selfcal::calibrate_self(
-                capture,
-                &starts,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                &options,
-            )?;
-            Ok(CalibrationReport {
-                consistency: Some(chi2(&cal.consistency)),
-                self_calibration: Some(SelfCalSummary {
-                    rounds: cal.rounds,
-                    anchors_used: cal.anchors_used,
-                    started_from_anchors: cal.started_from_anchors,
-                }),
-                ..CalibrationReport::of_file(cal.to_file())
-            })
-        }
-        CalibrationMethod::SelfCalRoom => {
-            let cal = calib::selfcal::room::calibrate_self_room(
-                capture,
-                &starts,
-                config.moment_am2,
-                config.sigma_a_per_m(),
-                &room_terms(config),
-                &selfcal_options(config, false),
-            )?;
-            Ok(CalibrationReport {
-                consistency: Some(chi2(&cal.calibration.consistency)),
-                self_calibration: Some(SelfCalSummary {
-                    rounds: cal.dipole_rounds + cal.history.len() as u32,
-                    anchors_used: 0,
-                    started_from_anchors: false,
-                }),
-                room_bound: room_calibration_bound(config, capture, &cal.calibration),
-                room_geometry: cal
-                    .calibration
-                    .room
-                    .as_ref()
-                    .and_then(|r| r.selection.clone()),
-                ..CalibrationReport::of_file(cal.to_file())
-            })
-        }
-    }
+    Ok(calib::host::calibrate(&config.host(), capture, method)?)
 }
 
-impl CalibrationReport {
-    /// The report of a calibration that found nothing besides `file`.
-    fn of_file(file: CalibrationFile) -> Self {
-        CalibrationReport {
-            file,
-            flagged: Vec::new(),
-            consistency: None,
-            self_calibration: None,
-            diagnosis: None,
-            room_bound: None,
-            room_geometry: None,
-        }
-    }
-}
-
-/// A χ² test as the report keeps it: statistic, degrees of freedom, p.
-fn chi2(c: &calib::joint::ConsistencyTest) -> (f64, f64, f64) {
-    (c.statistic, c.dof, c.p_value)
-}
-
-/// rig.toml's `[tachymeter]`, which the joint calibrations need.
-fn tachymeter(config: &RigConfig) -> Result<&crate::config::TachymeterConfig, PipelineError> {
-    config
-        .tachymeter
-        .as_ref()
-        .ok_or(PipelineError::NoTachymeter)
-}
-
-/// The self-calibration's options for `config`: its room's box searched.
-fn selfcal_options(config: &RigConfig, anchors: bool) -> calib::selfcal::SelfCalOptions {
-    calib::selfcal::SelfCalOptions {
-        search_box_m: Some((Vector3::zeros(), Vector3::from(config.room.size_m))),
-        anchors,
-        tachymeter: config.tachymeter.as_ref().filter(|_| anchors).map(|t| {
-            calib::selfcal::PrismGeometry {
-                prism_offsets_m: t.prisms_m,
-                sigma_m: t.sigma_m,
-            }
-        }),
-        ..Default::default()
-    }
-}
-
-/// The room as the room-aware calibration starts from it: rig.toml's TX,
-/// coil and conductor planes (their depths unknown), each sensor's
-/// rotation, and the priors' σ (`[room] survey_sigma_m`,
-/// `coil_offset_sigma_m`, or their defaults).
-pub fn room_terms(config: &RigConfig) -> calib::joint::room::RoomTerms {
-    use calib::joint::room::{
-        DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomTerms,
-    };
-    RoomTerms {
-        model: config.room_model(&[]),
-        rotations: config
-            .sensors
-            .iter()
-            .map(|s| localize::rotation::sensor_rotation_from_deg(s.rotation_deg))
-            .collect(),
-        survey_sigma_m: config.room.survey_sigma_m.unwrap_or(DEFAULT_SURVEY_SIGMA_M),
-        offset_sigma_m: config
-            .room
-            .coil_offset_sigma_m
-            .unwrap_or(DEFAULT_OFFSET_SIGMA_M),
-        geometry: GeometryUnknowns::All,
-    }
-}
-
-/// What rig.toml names of the room that the point-dipole calibrations
-/// leave out (room.md, "What the host may know"): the conductors' planes
-/// and the loops' radii, for the diagnosis of a failed χ² test.
-pub fn left_out(config: &RigConfig) -> calib::joint::diagnosis::LeftOut {
-    use localize::room::{CoilModel, TxModel};
-    let room = config.room_model(&[]);
-    calib::joint::diagnosis::LeftOut {
-        conductors: room
-            .conductors
-            .iter()
-            .map(|c| calib::joint::diagnosis::ConductorPlane {
-                plane_z_m: c.plane_z_m,
-                side: c.side,
-            })
-            .collect(),
-        tx_loop_radius_m: match room.tx {
-            TxModel::Loop { radius_m } => Some(radius_m),
-            _ => None,
-        },
-        coil_loop_radius_m: match room.coil {
-            CoilModel::Loop { radius_m } => Some(radius_m),
-            _ => None,
-        },
-    }
-}
-
-/// κ·LSB, the RMS error of a node's DFT value from quantisation, V; `None`
-/// where the configuration weighs by the field noise alone.
-pub fn dft_error_v(config: &RigConfig) -> Option<f64> {
-    config.node.adc_noise_floor.then(|| {
-        localize::noise::dft_quantization_rms_lsb(
-            config.frequency_hz,
-            config.node.sample_rate_hz,
-            config.node.dft_length as usize,
-        ) * config.node.lsb_v()
-    })
-}
-
-/// A sensor's ADC floors from its configured path gains.
-pub fn coil_floors(
-    s: &crate::config::SensorConfig,
-    dft_error_v: f64,
-) -> localize::noise::CoilFloors {
-    let abs = |g: &[[f64; 2]; 3]| g.map(|x| x[0].hypot(x[1]));
-    localize::noise::CoilFloors {
-        dft_error_v,
-        amp_gain_abs: abs(&s.amp_gain),
-        at_gain_abs: abs(&s.at_gain),
-    }
+/// The room as the room-aware calibration starts from it
+/// (`calib::host::room_terms`).
+pub fn room_terms(config: &RigConfig) -> calib::joint::RoomTerms {
+    calib::host::room_terms(&config.host())
 }
 
 /// The localizer with each sensor's G: calibrated where a calibration is
-/// given, else the nominal `(M_ideal·R_bn)⁻¹` of the paper's uncalibrated case.
+/// given, else the nominal one (`calib::host::localizer`).
 pub fn localizer(
     config: &RigConfig,
     calibration: Option<&CalibrationFile>,
 ) -> Result<Localizer, PipelineError> {
-    // The ADC floor enters the fit through G, which maps coil noise into the
-    // field; the nominal G is 55 to 95 % off, its model error dwarfs any
-    // noise, and the paper's uncalibrated case weighs by σ alone. A
-    // calibration made by σ alone (the paper's) is localized by σ alone.
-    let adc_error_v = calibration
-        .filter(|c| c.adc_noise_floor != Some(false))
-        .and(dft_error_v(config));
-    let sensors = config
-        .sensors
-        .iter()
-        .map(|s| {
-            let g = match calibration {
-                Some(c) => c
-                    .sensor(s.sensor_address())
-                    .ok_or(PipelineError::SensorNotCalibrated {
-                        address: s.sensor_address(),
-                    })?
-                    .g(),
-                None => s.nominal_g(),
-            };
-            // A room-aware calibration estimated where the sensor is.
-            let position_m = calibration
-                .and_then(|c| c.sensor(s.sensor_address()))
-                .and_then(|c| c.position_m)
-                .map_or_else(|| s.position(), Vector3::from);
-            Ok(Sensor {
-                address: s.sensor_address(),
-                position_m,
-                rotation: localize::rotation::sensor_rotation_from_deg(s.rotation_deg),
-                g,
-                adc: adc_error_v.map(|e| coil_floors(s, e)),
-            })
-        })
-        .collect::<Result<Vec<_>, PipelineError>>()?;
-    let room = room_setup(config, calibration);
-    Ok(Localizer {
-        sensors,
-        moment_am2: config.moment_am2,
-        sigma_a_per_m: config.sigma_a_per_m(),
-        options: SolverOptions::default(),
-        search_box_m: (Vector3::zeros(), Vector3::from(config.room.size_m)),
-        consistency_p: CONSISTENCY_P,
-        room: (!room.is_point_dipole()).then_some(room),
-    })
+    Ok(calib::host::localizer(&config.host(), calibration)?)
 }
 
 /// The host as model.md's point dipole: rig.toml without its room, and the
@@ -475,52 +109,7 @@ pub fn point_dipole_host(
     config.conductors.clear();
     config.node.coil_model = Default::default();
     config.node.coil_radius_m = None;
-    let calibration = calibration.map(|mut c| {
-        c.conductors.clear();
-        for s in &mut c.sensors {
-            s.position_m = None;
-            s.coil_offsets_m = None;
-        }
-        c
-    });
-    (config, calibration)
-}
-
-/// The room as the host knows it: rig.toml's TX, coil and conductor planes
-/// (room.md, "What the host may know") with what a calibration estimated:
-/// each conductor's depth p and each sensor's coil centres. A conductor
-/// whose depth no calibration estimated is left out: its plane alone does
-/// not say how much it conducts.
-pub fn room_setup(
-    config: &RigConfig,
-    calibration: Option<&CalibrationFile>,
-) -> localize::room_fit::RoomSetup {
-    let estimated = |k: &crate::config::ConductorConfig| {
-        calibration.and_then(|c| {
-            c.conductors.iter().find(|e| {
-                e.plane_z_m == k.plane_z_m && e.side == localize::room::Side::from(k.side)
-            })
-        })
-    };
-    let mut config = config.clone();
-    config.conductors.retain(|k| estimated(k).is_some());
-    let depths: Vec<_> = config
-        .conductors
-        .iter()
-        .filter_map(|k| estimated(k).map(|e| e.p()))
-        .collect();
-    let coil_offsets_m = calibration
-        .map(|c| {
-            c.sensors
-                .iter()
-                .filter_map(|s| Some((s.address, s.coil_offsets_m?.map(Vector3::from))))
-                .collect()
-        })
-        .unwrap_or_default();
-    localize::room_fit::RoomSetup {
-        model: config.room_model(&depths),
-        coil_offsets_m,
-    }
+    (config, calibration.map(CalibrationFile::without_room))
 }
 
 pub fn localize(

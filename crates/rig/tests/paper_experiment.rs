@@ -26,7 +26,7 @@ fn noise_free_office_recovers_every_g_and_every_pose() {
     // left, and σ alone (the paper's weighting) leaves G about 1.3e-3 off.
     let fits = calib::paper::calibrate_capture(
         &sim.calibration.capture,
-        &pipeline::sensor_starts(&config),
+        &calib::host::sensor_starts(&config.host()),
         config.moment_am2,
         config.sigma_a_per_m(),
         &Default::default(),

@@ -43,7 +43,7 @@ fn run(scenario: &Scenario, config: &RigConfig, seed: u64, room: bool) -> Run {
     let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
     let t0 = std::time::Instant::now();
     let t = config.tachymeter.as_ref().expect("tachymeter");
-    let starts = pipeline::sensor_starts(config);
+    let starts = calib::host::sensor_starts(&config.host());
     let args = (
         &sim.calibration.capture,
         &starts[..],

@@ -107,7 +107,7 @@ fn run(scenario: &Scenario, seed: u64) -> Run {
     );
     // The capture the self-calibration sees.
     let stripped = without_references(cal_capture);
-    let starts = pipeline::sensor_starts(&config);
+    let starts = calib::host::sensor_starts(&config.host());
     let t0 = std::time::Instant::now();
     let calibration = calib::selfcal::room::calibrate_self_room(
         &stripped,

@@ -26,14 +26,11 @@
 //! The self-calibration's verdict (`crate::selfcal`) uses the same shares
 //! and moment factor.
 
-use super::problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
+use super::problem::{JointProblem, JointState};
 use super::residuals::{self, BlockResiduals, ConsistencyTest};
-use super::{JointCalibration, field_readings};
-use crate::paper::SensorStart;
 use localize::SensorAddress;
-use localize::capture::Capture;
 use localize::room::Side;
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use std::fmt::Write as _;
 
 /// The χ² test fails where either tail's p-value is below this (the
@@ -509,62 +506,6 @@ impl std::fmt::Display for Diagnosis {
         }
         f.write_str(&s)
     }
-}
-
-/// The problem and the solution of a joint calibration, rebuilt from its
-/// capture and result: the same readings at the refined poses, the prisms
-/// of the points whose prisms were used.
-pub fn joint_problem(
-    capture: &Capture,
-    sensors: &[SensorStart],
-    moment_am2: f64,
-    sigma_a_per_m: f64,
-    prism_offsets_m: [[f64; 3]; 3],
-    prism_sigma_m: f64,
-    joint: &JointCalibration,
-) -> (JointProblem, JointState) {
-    let mut saturated = vec![0usize; sensors.len()];
-    let mut points = Vec::with_capacity(joint.poses.len());
-    let mut poses = Vec::with_capacity(joint.poses.len());
-    for p in &joint.poses {
-        let Some(record) = capture.records.iter().find(|r| r.k == p.k) else {
-            continue;
-        };
-        let readings: Vec<FieldReading> = field_readings(record, sensors, &mut saturated);
-        let prisms_m = record
-            .reference
-            .as_ref()
-            .filter(|_| p.prisms_used)
-            .map(|r| r.prisms_m.map(Vector3::from));
-        points.push(PointData {
-            k: p.k,
-            readings,
-            prisms_m,
-        });
-        poses.push(PoseState {
-            position_m: p.pose.position_m,
-            rotation: UnitQuaternion::from_rotation_matrix(&p.rotation),
-        });
-    }
-    let problem = JointProblem {
-        sensors_m: sensors.iter().map(|s| s.position_m).collect(),
-        gauge: sensors.iter().map(|s| s.g_start).collect(),
-        points,
-        moment_am2,
-        sigma_a_per_m,
-        prism_offsets_m: prism_offsets_m.map(Vector3::from),
-        prism_sigma_m,
-        field_loss: Loss::Squared,
-        prism_loss: Loss::Squared,
-        scale_pin: None,
-        room: None,
-    };
-    let state = JointState {
-        g: joint.g(),
-        poses,
-        room: None,
-    };
-    (problem, state)
 }
 
 #[cfg(test)]

@@ -19,7 +19,6 @@
 pub mod aim;
 pub mod commands;
 pub mod error;
-pub mod handedness;
 pub mod instruments;
 pub mod link;
 pub mod nodes;

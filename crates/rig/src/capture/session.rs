@@ -37,9 +37,7 @@ use std::time::{Duration, Instant};
 /// failed round is dropped whole and the prisms are measured again.
 const PRISM_ROUNDS: u32 = 3;
 
-/// The record key holding the other labelling of the prisms where the
-/// prism mount's symmetry leaves it open.
-pub const MIRROR_KEY: &str = "prisms_mirror_m";
+use localize::capture::MIRROR_KEY;
 
 /// What to capture.
 #[derive(Debug, Clone)]
@@ -864,7 +862,7 @@ impl Session<'_> {
             // apart along the TX axis with the normal flipped. The field
             // through the nominal G is a weak judge; the other labelling is
             // kept in the record (`prisms_mirror_m`) for the calibration,
-            // whose G can tell them apart (see `handedness`).
+            // whose G can tell them apart (see `calib::host::resolve_labels`).
             let score = |pose: &localize::Pose| self.field_cost(record, pose);
             if score(&mirror_fit.pose) < score(&m.fit.pose) {
                 mirror_m = Some(m.prisms_m);
