@@ -36,7 +36,6 @@
 //! ([`RoomCovarianceRecord`]), from which `rig bound` computes the bound
 //! with the room's field and every estimate's uncertainty.
 
-use crate::joint::GCovariance;
 use localize::truth::{ComplexRows, matrix_to_rows, rows_to_matrix};
 use localize::{CMatrix3, SensorAddress};
 use nalgebra::DMatrix;
@@ -197,28 +196,24 @@ fn from_upper_rows(name: &str, rows: &[CovarianceRow], n: usize) -> Result<DMatr
 }
 
 impl CovarianceRecord {
-    pub fn from_covariance(c: &GCovariance) -> Self {
+    /// Of the covariance `matrix` of the G of `sensors`, in their order.
+    pub fn new(sensors: Vec<SensorAddress>, matrix: &DMatrix<f64>) -> Self {
         Self {
             parameters: COVARIANCE_PARAMETERS.into(),
-            sensors: c.addresses.clone(),
-            upper: upper_rows(&c.matrix),
+            sensors,
+            upper: upper_rows(matrix),
         }
     }
 
     /// The symmetric matrix back, or what is wrong with the record.
-    pub fn to_covariance(&self) -> Result<GCovariance, String> {
+    pub fn matrix(&self) -> Result<DMatrix<f64>, String> {
         if self.parameters != COVARIANCE_PARAMETERS {
             return Err(format!(
                 "g_covariance.parameters is {:?}, expected {COVARIANCE_PARAMETERS:?}",
                 self.parameters
             ));
         }
-        let n = 18 * self.sensors.len();
-        let m = from_upper_rows("g_covariance", &self.upper, n)?;
-        Ok(GCovariance {
-            addresses: self.sensors.clone(),
-            matrix: m,
-        })
+        from_upper_rows("g_covariance", &self.upper, 18 * self.sensors.len())
     }
 }
 
@@ -263,6 +258,10 @@ fn without_covariances(text: &str) -> String {
 /// The parameter order of [`RoomCovarianceRecord`].
 pub const ROOM_COVARIANCE_PARAMETERS: &str = "per sensor: g re_im_row_major, position correction xyz, x y z coil centre xyz; per conductor: ln|p|, arg p";
 
+/// The rows of one sensor and of one conductor in [`RoomCovarianceRecord`].
+pub const ROOM_SENSOR_PARAMETERS: usize = 30;
+pub const ROOM_CONDUCTOR_PARAMETERS: usize = 2;
+
 /// The covariance of every unknown of a room-aware calibration as the file
 /// keeps it (`[room_covariance]`): per sensor in `sensors`' order its G (18,
 /// as [`CovarianceRecord`]), its position correction (3, m) and its three
@@ -296,8 +295,8 @@ impl RoomCovarianceRecord {
                 self.parameters
             ));
         }
-        use crate::joint::room::{CONDUCTOR_PARAMS, SENSOR_PARAMS};
-        let n = SENSOR_PARAMS * self.sensors.len() + CONDUCTOR_PARAMS * self.conductors;
+        let n = ROOM_SENSOR_PARAMETERS * self.sensors.len()
+            + ROOM_CONDUCTOR_PARAMETERS * self.conductors;
         from_upper_rows("room_covariance", &self.upper, n)
     }
 }
@@ -492,9 +491,7 @@ impl CalibrationFile {
             }
         }
         if let Some(record) = &parsed.g_covariance {
-            record
-                .to_covariance()
-                .map_err(|m| invalid("g_covariance", m))?;
+            record.matrix().map_err(|m| invalid("g_covariance", m))?;
             for a in &record.sensors {
                 if parsed.sensor(*a).is_none() {
                     return Err(invalid(
@@ -538,14 +535,6 @@ impl CalibrationFile {
             s.coil_offsets_m = None;
         }
         self
-    }
-
-    /// The G covariance, when the file has one (a joint calibration).
-    pub fn covariance(&self) -> Option<GCovariance> {
-        // `parse` has checked it.
-        self.g_covariance
-            .as_ref()
-            .and_then(|r| r.to_covariance().ok())
     }
 
     pub fn sensor(&self, address: SensorAddress) -> Option<&SensorCalibration> {
@@ -661,10 +650,10 @@ mod tests {
         );
         let m = DMatrix::from_fn(30, 30, |i, j| if i == j { 1e-6 } else { 0.0 });
         f.room_covariance = Some(RoomCovarianceRecord::new(vec![SensorAddress(3)], 0, &m));
-        f.g_covariance = Some(CovarianceRecord::from_covariance(&GCovariance {
-            addresses: vec![SensorAddress(3)],
-            matrix: DMatrix::identity(18, 18),
-        }));
+        f.g_covariance = Some(CovarianceRecord::new(
+            vec![SensorAddress(3)],
+            &DMatrix::identity(18, 18),
+        ));
         f.consistency = Some(ConsistencyRecord {
             statistic: 1.0,
             dof: 2.0,

@@ -52,26 +52,33 @@
 
 pub mod bound;
 pub mod chi2;
-pub mod diagnosis;
+pub(crate) mod diagnosis;
 mod normal;
-pub mod problem;
-pub mod residuals;
-pub mod room;
-pub mod sparse_lm;
+pub(crate) mod problem;
+pub(crate) mod residuals;
+pub(crate) mod room;
+pub(crate) mod sparse_lm;
 #[cfg(any(test, feature = "test-support"))]
 pub mod synthetic;
 
 pub use bound::{BoundError, BoundSensor, CalibratedBound, GCovariance, bound_with_calibration};
-pub use problem::{
-    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, ScalePin, SolveError,
-    SolveOptions, SolveReport,
+pub use diagnosis::{ConductorPlane, Diagnosis, Share, Suspect};
+pub(crate) use problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
+pub use problem::{ScalePin, SolveError, SolveOptions};
+pub(crate) use residuals::BlockResiduals;
+pub use residuals::{ConsistencyTest, whitening};
+pub use room::{
+    DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomBound, RoomCovariance,
+    RoomState, RoomTerms, centres_covariance, geometry_block,
 };
-pub use residuals::{BlockResiduals, ConsistencyTest};
-pub use room::{DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomTerms};
 
-use crate::file::{
-    CalibrationFile, CovarianceRecord, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration,
-};
+// The file's room covariance is laid out as the room solver's unknowns.
+const _: () = assert!(
+    room::SENSOR_PARAMS == crate::file::ROOM_SENSOR_PARAMETERS
+        && room::CONDUCTOR_PARAMS == crate::file::ROOM_CONDUCTOR_PARAMETERS
+);
+
+use crate::file::{CalibrationFile, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration};
 use crate::paper::{CalibrateError, PaperOptions, SensorStart, calibrate_capture};
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
@@ -511,7 +518,7 @@ pub fn in_reported_gauge(g: &mut [CMatrix3], sensors: &[SensorStart]) {
 /// covariance, its field cost and points; and the covariance of all G,
 /// sensor after sensor.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SolvedSensors {
+pub(crate) struct SolvedSensors {
     pub sensors: Vec<JointSensor>,
     pub covariance: GCovariance,
 }
@@ -520,7 +527,7 @@ impl SolvedSensors {
     /// From the solution `g` (in the reported gauge, [`in_reported_gauge`]),
     /// its `residuals` and `g_covariance`; `saturated` counts the points each
     /// sensor left out.
-    pub fn new(
+    pub(crate) fn new(
         problem: &JointProblem,
         g: &[CMatrix3],
         residuals: &BlockResiduals,
@@ -574,7 +581,7 @@ pub fn sensors_file(
             .map(|s| SensorCalibration::new(s.address, &s.g, s.residual, s.points))
             .collect(),
     );
-    file.g_covariance = Some(CovarianceRecord::from_covariance(covariance));
+    file.g_covariance = Some(covariance.record());
     file
 }
 
@@ -703,7 +710,7 @@ impl JointCalibration {
 /// The usable readings of one point, each with its coils' ADC floors; a
 /// sensor with a saturated coil is left out and counted in `saturated`
 /// (G mixes all three coils, so one saturated coil spoils the sensor).
-pub fn field_readings(
+pub(crate) fn field_readings(
     record: &CaptureRecord,
     sensors: &[SensorStart],
     saturated: &mut [usize],

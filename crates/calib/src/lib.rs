@@ -8,6 +8,7 @@
 //! their observations, and gives the uncertainty of G; [`selfcal`] needs no
 //! tachymeter at all: the field, the sensors' positions and the moment.
 
+pub mod design;
 pub mod file;
 pub mod host;
 pub mod joint;

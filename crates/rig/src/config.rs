@@ -187,12 +187,12 @@ pub struct RoomConfig {
     pub size_m: [f64; 3],
     /// σ of each coordinate of the surveyed sensor positions, m: the prior
     /// of the room-aware calibration's position corrections (absent:
-    /// `calib::joint::room::DEFAULT_SURVEY_SIGMA_M`, 5 mm).
+    /// `calib::joint::DEFAULT_SURVEY_SIGMA_M`, 5 mm).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub survey_sigma_m: Option<f64>,
     /// σ of each coordinate of a coil's centre relative to its sensor's
     /// position, m: the prior of the room-aware calibration's coil offsets
-    /// (absent: `calib::joint::room::DEFAULT_OFFSET_SIGMA_M`, 2 cm).
+    /// (absent: `calib::joint::DEFAULT_OFFSET_SIGMA_M`, 2 cm).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coil_offset_sigma_m: Option<f64>,
 }

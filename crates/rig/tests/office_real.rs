@@ -7,7 +7,7 @@
 //!   floor; in office.toml it does not complain, and with one sensor's
 //!   position 10 cm off in rig.toml it names that sensor.
 
-use calib::joint::diagnosis::Suspect;
+use calib::joint::Suspect;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
 use localize::capture::Capture;

@@ -9,7 +9,7 @@
 //! build: they are `#[ignore]`d (TESTING.md has the command); CI runs the
 //! cheaper synthetic case in calib's unit tests.
 
-use calib::joint::room::GeometryUnknowns;
+use calib::joint::GeometryUnknowns;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
 use rig::config::RigConfig;

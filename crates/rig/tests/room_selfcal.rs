@@ -276,7 +276,7 @@ fn office_room_self_calibration_is_the_dipole_one() {
         let selection = room.room_geometry.as_ref().expect("a selection");
         assert_eq!(
             selection.kept,
-            calib::joint::room::GeometryUnknowns::Surveyed,
+            calib::joint::GeometryUnknowns::Surveyed,
             "seed {seed}: {selection}"
         );
         let r = errors(&config, traj, truth, &room.file);
@@ -301,7 +301,7 @@ fn office_room_self_calibration_is_the_dipole_one() {
 #[test]
 #[ignore = "six self-calibrations, a minute in the test profile; see TESTING.md"]
 fn each_effect_alone_is_self_calibrated() {
-    use calib::joint::room::GeometryUnknowns;
+    use calib::joint::GeometryUnknowns;
     for (keep, geometry, of_oracle) in [
         (&["coils"][..], GeometryUnknowns::Surveyed, (1.3, 1.3)),
         (&["floor"], GeometryUnknowns::Surveyed, (1.3, 1.3)),

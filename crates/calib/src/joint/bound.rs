@@ -13,6 +13,7 @@
 
 use super::problem::{G_PARAMS, Mat18};
 use super::residuals::field_block;
+use crate::file::{CalibrationFile, CovarianceRecord};
 use localize::bound::PoseBound;
 use localize::dipole::field_with_jacobian;
 use localize::{CMatrix3, Complex64, Pose, Sensor, SensorAddress};
@@ -52,6 +53,11 @@ pub struct GCovariance {
 }
 
 impl GCovariance {
+    /// As the file keeps it (`[g_covariance]`).
+    pub fn record(&self) -> CovarianceRecord {
+        CovarianceRecord::new(self.addresses.clone(), &self.matrix)
+    }
+
     /// The position of a sensor's block.
     pub fn index_of(&self, address: SensorAddress) -> Option<usize> {
         self.addresses.iter().position(|a| *a == address)
@@ -62,6 +68,18 @@ impl GCovariance {
         self.matrix
             .fixed_view::<18, 18>(G_PARAMS * i, G_PARAMS * j)
             .into_owned()
+    }
+}
+
+impl CalibrationFile {
+    /// The G covariance, when the file has one (a joint calibration).
+    pub fn covariance(&self) -> Option<GCovariance> {
+        let record = self.g_covariance.as_ref()?;
+        // `parse` has checked it.
+        Some(GCovariance {
+            addresses: record.sensors.clone(),
+            matrix: record.matrix().ok()?,
+        })
     }
 }
 

@@ -45,8 +45,6 @@ pub fn params_to_g(p: &Vec18) -> CMatrix3 {
 pub enum Loss {
     /// `ρ(s) = s`: plain least squares, the maximum-likelihood case.
     Squared,
-    /// `ρ(s) = s` for `s ≤ c²`, else `2c√s − c²` (`scale` is c²).
-    Huber { scale: f64 },
     /// `ρ(s) = c²·ln(1 + s/c²)` (`scale` is c²): heavy-tailed, so a block far
     /// off the rest hardly pulls at all.
     Cauchy { scale: f64 },
@@ -56,8 +54,6 @@ impl Loss {
     pub fn rho(&self, s: f64) -> f64 {
         match *self {
             Self::Squared => s,
-            Self::Huber { scale } if s <= scale => s,
-            Self::Huber { scale } => 2.0 * (scale * s).sqrt() - scale,
             Self::Cauchy { scale } => scale * (s / scale).ln_1p(),
         }
     }
@@ -66,8 +62,6 @@ impl Loss {
     pub fn weight(&self, s: f64) -> f64 {
         match *self {
             Self::Squared => 1.0,
-            Self::Huber { scale } if s <= scale => 1.0,
-            Self::Huber { scale } => (scale / s).sqrt(),
             Self::Cauchy { scale } => 1.0 / (1.0 + s / scale),
         }
     }
@@ -287,18 +281,6 @@ pub enum SolveError {
     SingularReduced,
 }
 
-impl PointData {
-    /// A point seen by the field alone (no tachymeter, or its prisms not
-    /// used): the roll about the TX axis is then held where it starts.
-    pub fn field_only(k: u32, readings: Vec<FieldReading>) -> Self {
-        Self {
-            k,
-            readings,
-            prisms_m: None,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -313,11 +295,7 @@ mod tests {
 
     #[test]
     fn losses_are_consistent() {
-        for loss in [
-            Loss::Squared,
-            Loss::Huber { scale: 4.0 },
-            Loss::Cauchy { scale: 9.0 },
-        ] {
+        for loss in [Loss::Squared, Loss::Cauchy { scale: 9.0 }] {
             for s in [0.5, 3.9, 4.1, 30.0, 800.0] {
                 let eps = 1e-6 * s;
                 let fd = (loss.rho(s + eps) - loss.rho(s - eps)) / (2.0 * eps);

@@ -4,9 +4,7 @@
 
 #![allow(dead_code)]
 
-use calib::joint::{
-    BoundSensor, GCovariance, JointSensor, bound_with_calibration, residuals::whitening,
-};
+use calib::joint::{BoundSensor, GCovariance, JointSensor, bound_with_calibration, whitening};
 use calib::paper::SensorStart;
 use fixtures::Scenario;
 use fixtures::simulate::{Run, Simulation, VirtualLab};

@@ -1,32 +1,19 @@
 //! `rig plan calibration`: the calibration poses that lower the bound
 //! including the calibration's own uncertainty over a trajectory or a
-//! volume, before the calibration is captured.
-//!
-//! The model is the joint calibration's (`calib::joint`): per calibration
-//! point the field residuals of eq. (36) with the phase of eq. (42) removed,
-//! whitened by σ and the ADC floors of the paths the node would pick, and
-//! the prisms; the point's 6-DoF pose is a nuisance, eliminated by the
-//! Schur complement (the same elimination the joint solver makes). What is
-//! left is the point's information about every G. At a target pose, the
-//! pose fit of eq. (38) with the calibrated G moves by `A·ΔG`
-//! (`calib::joint::bound`), so the calibration adds `A·Cov_G·Aᵀ` to the
-//! bound. `localize::design::calibration` chooses the points (greedy, then
-//! exchange, also from the given poses).
+//! volume, before the calibration is captured. The information model is
+//! `calib::design`'s; `localize::design::calibration` chooses the points
+//! (greedy, then exchange, also from the given poses).
 
 use super::{LabArgs, TargetArgs, load_lab, targets};
-use crate::config::RigConfig;
 use anyhow::{Context, Result, bail};
-use calib::joint::problem::{G_PARAMS, g_to_params};
-use calib::joint::residuals::{field_block, whitening};
+use calib::design::{CalibrationModel, Prediction};
 use clap::Args;
 use fixtures::poses::TxPose;
-use localize::capture::SignalPath;
 use localize::design::calibration::{
-    ExchangeOptions, PointSelection, choose_points, criterion, exchange_from,
+    ExchangeOptions, PointSelection, choose_points, exchange_from,
 };
-use localize::dipole::field_with_jacobian;
-use localize::{CMatrix3, CVector3, Complex64, Pose};
-use nalgebra::{DMatrix, Matrix3, Matrix5, SMatrix, Vector3};
+use localize::{CMatrix3, Pose};
+use nalgebra::Vector3;
 use std::f64::consts::PI;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -75,241 +62,9 @@ pub struct PlanCalibrationArgs {
     pub refine: usize,
 }
 
-/// A sensor's reading at a pose as the plan predicts it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PredictedReading {
-    /// The noise-free field, A/m.
-    pub h: Vector3<f64>,
-    /// The coil voltages `G⁻¹·H`.
-    pub v_rx: CVector3,
-    /// The path each coil would be read through.
-    pub paths: [SignalPath; 3],
-    /// Those paths' ADC floors, volts of `V_RX` (zero without the floor).
-    pub floor_v: Vector3<f64>,
-}
-
-/// What the plan knows of the lab: each sensor's position, G and path
-/// gains, the node's ADC, the prisms.
-#[derive(Debug, Clone)]
-pub struct CalibrationModel {
-    pub sensors_m: Vec<Vector3<f64>>,
-    pub g: Vec<CMatrix3>,
-    /// `|a|` of the amplifier and the divider path of each coil, per sensor.
-    pub amp_gain_abs: Vec<[f64; 3]>,
-    pub at_gain_abs: Vec<[f64; 3]>,
-    /// κ·LSB, V; `None` without the ADC floor (model.md's σ alone).
-    pub dft_error_v: Option<f64>,
-    pub full_scale_v: f64,
-    pub mux_threshold: f64,
-    pub moment_am2: f64,
-    pub sigma_a_per_m: f64,
-    pub prisms_m: [Vector3<f64>; 3],
-    pub prism_sigma_m: f64,
-}
-
-impl CalibrationModel {
-    /// From rig.toml with the G to plan with (one per configured sensor).
-    pub fn new(config: &RigConfig, g: Vec<CMatrix3>) -> Result<Self> {
-        let t = config.tachymeter.as_ref().context(
-            "planning calibration poses needs the [tachymeter] table (the prisms and their σ)",
-        )?;
-        let abs = |g: &[[f64; 2]; 3]| g.map(|x| x[0].hypot(x[1]));
-        Ok(Self {
-            sensors_m: config.sensors.iter().map(|s| s.position()).collect(),
-            g,
-            amp_gain_abs: config.sensors.iter().map(|s| abs(&s.amp_gain)).collect(),
-            at_gain_abs: config.sensors.iter().map(|s| abs(&s.at_gain)).collect(),
-            dft_error_v: crate::pipeline::dft_error_v(config),
-            full_scale_v: config.node.adc_full_scale_v,
-            mux_threshold: config.node.mux_threshold,
-            moment_am2: config.moment_am2,
-            sigma_a_per_m: config.sigma_a_per_m(),
-            prisms_m: t.prisms_m.map(Vector3::from),
-            prism_sigma_m: t.sigma_m,
-        })
-    }
-
-    fn parameters(&self) -> usize {
-        G_PARAMS * self.g.len()
-    }
-
-    /// Sensor `i`'s noise-free coil voltages at `pose`, the paths the node
-    /// would read them through (model.md: the divider where the amplified
-    /// peak exceeds `mux_threshold` × full scale) and the floors of those
-    /// paths; `None` where a coil would clip, since the calibration then
-    /// leaves the sensor out.
-    pub fn reading(&self, i: usize, pose: &Pose) -> Option<PredictedReading> {
-        let h = localize::dipole::field(&self.sensors_m[i], pose, self.moment_am2);
-        let v = self.g[i].try_inverse()? * h.map(|x| Complex64::new(x, 0.0));
-        let mut paths = [SignalPath::Amp; 3];
-        for c in 0..3 {
-            let a = v[c].norm();
-            if a * self.amp_gain_abs[i][c] > self.mux_threshold * self.full_scale_v {
-                paths[c] = SignalPath::At;
-                if a * self.at_gain_abs[i][c] > self.full_scale_v {
-                    return None;
-                }
-            }
-        }
-        let floor = self.dft_error_v.map_or_else(Vector3::zeros, |e| {
-            Vector3::from_fn(|c, _| {
-                let gain = match paths[c] {
-                    SignalPath::Amp => self.amp_gain_abs[i][c],
-                    SignalPath::At => self.at_gain_abs[i][c],
-                };
-                e / gain
-            })
-        });
-        Some(PredictedReading {
-            h,
-            v_rx: v,
-            paths,
-            floor_v: floor,
-        })
-    }
-
-    /// A calibration point's information about all G, as a factor `L`
-    /// (`LᵀL`, in the joint solver's Gauss-Newton scale): its field and
-    /// prism rows with the pose's six columns projected out.
-    pub fn point_factor(&self, pose: &TxPose) -> DMatrix<f64> {
-        let n = self.parameters();
-        let r = pose.body_rotation().into_inner();
-        let p = pose.pose;
-        let mut rows: Vec<(SMatrix<f64, 6, 6>, usize, SMatrix<f64, 6, 18>)> = Vec::new();
-        for i in 0..self.g.len() {
-            let Some(PredictedReading {
-                h,
-                v_rx: v,
-                floor_v: floor,
-                ..
-            }) = self.reading(i, &p)
-            else {
-                continue;
-            };
-            let fj = field_with_jacobian(&self.sensors_m[i], &p, self.moment_am2);
-            // The joint solver's pose chart: δ turns the body frame, so the
-            // normal R·e_z moves by R·(δ × e_z).
-            let mut dh = SMatrix::<f64, 3, 6>::zeros();
-            dh.fixed_columns_mut::<3>(0).copy_from(&fj.d_position);
-            dh.set_column(3, &(-(fj.d_normal * (r * Vector3::y()))));
-            dh.set_column(4, &(fj.d_normal * (r * Vector3::x())));
-            let w = whitening(&self.g[i], self.sigma_a_per_m, &floor);
-            let (_, jg, jp) = field_block(&self.g[i], &v, &h, &dh, &w);
-            rows.push((jp, i, jg));
-        }
-        let m = 6 * rows.len() + 9;
-        let mut jpose = DMatrix::<f64>::zeros(m, 6);
-        let mut jg = DMatrix::<f64>::zeros(m, n);
-        for (k, (jp, i, g)) in rows.iter().enumerate() {
-            jpose.view_mut((6 * k, 0), (6, 6)).copy_from(jp);
-            jg.view_mut((6 * k, G_PARAMS * i), (6, G_PARAMS))
-                .copy_from(g);
-        }
-        // The prisms' rows, weighted ½ as the joint solver weighs them (each
-        // coordinate is real with variance σ_p²).
-        let wp = (0.5f64).sqrt() / self.prism_sigma_m;
-        let base = 6 * rows.len();
-        for (j, b) in self.prisms_m.iter().enumerate() {
-            jpose
-                .view_mut((base + 3 * j, 0), (3, 3))
-                .copy_from(&(Matrix3::identity() * wp));
-            jpose
-                .view_mut((base + 3 * j, 3), (3, 3))
-                .copy_from(&(-(r * b.cross_matrix()) * wp));
-        }
-        // S_k = J_Gᵀ (I − Q Qᵀ) J_G with Q spanning the pose columns.
-        let q = jpose.qr().q();
-        &jg - &q * (q.transpose() * &jg)
-    }
-
-    /// The phase gauge of every G, weighed as the joint solver weighs it.
-    /// The bound does not depend on it (a phase of G moves no pose), it
-    /// only makes `S` invertible.
-    pub fn gauge_base(&self) -> DMatrix<f64> {
-        let n = self.parameters();
-        let mut base = DMatrix::<f64>::zeros(n, n);
-        let h_scale = self.moment_am2 / (4.0 * PI);
-        for (i, g) in self.g.iter().enumerate() {
-            let d = g_to_params(&(g * Complex64::new(0.0, 1.0)));
-            // Any row not orthogonal to the phase direction pins it; this
-            // one is the phase direction itself.
-            let row = d.normalize() * (h_scale / self.sigma_a_per_m);
-            base.view_mut((G_PARAMS * i, G_PARAMS * i), (G_PARAMS, G_PARAMS))
-                .copy_from(&(row * row.transpose()));
-        }
-        base
-    }
-
-    /// Over `targets`: the weight `M = mean_p ½ A_pᵀ E A_p` of the
-    /// calibration's share and the mean known-G position variance
-    /// `mean_p tr₃ CRB`, m² (the bound of `calib::joint::bound`).
-    pub fn target_terms(&self, targets: &[Pose]) -> Result<(DMatrix<f64>, f64)> {
-        let n = self.parameters();
-        let mut weight = DMatrix::<f64>::zeros(n, n);
-        let mut known = 0.0;
-        for (k, pose) in targets.iter().enumerate() {
-            let (u, v) = pose.tangent_basis();
-            let mut jtj = Matrix5::<f64>::zeros();
-            let mut jpg = DMatrix::<f64>::zeros(5, n);
-            for i in 0..self.g.len() {
-                let Some(PredictedReading {
-                    h,
-                    v_rx: vr,
-                    floor_v: floor,
-                    ..
-                }) = self.reading(i, pose)
-                else {
-                    continue;
-                };
-                let fj = field_with_jacobian(&self.sensors_m[i], pose, self.moment_am2);
-                let mut dh = SMatrix::<f64, 3, 5>::zeros();
-                dh.fixed_columns_mut::<3>(0).copy_from(&fj.d_position);
-                dh.set_column(3, &(fj.d_normal * u));
-                dh.set_column(4, &(fj.d_normal * v));
-                let w = whitening(&self.g[i], self.sigma_a_per_m, &floor);
-                let (_, jg, jp) = field_block(&self.g[i], &vr, &h, &dh, &w);
-                jtj += jp.tr_mul(&jp);
-                jpg.view_mut((0, G_PARAMS * i), (5, G_PARAMS))
-                    .copy_from(&jp.tr_mul(&jg));
-            }
-            let inv = jtj
-                .try_inverse()
-                .with_context(|| format!("target pose {k} is not determined by the sensors"))?;
-            known += 0.5 * (inv[(0, 0)] + inv[(1, 1)] + inv[(2, 2)]);
-            let a = DMatrix::from_fn(5, 5, |i, j| inv[(i, j)]) * jpg;
-            let ap = a.rows(0, 3);
-            weight += ap.transpose() * ap * 0.5;
-        }
-        let np = targets.len().max(1) as f64;
-        Ok((weight / np, known / np))
-    }
-}
-
-/// The terms of the predicted bound for one set of targets.
-#[derive(Debug, Clone)]
-pub struct Prediction {
-    pub factors: Vec<DMatrix<f64>>,
-    pub base: DMatrix<f64>,
-    pub weight: DMatrix<f64>,
-    pub known: f64,
-}
-
-impl Prediction {
-    pub fn new(model: &CalibrationModel, poses: &[TxPose], targets: &[Pose]) -> Result<Self> {
-        let (weight, known) = model.target_terms(targets)?;
-        Ok(Self {
-            factors: poses.iter().map(|p| model.point_factor(p)).collect(),
-            base: model.gauge_base(),
-            weight,
-            known,
-        })
-    }
-
-    /// The RMS position bound including the calibration's uncertainty, m,
-    /// of calibrating with the poses `set` (indices).
-    pub fn bound(&self, set: &[usize]) -> f64 {
-        (self.known + criterion(&self.factors, &self.base, &self.weight, set)).sqrt()
-    }
+/// Each pose with its roll, as `calib::design` takes them.
+pub fn rolled(poses: &[TxPose]) -> Vec<(Pose, f64)> {
+    poses.iter().map(|p| (p.pose, p.roll_rad)).collect()
 }
 
 /// A small deterministic generator for the candidate pool (splitmix64), so
@@ -585,7 +340,7 @@ pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
         }
         (None, None) => config.sensors.iter().map(|s| s.nominal_g()).collect(),
     };
-    let model = CalibrationModel::new(config, g)?;
+    let model = CalibrationModel::new(&config.host(), g)?;
     let (margin, min_d) = match &lab.scenario {
         Some(s) => (
             a.margin.unwrap_or(s.file.calibration.margin_m),
@@ -612,7 +367,7 @@ pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
     };
     let given_idx: Vec<usize> = (pool.len()..pool.len() + given.len()).collect();
     pool.extend(given.iter().copied());
-    let prediction = Prediction::new(&model, &pool, &targets)?;
+    let prediction = Prediction::new(&model, &rolled(&pool), &targets)?;
     let starts = if given.len() == a.points {
         vec![given_idx.clone()]
     } else {
@@ -648,7 +403,7 @@ pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
             (0.3 * scale, (20.0f64).to_radians() * scale),
             a.seed.wrapping_add(round as u64),
         ));
-        let p = Prediction::new(&model, &near, &targets)?;
+        let p = Prediction::new(&model, &rolled(&near), &targets)?;
         let (set, _, swaps) = exchange_from(
             &p.factors,
             &p.base,
@@ -665,7 +420,7 @@ pub fn plan_calibration(a: &PlanCalibrationArgs) -> Result<CalibrationPlan> {
     let poses: Vec<Vec<f64>> = chosen.iter().map(pose_row).collect();
     // The bound of the poses as written (rounded).
     let written: Vec<TxPose> = poses.iter().map(|r| from_row(r)).collect();
-    let check = Prediction::new(&model, &written, &targets)?;
+    let check = Prediction::new(&model, &rolled(&written), &targets)?;
     let all: Vec<usize> = (0..written.len()).collect();
     let planned_m = check.bound(&all);
     let given_m = (!given.is_empty()).then(|| prediction.bound(&given_idx));

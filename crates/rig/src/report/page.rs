@@ -116,7 +116,7 @@ fn largest_centre_sigma_m(
     eta: usize,
     r: &nalgebra::Matrix3<f64>,
 ) -> f64 {
-    use calib::joint::room::{centres_covariance, geometry_block};
+    use calib::joint::{centres_covariance, geometry_block};
     let c = centres_covariance(&geometry_block(cov, eta), r);
     c.diagonal()
         .iter()

@@ -1,10 +1,10 @@
 use super::*;
+use crate::config::RigConfig;
+use nalgebra::DMatrix;
 use crate::pipeline::{self, CalibrationMethod};
 use crate::plan::tests::{office_lab, office_rig_toml};
-use calib::joint::problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
 use fixtures::scenario::Scenario;
 use localize::localizer::StartMode;
-use nalgebra::UnitQuaternion;
 use std::path::Path;
 
 fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
@@ -19,7 +19,7 @@ fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
                 .g_true
         })
         .collect();
-    let model = CalibrationModel::new(&config, g).unwrap();
+    let model = CalibrationModel::new(&config.host(), g).unwrap();
     (config, model)
 }
 
@@ -29,102 +29,6 @@ fn trajectory(office: &Scenario) -> Vec<Pose> {
         .into_iter()
         .map(|p| p.pose)
         .collect()
-}
-
-/// The prediction is the joint calibration's own bound: the covariance of
-/// G that `calib::joint::sparse_lm::covariance` gives at the truth, turned
-/// into the trajectory's bound by `calib::joint::bound_with_calibration`.
-#[test]
-fn the_prediction_is_the_joint_calibrations_bound_with_calibration() {
-    let office = Scenario::office().unwrap();
-    let (_, model) = office_model(&office);
-    let poses = fixtures::poses::calibration_poses(&office).unwrap();
-    let targets = trajectory(&office);
-    let prediction = Prediction::new(&model, &poses, &targets).unwrap();
-    let all: Vec<usize> = (0..poses.len()).collect();
-    let predicted = prediction.bound(&all);
-
-    let points = poses
-        .iter()
-        .enumerate()
-        .map(|(k, p)| PointData {
-            k: k as u32,
-            readings: (0..model.g.len())
-                .filter_map(|i| {
-                    model.reading(i, &p.pose).map(|r| FieldReading {
-                        sensor: i,
-                        v_rx: r.v_rx,
-                        floor_v: r.floor_v,
-                    })
-                })
-                .collect(),
-            prisms_m: Some(
-                model
-                    .prisms_m
-                    .map(|b| p.pose.position_m + p.body_rotation() * b),
-            ),
-        })
-        .collect();
-    let problem = JointProblem {
-        room: None,
-        sensors_m: model.sensors_m.clone(),
-        gauge: model.g.clone(),
-        points,
-        moment_am2: model.moment_am2,
-        sigma_a_per_m: model.sigma_a_per_m,
-        prism_offsets_m: model.prisms_m,
-        prism_sigma_m: model.prism_sigma_m,
-        field_loss: Loss::Squared,
-        prism_loss: Loss::Squared,
-        scale_pin: None,
-    };
-    let state = JointState {
-        room: None,
-        g: model.g.clone(),
-        poses: poses
-            .iter()
-            .map(|p| PoseState {
-                position_m: p.pose.position_m,
-                rotation: UnitQuaternion::from_rotation_matrix(&p.body_rotation()),
-            })
-            .collect(),
-    };
-    let cov = calib::joint::sparse_lm::covariance(&problem, &state).unwrap();
-    let covariance = calib::joint::GCovariance {
-        addresses: office.sensors.iter().map(|s| s.address).collect(),
-        matrix: cov.g,
-    };
-    let mut sum = 0.0;
-    for t in &targets {
-        let sensors: Vec<calib::joint::BoundSensor> = (0..model.g.len())
-            .filter_map(|i| {
-                let floor = model.reading(i, t)?.floor_v;
-                Some(calib::joint::BoundSensor {
-                    address: covariance.addresses[i],
-                    position_m: model.sensors_m[i],
-                    g: model.g[i],
-                    whitening: Some(whitening(&model.g[i], model.sigma_a_per_m, &floor)),
-                })
-            })
-            .collect();
-        let b = calib::joint::bound_with_calibration(
-            &sensors,
-            &covariance,
-            t,
-            model.moment_am2,
-            model.sigma_a_per_m,
-        )
-        .unwrap();
-        sum += b.total.position_m.powi(2);
-    }
-    let direct = (sum / targets.len() as f64).sqrt();
-    assert!(
-        (predicted / direct - 1.0).abs() < 1e-6,
-        "predicted {predicted} vs the joint calibration's {direct}"
-    );
-    // The calibration's share is what a plan can lower: it must be a fair
-    // part of the bound, or no plan could lower it by 10 %.
-    assert!(prediction.known.sqrt() < 0.9 * predicted);
 }
 
 /// The paths and saturations the plan predicts are the virtual lab's
@@ -316,7 +220,7 @@ fn office_calibration_plan_in_the_lab() {
     .unwrap();
     let given = fixtures::poses::calibration_poses(&office).unwrap();
     pool.extend(given.iter().copied());
-    let p = Prediction::new(&model, &pool, &trajectory(&office)).unwrap();
+    let p = Prediction::new(&model, &rolled(&pool), &trajectory(&office)).unwrap();
     let given_idx: Vec<usize> = (400..440).collect();
     let d = p.bound(&d_optimal(&p, 40)) / p.bound(&given_idx);
     println!("D-optimal on G alone over the same pool: predicted {d:.3}× the given");
