@@ -52,25 +52,33 @@
 
 pub mod bound;
 pub mod chi2;
-pub mod diagnosis;
+pub(crate) mod diagnosis;
 mod normal;
-pub mod problem;
-pub mod residuals;
-pub mod room;
-pub mod sparse_lm;
+pub(crate) mod problem;
+pub(crate) mod residuals;
+pub(crate) mod room;
+pub(crate) mod sparse_lm;
 #[cfg(any(test, feature = "test-support"))]
 pub mod synthetic;
 
 pub use bound::{BoundError, BoundSensor, CalibratedBound, GCovariance, bound_with_calibration};
-pub use problem::{
-    FieldReading, JointProblem, JointState, Loss, PointData, PoseState, ScalePin, SolveError,
-    SolveOptions, SolveReport,
+pub use diagnosis::{ConductorPlane, Diagnosis, Share, Suspect};
+pub(crate) use problem::{FieldReading, JointProblem, JointState, Loss, PointData, PoseState};
+pub use problem::{ScalePin, SolveError, SolveOptions};
+pub(crate) use residuals::BlockResiduals;
+pub use residuals::{ConsistencyTest, whitening};
+pub use room::{
+    DEFAULT_OFFSET_SIGMA_M, DEFAULT_SURVEY_SIGMA_M, GeometryUnknowns, RoomBound, RoomCovariance,
+    RoomState, RoomTerms, centres_covariance, geometry_block,
 };
-pub use residuals::{BlockResiduals, ConsistencyTest};
 
-use crate::file::{
-    CalibrationFile, CovarianceRecord, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration,
-};
+// The file's room covariance is laid out as the room solver's unknowns.
+const _: () = assert!(
+    room::SENSOR_PARAMS == crate::file::ROOM_SENSOR_PARAMETERS
+        && room::CONDUCTOR_PARAMS == crate::file::ROOM_CONDUCTOR_PARAMETERS
+);
+
+use crate::file::{CalibrationFile, FlaggedCalibrationPoint, PoseCalibration, SensorCalibration};
 use crate::paper::{CalibrateError, PaperOptions, SensorStart, calibrate_capture};
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
@@ -510,7 +518,7 @@ pub fn in_reported_gauge(g: &mut [CMatrix3], sensors: &[SensorStart]) {
 /// covariance, its field cost and points; and the covariance of all G,
 /// sensor after sensor.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SolvedSensors {
+pub(crate) struct SolvedSensors {
     pub sensors: Vec<JointSensor>,
     pub covariance: GCovariance,
 }
@@ -519,7 +527,7 @@ impl SolvedSensors {
     /// From the solution `g` (in the reported gauge, [`in_reported_gauge`]),
     /// its `residuals` and `g_covariance`; `saturated` counts the points each
     /// sensor left out.
-    pub fn new(
+    pub(crate) fn new(
         problem: &JointProblem,
         g: &[CMatrix3],
         residuals: &BlockResiduals,
@@ -573,7 +581,7 @@ pub fn sensors_file(
             .map(|s| SensorCalibration::new(s.address, &s.g, s.residual, s.points))
             .collect(),
     );
-    file.g_covariance = Some(CovarianceRecord::from_covariance(covariance));
+    file.g_covariance = Some(covariance.record());
     file
 }
 
@@ -702,7 +710,7 @@ impl JointCalibration {
 /// The usable readings of one point, each with its coils' ADC floors; a
 /// sensor with a saturated coil is left out and counted in `saturated`
 /// (G mixes all three coils, so one saturated coil spoils the sensor).
-pub fn field_readings(
+pub(crate) fn field_readings(
     record: &CaptureRecord,
     sensors: &[SensorStart],
     saturated: &mut [usize],
@@ -749,6 +757,32 @@ pub fn calibrate_joint(
         None,
         options,
     )
+    .map(|(c, ..)| c)
+}
+
+/// [`calibrate_joint`] with the diagnosis of the fit it solved
+/// ([`diagnosis::diagnose`]); `left_out` is what the host names of the
+/// room that the point dipole leaves out.
+pub(crate) fn calibrate_joint_diagnosed(
+    capture: &Capture,
+    sensors: &[SensorStart],
+    (moment_am2, sigma_a_per_m): (f64, f64),
+    prisms: ([[f64; 3]; 3], f64),
+    options: &JointOptions,
+    left_out: &diagnosis::LeftOut,
+) -> Result<(JointCalibration, diagnosis::Diagnosis), JointError> {
+    let (joint, problem, state) = calibrate_joint_in(
+        capture,
+        sensors,
+        moment_am2,
+        sigma_a_per_m,
+        prisms,
+        None,
+        options,
+    )?;
+    let addresses: Vec<SensorAddress> = sensors.iter().map(|s| s.address).collect();
+    let diagnosis = diagnosis::diagnose(&problem, &state, &addresses, left_out);
+    Ok((joint, diagnosis))
 }
 
 /// The room-aware joint calibration ([`room`]): as [`calibrate_joint`],
@@ -779,6 +813,7 @@ pub fn calibrate_joint_room(
         Some(room),
         options,
     )
+    .map(|(c, ..)| c)
 }
 
 fn calibrate_joint_in(
@@ -789,7 +824,7 @@ fn calibrate_joint_in(
     (prism_offsets_m, prism_sigma_m): ([[f64; 3]; 3], f64),
     room: Option<room::RoomTerms>,
     options: &JointOptions,
-) -> Result<JointCalibration, JointError> {
+) -> Result<(JointCalibration, JointProblem, JointState), JointError> {
     if let Some(r) = &room {
         if !room_terms_usable(r, sensors.len()) {
             return Err(JointError::BadRoom {
@@ -1028,7 +1063,7 @@ fn calibrate_joint_in(
     };
     let field_cost: f64 = joint_sensors.iter().map(|s| s.residual).sum();
     debug_assert_eq!(covariance.matrix.nrows(), G_PARAMS * sensors.len());
-    Ok(JointCalibration {
+    let calibration = JointCalibration {
         sensors: joint_sensors,
         poses: refined,
         flagged,
@@ -1041,7 +1076,8 @@ fn calibrate_joint_in(
         converged: report.converged,
         unreferenced_points: unreferenced,
         room: room_estimate,
-    })
+    };
+    Ok((calibration, problem, state))
 }
 
 /// Whether `terms` hold a rotation for each of `sensors` sensors and

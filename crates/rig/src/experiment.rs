@@ -233,7 +233,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         pipeline::CalibrationMethod::SelfCal { anchors: false },
     ) {
         Ok(r) => Ok(r.file),
-        Err(pipeline::PipelineError::SelfCal(e)) if room => Err(e),
+        Err(pipeline::PipelineError::Host(calib::host::HostError::SelfCal(e))) if room => Err(e),
         Err(e) => return Err(e.into()),
     };
     if let Ok(selfcal) = &selfcal {
@@ -348,7 +348,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
                     None,
                 )?;
             }
-            Err(pipeline::PipelineError::SelfCal(e)) => {
+            Err(pipeline::PipelineError::Host(calib::host::HostError::SelfCal(e))) => {
                 table.without_figures(ROOM_SELF, "refused: its χ² test failed (below)");
                 table.note(format!("room-aware self-calibration refused: {e}"));
             }

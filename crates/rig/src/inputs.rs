@@ -8,11 +8,11 @@ use std::path::Path;
 
 /// Where a capture through the instruments left the prism labelling of
 /// some points open (a symmetric mount), decides it by the field
-/// (`capture::handedness`) before calibrating.
+/// (`calib::host::resolve_labels`) before calibrating.
 pub fn resolve_labels(config: &RigConfig, capture: &mut Capture) -> Result<()> {
-    let open = crate::capture::handedness::ambiguous_points(capture);
+    let calib::host::Labelling { open, swapped } =
+        calib::host::resolve_labels(&config.host(), capture, 8)?;
     if open > 0 {
-        let swapped = crate::capture::handedness::resolve(config, capture, 8)?;
         eprintln!(
             "note: {open} points had two possible prism labellings; {swapped} were swapped to the one the field fits"
         );

@@ -56,8 +56,9 @@ pub(super) fn run(a: &CalibrateRequest) -> Result<()> {
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     report.file.write(&a.out)?;
     let bound = report
-        .room_bound
-        .clone()
+        .room_calibration
+        .as_ref()
+        .and_then(|c| pipeline::room_calibration_bound(&config, &capture, c))
         .or_else(|| pipeline::calibration_bound(&config, &capture, &report.file));
     print!("{}", calibration_summary(&report, bound.as_ref()));
     println!("wrote {}", a.out.display());
