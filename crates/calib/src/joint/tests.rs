@@ -510,7 +510,10 @@ fn bad_inputs_are_clear_errors() {
     ));
 }
 
-/// The numbers for the report, over ten seeds:
+/// The numbers for the report, over ten seeds, and what they show: on every
+/// seed the joint calibration localizes within 1.25× the bound with its
+/// own uncertainty, the paper's calibration is ten times further off, and
+/// no good point is flagged:
 /// `cargo test -p calib --lib report_numbers -- --ignored --nocapture`.
 #[test]
 #[ignore]
@@ -548,6 +551,11 @@ fn report_numbers() {
             dt,
             result.consistency.p_value,
         );
+        assert!(
+            ej.position_m < 1.25 * bp && ej.angle_rad < 1.25 * ba,
+            "seed {seed}"
+        );
+        assert!(ep.position_m > 10.0 * ej.position_m, "seed {seed}");
         rj.push((ej.position_m, ej.angle_rad));
         rp.push((ep.position_m, ep.angle_rad));
         rb.push((ej.crb_position_m, ej.crb_angle_rad, bp, ba));
@@ -567,6 +575,7 @@ fn report_numbers() {
         rms(&mut rb.iter().map(|x| x.2)) * 100.0,
         rms(&mut rb.iter().map(|x| x.3)).to_degrees(),
     );
+    assert_eq!(false_alarms, 0);
 }
 
 /// The solver as the self-calibration uses it: no prisms at all

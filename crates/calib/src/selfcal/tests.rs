@@ -175,7 +175,8 @@ fn hundred_points_are_within_1_2_times_the_crb() {
     }
 }
 
-/// More seeds of both claims, for the report:
+/// More seeds of both claims, each held on all ten: within 1.2× the bound
+/// with the calibration at 40 points and 1.2× the CRB at 100:
 /// `cargo test --release -p calib --lib selfcal::tests::report -- --ignored --nocapture`.
 #[test]
 #[ignore]
@@ -199,6 +200,7 @@ fn report() {
                 "the CRB"
             }
         );
+        assert!(worst < 1.2 && worst_angle < 1.2, "{n} points");
     }
 }
 

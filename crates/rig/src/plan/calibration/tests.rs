@@ -1,10 +1,10 @@
 use super::*;
 use crate::config::RigConfig;
-use nalgebra::DMatrix;
 use crate::pipeline::{self, CalibrationMethod};
 use crate::plan::tests::{office_lab, office_rig_toml};
 use fixtures::scenario::Scenario;
 use localize::localizer::StartMode;
+use nalgebra::DMatrix;
 use std::path::Path;
 
 fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
