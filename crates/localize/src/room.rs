@@ -26,6 +26,8 @@ use crate::{CVector3, Complex64, MU0, Pose};
 use nalgebra::{Rotation3, Vector3};
 use std::f64::consts::PI;
 use std::sync::OnceLock;
+pub use vocab::Side;
+use vocab::{CoilModelKey, TxModelKey};
 
 /// The TX as the field model sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,6 +39,15 @@ pub enum TxModel {
 }
 
 impl TxModel {
+    /// The TX a file's `[tx] model` names, its coil of `radius_m`: the one
+    /// reading of the key, for rig.toml and the scenario alike.
+    pub fn from_key(model: TxModelKey, radius_m: f64) -> Self {
+        match model {
+            TxModelKey::Dipole => Self::Dipole,
+            TxModelKey::Loop => Self::Loop { radius_m },
+        }
+    }
+
     /// The loop's radius; `None` for the point dipole.
     fn radius_m(self) -> Option<f64> {
         match self {
@@ -56,47 +67,19 @@ pub enum CoilModel {
 }
 
 impl CoilModel {
+    /// The coils a file's `[node] coil_model` names, of `radius_m`.
+    pub fn from_key(model: CoilModelKey, radius_m: f64) -> Self {
+        match model {
+            CoilModelKey::Point => Self::Point,
+            CoilModelKey::Loop => Self::Loop { radius_m },
+        }
+    }
+
     /// The disc's radius; `None` for the point.
     fn radius_m(self) -> Option<f64> {
         match self {
             Self::Point => None,
             Self::Loop { radius_m } => Some(radius_m),
-        }
-    }
-}
-
-/// Which side of its plane a conducting half-space fills.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Side {
-    Below,
-    Above,
-}
-
-impl Side {
-    /// `"below"` or `"above"`, as the files write it.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Side::Below => "below",
-            Side::Above => "above",
-        }
-    }
-
-    /// The inverse of [`Side::as_str`].
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "below" => Some(Side::Below),
-            "above" => Some(Side::Above),
-            _ => None,
-        }
-    }
-
-    /// `+1` for a half-space above the plane, `−1` below: the direction in
-    /// which the image moves a further `2p`.
-    fn sign(self) -> f64 {
-        match self {
-            Side::Below => -1.0,
-            Side::Above => 1.0,
         }
     }
 }
@@ -126,10 +109,18 @@ impl Conductor {
         }
     }
 
+    /// `+1` for a half-space above the plane, `−1` below: the direction in
+    /// which the image moves a further `2p`.
+    fn sign(&self) -> f64 {
+        match self.side {
+            Side::Below => -1.0,
+            Side::Above => 1.0,
+        }
+    }
+
     /// The mirror `(x, y, z) → (x, y, 2z₀ − z)` moved `2p` further away.
     fn image_of(&self, s: &CVector3) -> CVector3 {
-        let z =
-            Complex64::new(2.0 * self.plane_z_m, 0.0) - s.z + self.p_m * (2.0 * self.side.sign());
+        let z = Complex64::new(2.0 * self.plane_z_m, 0.0) - s.z + self.p_m * (2.0 * self.sign());
         CVector3::new(s.x, s.y, z)
     }
 }
@@ -487,8 +478,8 @@ impl RoomModel {
         );
         for cond in &self.conductors {
             // The mirror `(x, y, z) → (x, y, 2z₀ − z)` moved `2p` further.
-            let z = Complex64::new(2.0 * cond.plane_z_m - x.z, 0.0)
-                + cond.p_m * (2.0 * cond.side.sign());
+            let z =
+                Complex64::new(2.0 * cond.plane_z_m - x.z, 0.0) + cond.p_m * (2.0 * cond.sign());
             each(&SourceTerm {
                 d: [re(centre.x - x.x), re(centre.y - x.y), re(centre.z) - z],
                 n_s: [n.x, n.y, -n.z],

@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 pub use vocab::PathMode;
-use vocab::{TomlDocument, TomlError};
+use vocab::{CoilModelKey, Side, TomlDocument, TomlError, TxModelKey};
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,7 +49,7 @@ pub struct RigConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TxConfig {
-    pub model: fixtures::scenario::TxModelKey,
+    pub model: TxModelKey,
     pub coil_radius_m: f64,
 }
 
@@ -58,7 +58,7 @@ pub struct TxConfig {
 #[serde(deny_unknown_fields)]
 pub struct ConductorConfig {
     pub plane_z_m: f64,
-    pub side: fixtures::scenario::SideKey,
+    pub side: Side,
 }
 
 /// A serial port of an instrument.
@@ -220,7 +220,7 @@ pub struct NodeConfig {
     /// `"point"` (model.md) or `"loop"`: the sensor coils as discs of
     /// `coil_radius_m` (room.md).
     #[serde(default, skip_serializing_if = "is_default")]
-    pub coil_model: fixtures::scenario::CoilModelKey,
+    pub coil_model: CoilModelKey,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coil_radius_m: Option<f64>,
 }
@@ -366,7 +366,7 @@ impl RigConfig {
                 "expected a positive radius in m".into(),
             ));
         }
-        if self.node.coil_model != fixtures::scenario::CoilModelKey::Point
+        if self.node.coil_model != CoilModelKey::Point
             && !self.node.coil_radius_m.is_some_and(positive)
         {
             return Some((
@@ -584,25 +584,19 @@ impl RigConfig {
     pub fn room_model(&self, depths_m: &[Complex64]) -> localize::room::RoomModel {
         use localize::room::{CoilModel, Conductor, RoomModel, TxModel};
         RoomModel {
-            tx: match &self.tx {
-                Some(t) if t.model == fixtures::scenario::TxModelKey::Loop => TxModel::Loop {
-                    radius_m: t.coil_radius_m,
-                },
-                _ => TxModel::Dipole,
-            },
-            coil: match (self.node.coil_model, self.node.coil_radius_m) {
-                (fixtures::scenario::CoilModelKey::Loop, Some(r)) => {
-                    CoilModel::Loop { radius_m: r }
-                }
-                _ => CoilModel::Point,
-            },
+            tx: self.tx.as_ref().map_or(TxModel::Dipole, |t| {
+                TxModel::from_key(t.model, t.coil_radius_m)
+            }),
+            coil: (self.node.coil_radius_m).map_or(CoilModel::Point, |r| {
+                CoilModel::from_key(self.node.coil_model, r)
+            }),
             conductors: self
                 .conductors
                 .iter()
                 .enumerate()
                 .map(|(i, c)| Conductor {
                     plane_z_m: c.plane_z_m,
-                    side: c.side.into(),
+                    side: c.side,
                     p_m: depths_m.get(i).copied().unwrap_or_default(),
                 })
                 .collect(),
@@ -613,73 +607,6 @@ impl RigConfig {
     /// Whether the host knows of anything beyond model.md's point dipole.
     pub fn names_a_room(&self) -> bool {
         !self.room_model(&[]).is_free_space_dipole()
-    }
-}
-
-impl RigConfig {
-    /// The configuration a host of the virtual lab starts from: only what a
-    /// person in the lab would know (nominal electronics, no impairments).
-    pub fn from_host_view(view: &fixtures::scenario::HostView) -> Self {
-        let coil = |c: &localize::sensor_model::Coil| CoilConfig {
-            area_m2: c.area_m2,
-            inductance_h: c.inductance_h,
-            resistance_ohm: c.resistance_ohm,
-            capacitance_f: c.capacitance_f,
-        };
-        RigConfig {
-            frequency_hz: view.frequency_hz,
-            moment_am2: view.moment_am2,
-            noise: NoiseConfig {
-                sigma_a_per_m: view.sigma_h_a_per_m * (f64::from(view.dft_length) / 1024.0).sqrt(),
-            },
-            room: RoomConfig {
-                size_m: view.room_size_m,
-                survey_sigma_m: None,
-                coil_offset_sigma_m: None,
-            },
-            node: NodeConfig {
-                dft_length: view.dft_length,
-                adc_bits: view.adc_bits,
-                adc_full_scale_v: view.adc_full_scale_v,
-                sample_rate_hz: view.sample_rate_hz,
-                adc_noise_floor: true,
-                mux_threshold: view.mux_threshold,
-                path_mode: PathMode::Auto,
-                coil_model: view.room.coil_model,
-                coil_radius_m: (view.room.coil_model != fixtures::scenario::CoilModelKey::Point)
-                    .then_some(view.room.coil_radius_m),
-            },
-            tx: (view.room.tx_model != fixtures::scenario::TxModelKey::Dipole).then_some(
-                TxConfig {
-                    model: view.room.tx_model,
-                    coil_radius_m: view.room.tx_coil_radius_m,
-                },
-            ),
-            conductors: view
-                .room
-                .conductors
-                .iter()
-                .map(|c| ConductorConfig {
-                    plane_z_m: c.plane_z_m,
-                    side: c.side,
-                })
-                .collect(),
-            devices: None,
-            capture: None,
-            tachymeter: Some(view.tachymeter.clone()),
-            sensors: view
-                .sensors
-                .iter()
-                .map(|s| SensorConfig {
-                    address: s.address.0,
-                    position_m: s.position_m,
-                    rotation_deg: s.rotation_deg,
-                    coils: [coil(&s.coil), coil(&s.coil), coil(&s.coil)],
-                    amp_gain: [s.amp_gain; 3],
-                    at_gain: [s.at_gain; 3],
-                })
-                .collect(),
-        }
     }
 }
 

@@ -13,4 +13,5 @@ pub mod pipeline;
 pub mod plan;
 pub mod report;
 pub mod serve;
+pub mod sim;
 pub mod track;

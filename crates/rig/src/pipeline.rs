@@ -497,9 +497,9 @@ pub fn room_setup(
 ) -> localize::room_fit::RoomSetup {
     let estimated = |k: &crate::config::ConductorConfig| {
         calibration.and_then(|c| {
-            c.conductors.iter().find(|e| {
-                e.plane_z_m == k.plane_z_m && e.side == localize::room::Side::from(k.side)
-            })
+            c.conductors
+                .iter()
+                .find(|e| e.plane_z_m == k.plane_z_m && e.side == k.side)
         })
     };
     let mut config = config.clone();

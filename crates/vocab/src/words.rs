@@ -1,5 +1,6 @@
 //! The shared value types: node address, signal path, path mode, capture
-//! kind. Their spelling in files (serde, `as_str`) is the one of model.md's
+//! kind, and the room's keys (room.md: the TX and coil models, a
+//! conductor's side). Their spelling in files (serde, `as_str`) is the one of model.md's
 //! data files and of rig.toml; the wire codes of the sensor network belong
 //! to its codec in `drivers::sensornet`.
 
@@ -111,6 +112,47 @@ impl fmt::Display for CaptureKind {
     }
 }
 
+/// `[tx] model` of a scenario and of rig.toml.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TxModelKey {
+    /// model.md's point dipole.
+    #[default]
+    Dipole,
+    /// A loop of the TX coil's radius (room.md, effect 1).
+    Loop,
+}
+
+/// `[node] coil_model` of a scenario and of rig.toml.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CoilModelKey {
+    /// The field at the coil's centre (model.md).
+    #[default]
+    Point,
+    /// Discs of the coil's radius (room.md, effect 2).
+    Loop,
+}
+
+/// Which side of its plane a conducting half-space fills (`side` of a
+/// `[[conductor]]`, room.md effect 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Side {
+    Below,
+    Above,
+}
+
+impl Side {
+    /// `"below"` or `"above"`, as the files write it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Side::Below => "below",
+            Side::Above => "above",
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,5 +169,11 @@ mod tests {
             assert_eq!(serde_json::to_string(&k).unwrap(), format!("\"{k}\""));
         }
         assert_eq!(serde_json::to_string(&SensorAddress(7)).unwrap(), "7");
+        for s in [Side::Below, Side::Above] {
+            assert_eq!(
+                serde_json::to_string(&s).unwrap(),
+                format!("\"{}\"", s.as_str())
+            );
+        }
     }
 }
