@@ -4,7 +4,7 @@
 use calib::joint::synthetic::noise_free_points;
 use calib::paper::{CalibrationPoint, PaperOptions, calibrate_sensor};
 use criterion::{Criterion, criterion_group, criterion_main};
-use localize::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::{CMatrix3, Complex64};
 use std::hint::black_box;
 

@@ -289,8 +289,8 @@ fn levenberg_marquardt(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fixtures::testkit;
     use localize::sensor::g_relative_error;
-    use localize::testkit;
 
     #[test]
     fn recovers_g_from_a_start_70_percent_off() {

@@ -7,10 +7,11 @@
 //! poses per second.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::batch::{CaptureFile, locate_capture, poses_csv, read_capture};
 use localize::capture::{Capture, Reference, write_capture};
 use localize::localizer::{Localizer, StartMode};
-use localize::testkit::{office_sigma, office_walk};
+use localize::testkit::office_walk;
 use localize::{CVector3, Complex64};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -21,21 +22,28 @@ const POINTS: u32 = 2000;
 fn walk() -> (Capture, Localizer) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2019);
     let n = Normal::new(0.0, office_sigma() / std::f64::consts::SQRT_2).unwrap();
-    office_walk(POINTS, |pose| {
-        let noise: Vec<CVector3> = (0..8)
-            .map(|_| {
-                CVector3::from_fn(|_, _| Complex64::new(n.sample(&mut rng), n.sample(&mut rng)))
-            })
-            .collect();
-        let p = pose.position_m;
-        let reference = Reference {
-            position_m: [p.x + 0.002, p.y - 0.001, p.z],
-            elevation_rad: pose.elevation_rad(),
-            azimuth_rad: pose.azimuth_rad(),
-            prisms_m: [[p.x, p.y, p.z]; 3],
-        };
-        (noise, Some(reference))
-    })
+    let positions = office_sensor_positions();
+    office_walk(
+        &positions,
+        office_moment_am2(),
+        office_sigma(),
+        POINTS,
+        |pose| {
+            let noise: Vec<CVector3> = (0..8)
+                .map(|_| {
+                    CVector3::from_fn(|_, _| Complex64::new(n.sample(&mut rng), n.sample(&mut rng)))
+                })
+                .collect();
+            let p = pose.position_m;
+            let reference = Reference {
+                position_m: [p.x + 0.002, p.y - 0.001, p.z],
+                elevation_rad: pose.elevation_rad(),
+                azimuth_rad: pose.azimuth_rad(),
+                prisms_m: [[p.x, p.y, p.z]; 3],
+            };
+            (noise, Some(reference))
+        },
+    )
 }
 
 fn bench(c: &mut Criterion) {

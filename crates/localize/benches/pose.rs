@@ -3,11 +3,11 @@
 //! and offset coils, a conducting floor).
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, warm_start};
 use localize::Complex64;
 use localize::room::{CoilModel, Conductor, RoomModel, SensorGeometry, Side, TxModel};
 use localize::room_fit::{self, RoomFitProblem};
 use localize::solver::{FitProblem, Observation, SolverOptions, fit_pose};
-use localize::testkit::{office_moment_am2, office_sensor_positions, warm_start};
 use nalgebra::{Rotation3, Vector3};
 use std::hint::black_box;
 

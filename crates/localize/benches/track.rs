@@ -6,8 +6,9 @@
 //! with a corner, which chooses the models again with hindsight.
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::Pose;
-use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
+use localize::testkit::observations;
 use localize::track::{ProcessNoise, TimedObservation, TrackState, Tracker, TrackerSettings};
 use localize::{CVector3, Complex64};
 use nalgebra::{Matrix5, Vector3};

@@ -819,11 +819,14 @@ fn read_at(
 mod tests {
     use super::*;
     use crate::capture::write_capture;
-    use crate::testkit::office_walk;
+    use crate::testkit::{office_moment_am2, office_sensor_positions, office_sigma, office_walk};
 
     /// A noise-free walk of `n` points without references.
     fn walk(n: u32) -> (Capture, Localizer) {
-        office_walk(n, |_| (Vec::new(), None))
+        let positions = office_sensor_positions();
+        office_walk(&positions, office_moment_am2(), office_sigma(), n, |_| {
+            (Vec::new(), None)
+        })
     }
 
     #[test]

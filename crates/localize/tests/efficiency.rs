@@ -1,10 +1,11 @@
 //! The fit is efficient: with noise at the office's 60 dB, its RMS errors
 //! over many draws approach the Cramér-Rao bound (fixed seed).
 
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::bound::pose_bound;
 use localize::metrics::{angle_error_rad, position_error_m, rms};
 use localize::solver::{FitProblem, SolverOptions, fit_pose};
-use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
+use localize::testkit::observations;
 use localize::{CVector3, Complex64, Pose};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -135,7 +136,7 @@ fn whitened_fits_meet_the_whitened_bound() {
 
 #[test]
 fn warm_start_takes_few_iterations() {
-    let case = localize::testkit::warm_start();
+    let case = fixtures::testkit::warm_start();
     let fit = fit_pose(&case.problem(), &case.start, &SolverOptions::default());
     assert!(fit.converged);
     // Gauss-Newton converges quadratically from 2 cm: a handful of steps.

@@ -1,11 +1,12 @@
 //! Invariants of the phase removal and the pose fit (eq. 38, 42), checked on
 //! random poses and phases.
 
+use fixtures::testkit::{office_moment_am2, office_sensor_positions, office_sigma};
 use localize::phase::{optimal_phase_complex, phase_free_residual};
 use localize::solver::{
     FitProblem, SolverOptions, cost, fit_pose, residuals_and_jacobian, retract,
 };
-use localize::testkit::{observations, office_moment_am2, office_sensor_positions, office_sigma};
+use localize::testkit::observations;
 use localize::{CVector3, Complex64, Pose};
 use nalgebra::{Vector3, Vector5};
 use proptest::prelude::*;

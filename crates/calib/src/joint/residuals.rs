@@ -329,7 +329,7 @@ mod tests {
         });
         let sensor = Vector3::new(0.3, 0.3, 0.3);
         let ps = pose_state();
-        let m = localize::testkit::office_moment_am2();
+        let m = fixtures::testkit::office_moment_am2();
         let (h, dh) = field_and_pose_jacobian(&sensor, &ps, m);
         // A measurement a little off the model, so the residual is not zero.
         let v = g.try_inverse().unwrap()

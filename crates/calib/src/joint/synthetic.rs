@@ -198,12 +198,12 @@ fn perturbed(g_start: &CMatrix3, relative_offset: f64, rng: &mut Rng) -> CMatrix
 
 impl SyntheticSetup {
     /// The office (office.toml): eight sensors, TX moment and σ of
-    /// `localize::testkit`, tachymeter σ = 3 mm; each true G drawn
+    /// `fixtures::testkit`, tachymeter σ = 3 mm; each true G drawn
     /// `relative_offset` off its nominal.
     pub fn office(seed: u64, relative_offset: f64) -> Self {
         let mut rng = Rng::new(seed);
         let ideal = SensorElectronics::ideal(office_coil()).ideal_model_matrix();
-        let office = localize::testkit::office();
+        let office = fixtures::testkit::office();
         let sensors = office
             .sensor_positions_m
             .iter()
@@ -377,7 +377,7 @@ impl SyntheticSetup {
     /// The office trajectory: `n` poses evenly spaced by arc length along the
     /// waypoints, both ends included, the normal interpolated by slerp.
     pub fn trajectory(&self, n: usize) -> Vec<Pose> {
-        let wp: Vec<(Vector3<f64>, Vector3<f64>)> = localize::testkit::office()
+        let wp: Vec<(Vector3<f64>, Vector3<f64>)> = fixtures::testkit::office()
             .waypoints
             .iter()
             .map(|w| {
@@ -498,13 +498,7 @@ impl std::fmt::Display for RoomDraw {
 
 /// The sensor coil of the office (office.toml `[node]`), also the random rooms'.
 pub fn office_coil() -> Coil {
-    let node = localize::testkit::office().node;
-    Coil {
-        area_m2: node.turns * PI * node.coil_radius_m.powi(2),
-        inductance_h: node.inductance_h,
-        resistance_ohm: node.resistance_ohm,
-        capacitance_f: node.capacitance_f,
-    }
+    fixtures::testkit::office().node.nominal_coil()
 }
 
 /// Distance of a mounted sensor's centre from its wall, floor or ceiling, m.
@@ -577,12 +571,12 @@ impl SyntheticSetup {
                 SyntheticSensor::mounted(i, position_m, rotation_deg, &ideal, g_offset, &mut rng)
             })
             .collect();
-        let moment_am2 = localize::testkit::office_moment_am2();
+        let moment_am2 = fixtures::testkit::office_moment_am2();
         let setup = Self {
             sensors,
             moment_am2,
             sigma_a_per_m: moment_am2 / (4.0 * PI * 64.0) / 10f64.powf(snr_db / 20.0),
-            prism_offsets_m: localize::testkit::office().prisms_m,
+            prism_offsets_m: fixtures::testkit::office().prisms_m,
             prism_sigma_m: 0.003,
             room_m,
         };

@@ -35,7 +35,7 @@ fn room_columns_match_direct_differences() {
         ],
     };
     let ps = pose_state();
-    let m = localize::testkit::office_moment_am2();
+    let m = fixtures::testkit::office_moment_am2();
     let rm = reading_model(&model, &geometry, &ps, m);
     let eps = 1e-5;
     let field = |g: &SensorGeometry, model: &RoomModel| model.sensor_field(g, &ps.pose(), m);
