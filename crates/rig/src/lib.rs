@@ -15,4 +15,5 @@ pub mod pipeline;
 mod plan;
 pub mod report;
 pub mod serve;
+pub mod sim;
 pub mod track;
