@@ -948,18 +948,7 @@ fn calibrate_joint_in(
     in_reported_gauge(&mut state.g, sensors);
     flagged.sort_by_key(|f| f.k);
 
-    let room_cov = problem
-        .room
-        .is_some()
-        .then(|| room::covariance(&problem, &state))
-        .transpose()?;
-    let cov = match &room_cov {
-        Some(c) => sparse_lm::JointCovariance {
-            g: c.g(sensors.len()),
-            poses: c.poses.clone(),
-        },
-        None => sparse_lm::covariance(&problem, &state)?,
-    };
+    let (cov, room_cov) = sparse_lm::covariances(&problem, &state)?;
     let residuals = block_residuals(&problem, &state);
     let prism_cost: f64 = residuals.prisms.iter().flatten().sum();
     // The χ² test of the whole fit: `2·field cost + prism cost` against its

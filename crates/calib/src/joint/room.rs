@@ -61,18 +61,14 @@
 //! the reduced system holds the 30 parameters of every sensor and the
 //! conductors' 2 each (a shared block every reading couples to).
 
-use super::normal::{
-    Bounds, PointBlock, Reduced, add_scale_pin, eliminate_poses, gauge_covariance, gauge_weights,
-    moved_poses, pose_covariance, pose_steps, scale_pin_residual, search, weighted_gauge,
-};
+use super::normal::{self, Coupling, Layout, Linearization, Unknowns, Weights, g_block};
 use super::problem::{
-    G_PARAMS, JointProblem, JointState, POSE_PARAMS, SolveError, SolveOptions, SolveReport,
-    g_to_params, params_to_g,
+    FieldReading, G_PARAMS, JointProblem, JointState, POSE_PARAMS, PoseState, SolveError,
 };
 use super::residuals::{Projected, model_column, project, whitenings};
 use localize::room::{RoomModel, SensorGeometry};
 use localize::{CMatrix3, CVector3, Complex64};
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Matrix6, Rotation3, U6, Vector3};
 
 /// Per sensor: δ (3) and the three coil centres (9).
 pub const GEOMETRY_PARAMS: usize = 12;
@@ -225,13 +221,21 @@ impl RoomTerms {
         CONDUCTOR_PARAMS * self.model.conductors.len()
     }
 
-    /// The reduced system's indices of the geometry unknowns held at zero.
-    fn held(&self, sensors: usize) -> impl Iterator<Item = usize> + '_ {
-        (0..sensors).flat_map(move |eta| {
-            (0..GEOMETRY_PARAMS)
-                .filter(|&c| !self.geometry.estimates(c))
-                .map(move |c| SENSOR_PARAMS * eta + G_PARAMS + c)
-        })
+    /// Where the reduced unknowns of `sensors` sensors lie, and which of
+    /// them are held at zero.
+    pub(super) fn layout(&self, sensors: usize) -> Layout {
+        Layout {
+            per_sensor: SENSOR_PARAMS,
+            sensors,
+            shared: self.conductor_params(),
+            held: (0..sensors)
+                .flat_map(|eta| {
+                    (0..GEOMETRY_PARAMS)
+                        .filter(|&c| !self.geometry.estimates(c))
+                        .map(move |c| SENSOR_PARAMS * eta + G_PARAMS + c)
+                })
+                .collect(),
+        }
     }
 
     /// `state` with the unknowns this set holds set to zero.
@@ -354,34 +358,20 @@ fn reading_model_along(
 }
 
 /// One reading's whitened Jacobian in its sensor's G and geometry and in
-/// every conductor's depth, `columns` of them, in the order [`indices`]
-/// places them; for the solve and for the bound alike.
+/// every conductor's depth, `columns` of them, in the order of
+/// [`Layout::indices`]; for the solve and for the bound alike.
 fn reduced_columns(
     pr: &Projected,
     whiten: &CMatrix3,
     rm: &ReadingModel,
     columns: usize,
-) -> DMatrix<f64> {
-    let mut jr = DMatrix::<f64>::zeros(6, columns);
-    jr.view_mut((0, 0), (6, G_PARAMS)).copy_from(&pr.jg);
+) -> Coupling<Dyn> {
+    let mut jr = Coupling::<Dyn>::zeros_generic(U6, Dyn(columns));
+    jr.fixed_view_mut::<6, G_PARAMS>(0, 0).copy_from(&pr.jg);
     for (c, dh) in rm.geometry.iter().chain(&rm.depth).enumerate() {
         jr.set_column(G_PARAMS + c, &model_column(pr, whiten, dh));
     }
     jr
-}
-
-/// Where the columns of one reading's reduced Jacobian go: its sensor's 30,
-/// then the conductors'.
-fn indices(eta: usize, sensors: usize, conductor_params: usize) -> Vec<usize> {
-    (0..SENSOR_PARAMS)
-        .map(|c| SENSOR_PARAMS * eta + c)
-        .chain((0..conductor_params).map(|c| SENSOR_PARAMS * sensors + c))
-        .collect()
-}
-
-/// The size of the reduced system.
-fn reduced_size(problem: &JointProblem) -> usize {
-    SENSOR_PARAMS * problem.sensors_m.len() + terms(problem).conductor_params()
 }
 
 /// `Σ (δ/σ_s)² + (o/σ_o)²`: the priors' χ².
@@ -396,281 +386,93 @@ pub fn prior_chi2(terms: &RoomTerms, state: &RoomState) -> f64 {
     d / terms.survey_sigma_m.powi(2) + o / terms.offset_sigma_m.powi(2)
 }
 
-struct Linearization {
-    objective: f64,
-    /// Per point, per reading: its sensor and `J_poseᵀ J_reduced`.
-    points: Vec<PointBlock<DMatrix<f64>>>,
-    v: DMatrix<f64>,
-    bv: DVector<f64>,
-    pin_residual: f64,
+/// The room's reduced unknowns: each sensor's G, position correction and
+/// coil centres, then the conductors' depths.
+pub(super) struct RoomUnknowns<'a> {
+    pub problem: &'a JointProblem,
+    pub terms: &'a RoomTerms,
 }
 
-fn scatter_add(m: &mut DMatrix<f64>, rows: &[usize], cols: &[usize], block: &DMatrix<f64>, s: f64) {
-    for (a, &i) in rows.iter().enumerate() {
-        for (b, &j) in cols.iter().enumerate() {
-            m[(i, j)] += s * block[(a, b)];
-        }
-    }
-}
+impl Unknowns for RoomUnknowns<'_> {
+    type Width = Dyn;
 
-fn linearize(
-    problem: &JointProblem,
-    state: &JointState,
-    gauge_w: &[f64],
-    ws: &[Vec<CMatrix3>],
-) -> Linearization {
-    let terms = terms(problem);
-    let room = room_state(state);
-    let model = terms.model_at(room);
-    let ns = problem.sensors_m.len();
-    let q = terms.conductor_params();
-    let n = reduced_size(problem);
-    let m = SENSOR_PARAMS + q;
-    let geometries: Vec<SensorGeometry> = (0..ns)
-        .map(|eta| terms.geometry(&problem.sensors_m, room, eta))
-        .collect();
-    let mut lin = Linearization {
-        objective: 0.0,
-        points: Vec::with_capacity(problem.points.len()),
-        v: DMatrix::zeros(n, n),
-        bv: DVector::zeros(n),
-        pin_residual: 0.0,
-    };
-    for ((point, ps), wk) in problem.points.iter().zip(&state.poses).zip(ws) {
-        let mut block = PointBlock::new(point.readings.len());
-        for (reading, whiten) in point.readings.iter().zip(wk) {
-            let eta = reading.sensor;
+    fn linearize(&self, l: &Layout, state: &JointState, w: Weights) -> Linearization<Dyn> {
+        let (problem, terms) = (self.problem, self.terms);
+        let room = room_state(state);
+        let model = terms.model_at(room);
+        let ns = problem.sensors_m.len();
+        let m = SENSOR_PARAMS + terms.conductor_params();
+        let geometries: Vec<SensorGeometry> = (0..ns)
+            .map(|eta| terms.geometry(&problem.sensors_m, room, eta))
+            .collect();
+        let reading = |r: &FieldReading, ps: &PoseState, whiten: &CMatrix3| {
+            let eta = r.sensor;
             let rm = reading_model(&model, &geometries[eta], ps, problem.moment_am2);
-            let pr = project(&state.g[eta], &reading.v_rx, &rm.h, whiten);
-            let mut jp = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+            let pr = project(&state.g[eta], &r.v_rx, &rm.h, whiten);
+            let mut jp = Matrix6::<f64>::zeros();
             for (c, dh) in rm.pose.iter().enumerate() {
                 jp.set_column(c, &model_column(&pr, whiten, dh));
             }
-            let jr = reduced_columns(&pr, whiten, &rm, m);
-            let f = pr.f;
-            let wt = block.add_field(&problem.field_loss, &f, &jp, &mut lin.objective);
-            let idx = indices(eta, ns, q);
-            let jtj = jr.tr_mul(&jr);
-            scatter_add(&mut lin.v, &idx, &idx, &jtj, wt);
-            let jtf = jr.tr_mul(&DVector::from_column_slice(f.as_slice()));
-            for (a, &i) in idx.iter().enumerate() {
-                lin.bv[i] += wt * jtf[a];
-            }
-            let jp_d = DMatrix::from_column_slice(6, 6, jp.as_slice());
-            block.w.push((eta, jp_d.tr_mul(&jr) * wt));
-        }
-        block.add_prisms(problem, point, ps, &mut lin.objective);
-        lin.points.push(block);
-    }
-    for (eta, g) in state.g.iter().enumerate() {
-        let (row, res) = weighted_gauge(problem, gauge_w, eta, g);
-        let o = SENSOR_PARAMS * eta;
-        for i in 0..G_PARAMS {
-            lin.bv[o + i] += row[i] * res;
-            for j in 0..G_PARAMS {
-                lin.v[(o + i, o + j)] += row[i] * row[j];
-            }
-        }
-    }
-    // The priors: `½(x/σ)²` per coordinate, whose Gauss-Newton terms are
-    // `½/σ²` on the diagonal and `½x/σ²` in the gradient.
-    for eta in 0..ns {
-        let o = SENSOR_PARAMS * eta + G_PARAMS;
-        let values = room.delta_m[eta]
-            .iter()
-            .map(|x| (*x, terms.survey_sigma_m))
-            .chain(
-                room.offsets_m[eta]
+            (pr.f, jp, reduced_columns(&pr, whiten, &rm, m))
+        };
+        // The priors: `½(x/σ)²` per coordinate, whose Gauss-Newton terms
+        // are `½/σ²` on the diagonal and `½x/σ²` in the gradient.
+        let priors = |objective: &mut f64, v: &mut DMatrix<f64>, bv: &mut DVector<f64>| {
+            for eta in 0..ns {
+                let o = SENSOR_PARAMS * eta + G_PARAMS;
+                let values = room.delta_m[eta]
                     .iter()
-                    .flat_map(|v| v.iter().map(|x| (*x, terms.offset_sigma_m))),
-            );
-        for (c, (x, sigma)) in values.enumerate() {
-            let inv = sigma.powi(-2);
-            lin.objective += 0.5 * x * x * inv;
-            lin.v[(o + c, o + c)] += 0.5 * inv;
-            lin.bv[o + c] += 0.5 * x * inv;
-        }
-    }
-    lin.pin_residual = scale_pin_residual(problem, &state.g, &mut lin.objective);
-    lin
-}
-
-fn reduce(problem: &JointProblem, lin: &Linearization, lambda: f64) -> Result<Reduced, SolveError> {
-    let ns = problem.sensors_m.len();
-    let q = terms(problem).conductor_params();
-    let n = lin.v.nrows();
-    let mut s = lin.v.clone();
-    for i in 0..n {
-        s[(i, i)] *= 1.0 + lambda;
-    }
-    let mut rhs = lin.bv.clone();
-    let u_inv = eliminate_poses(problem, &lin.points, lambda, |ui, ub, w| {
-        let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
-        let ub = DVector::from_column_slice(ub.as_slice());
-        let t: Vec<DMatrix<f64>> = w.iter().map(|(_, wb)| &ui_d * wb).collect();
-        let idx: Vec<Vec<usize>> = w.iter().map(|(eta, _)| indices(*eta, ns, q)).collect();
-        for (a, (_, wa)) in w.iter().enumerate() {
-            let r = wa.tr_mul(&ub);
-            for (c, &i) in idx[a].iter().enumerate() {
-                rhs[i] -= r[c];
-            }
-            for b in a..w.len() {
-                let block = wa.tr_mul(&t[b]);
-                scatter_add(&mut s, &idx[a], &idx[b], &block, -1.0);
-                if a != b {
-                    scatter_add(&mut s, &idx[b], &idx[a], &block.transpose(), -1.0);
+                    .map(|x| (*x, terms.survey_sigma_m))
+                    .chain(
+                        room.offsets_m[eta]
+                            .iter()
+                            .flat_map(|v| v.iter().map(|x| (*x, terms.offset_sigma_m))),
+                    );
+                for (c, (x, sigma)) in values.enumerate() {
+                    let inv = sigma.powi(-2);
+                    *objective += 0.5 * x * x * inv;
+                    v[(o + c, o + c)] += 0.5 * inv;
+                    bv[o + c] += 0.5 * x * inv;
                 }
             }
-        }
-    })?;
-    add_scale_pin(problem, lin.pin_residual, SENSOR_PARAMS, &mut s, &mut rhs);
-    // A held unknown is a constant: eliminating the poses and dropping its
-    // row and column commute, so it drops out here, its step zero.
-    for i in terms(problem).held(ns) {
-        s.row_mut(i).fill(0.0);
-        s.column_mut(i).fill(0.0);
-        s[(i, i)] = 1.0;
-        rhs[i] = 0.0;
+        };
+        normal::linearize(problem, l, state, w, reading, priors)
     }
-    Ok(Reduced { s, rhs, u_inv })
-}
 
-struct Step {
-    dx: DVector<f64>,
-    dp: Vec<Vector6<f64>>,
-}
-
-fn damped_step(
-    problem: &JointProblem,
-    lin: &Linearization,
-    lambda: f64,
-) -> Result<Step, SolveError> {
-    let ns = problem.sensors_m.len();
-    let q = terms(problem).conductor_params();
-    let red = reduce(problem, lin, lambda)?;
-    let chol = red.s.cholesky().ok_or(SolveError::SingularReduced)?;
-    let dx = -chol.solve(&red.rhs);
-    let dp = pose_steps(&lin.points, &red.u_inv, |eta, wk| {
-        let x = DVector::from_iterator(wk.ncols(), indices(eta, ns, q).into_iter().map(|i| dx[i]));
-        Vector6::from_column_slice((wk * x).as_slice())
-    });
-    Ok(Step { dx, dp })
-}
-
-fn apply(
-    problem: &JointProblem,
-    state: &JointState,
-    step: &Step,
-    bounds: Option<&Bounds>,
-) -> JointState {
-    let ns = problem.sensors_m.len();
-    let room = room_state(state);
-    let dx = &step.dx;
-    let block =
-        |eta: usize, from: usize, len: usize| dx.rows(SENSOR_PARAMS * eta + from, len).into_owned();
-    let g = state
-        .g
-        .iter()
-        .enumerate()
-        .map(|(eta, g)| {
-            let d = nalgebra::SVector::<f64, 18>::from_iterator(
-                block(eta, 0, G_PARAMS).iter().copied(),
-            );
-            params_to_g(&(g_to_params(g) + d))
+    fn moved_room(&self, state: &JointState, dx: &DVector<f64>) -> Option<RoomState> {
+        let room = room_state(state);
+        let o = |eta: usize| SENSOR_PARAMS * eta + G_PARAMS;
+        let base = SENSOR_PARAMS * room.delta_m.len();
+        Some(RoomState {
+            delta_m: (room.delta_m.iter().enumerate())
+                .map(|(eta, d)| d + dx.fixed_rows::<3>(o(eta)))
+                .collect(),
+            offsets_m: (room.offsets_m.iter().enumerate())
+                .map(|(eta, c)| {
+                    std::array::from_fn(|i| c[i] + dx.fixed_rows::<3>(o(eta) + 3 + 3 * i))
+                })
+                .collect(),
+            log_p: (room.log_p.iter().enumerate())
+                .map(|(c, l)| {
+                    let re = l.re + dx[base + 2 * c];
+                    let im = (l.im + dx[base + 2 * c + 1]).clamp(-MAX_PHASE, MAX_PHASE);
+                    Complex64::new(re, im)
+                })
+                .collect(),
         })
-        .collect();
-    let delta_m = (0..ns)
-        .map(|eta| {
-            room.delta_m[eta] + Vector3::from_iterator(block(eta, G_PARAMS, 3).iter().copied())
-        })
-        .collect();
-    let offsets_m = (0..ns)
-        .map(|eta| {
-            std::array::from_fn(|i| {
-                room.offsets_m[eta][i]
-                    + Vector3::from_iterator(block(eta, G_PARAMS + 3 + 3 * i, 3).iter().copied())
-            })
-        })
-        .collect();
-    let base = SENSOR_PARAMS * ns;
-    let log_p = room
-        .log_p
-        .iter()
-        .enumerate()
-        .map(|(c, l)| {
-            let re = l.re + dx[base + 2 * c];
-            let im = (l.im + dx[base + 2 * c + 1]).clamp(-MAX_PHASE, MAX_PHASE);
-            Complex64::new(re, im)
-        })
-        .collect();
-    JointState {
-        g,
-        poses: moved_poses(&state.poses, &step.dp, bounds),
-        room: Some(RoomState {
-            delta_m,
-            offsets_m,
-            log_p,
-        }),
     }
-}
 
-fn check_shape(problem: &JointProblem, state: &JointState) -> Result<(), SolveError> {
-    let ns = problem.sensors_m.len();
-    let t = terms(problem);
-    let r = room_state(state);
-    if t.rotations.len() != ns
-        || r.delta_m.len() != ns
-        || r.offsets_m.len() != ns
-        || r.log_p.len() != t.model.conductors.len()
-    {
-        return Err(SolveError::Shape {
-            sensors: ns,
-            gauges: problem.gauge.len(),
-            g: state.g.len(),
-            poses: state.poses.len(),
-            points: problem.points.len(),
-        });
+    fn small_room(&self, dx: &DVector<f64>, tolerance: f64) -> bool {
+        let ns = self.problem.sensors_m.len();
+        (0..ns).all(|eta| {
+            dx.rows(SENSOR_PARAMS * eta + G_PARAMS, GEOMETRY_PARAMS)
+                .amax()
+                <= tolerance
+        }) && dx
+            .rows(SENSOR_PARAMS * ns, dx.len() - SENSOR_PARAMS * ns)
+            .iter()
+            .all(|x| x.abs() <= tolerance)
     }
-    Ok(())
-}
-
-/// Levenberg-Marquardt on the joint problem with the room, as
-/// [`super::sparse_lm::solve`] (called from it).
-pub(super) fn solve(
-    problem: &JointProblem,
-    state: &mut JointState,
-    options: &SolveOptions,
-) -> Result<SolveReport, SolveError> {
-    check_shape(problem, state)?;
-    let ns = problem.sensors_m.len();
-    let tolerance = options.step_tolerance;
-    search(
-        problem,
-        state,
-        options,
-        |s, gauge_w, ws| {
-            let lin = linearize(problem, s, gauge_w, ws);
-            (lin.objective, lin)
-        },
-        |lin, lambda| damped_step(problem, lin, lambda),
-        |s, step, bounds| apply(problem, s, step, bounds),
-        |s, step| {
-            let small_g = s.g.iter().enumerate().all(|(eta, g)| {
-                step.dx.rows(SENSOR_PARAMS * eta, G_PARAMS).norm() <= tolerance * g.norm()
-            });
-            let small_room = (0..ns).all(|eta| {
-                step.dx
-                    .rows(SENSOR_PARAMS * eta + G_PARAMS, GEOMETRY_PARAMS)
-                    .amax()
-                    <= tolerance
-            }) && step
-                .dx
-                .rows(SENSOR_PARAMS * ns, step.dx.len() - SENSOR_PARAMS * ns)
-                .iter()
-                .all(|x| x.abs() <= tolerance);
-            small_g && small_room && step.dp.iter().all(|d| d.amax() <= tolerance)
-        },
-    )
 }
 
 /// The covariance of a solution with the room: every reduced parameter
@@ -685,13 +487,7 @@ pub struct RoomCovariance {
 impl RoomCovariance {
     /// The covariance of every G alone (18 per sensor).
     pub fn g(&self, sensors: usize) -> DMatrix<f64> {
-        DMatrix::from_fn(G_PARAMS * sensors, G_PARAMS * sensors, |i, j| {
-            let (a, b) = (i / G_PARAMS, j / G_PARAMS);
-            self.reduced[(
-                SENSOR_PARAMS * a + i % G_PARAMS,
-                SENSOR_PARAMS * b + j % G_PARAMS,
-            )]
-        })
+        g_block(&self.reduced, SENSOR_PARAMS, sensors)
     }
 
     /// Sensor η's 12×12 geometry block (δ, then the offsets).
@@ -739,44 +535,8 @@ pub fn covariance(
     problem: &JointProblem,
     state: &JointState,
 ) -> Result<RoomCovariance, SolveError> {
-    check_shape(problem, state)?;
-    let ns = problem.sensors_m.len();
-    let q = terms(problem).conductor_params();
-    let gauge_w = gauge_weights(problem);
-    let ws = whitenings(problem, &state.g);
-    let lin = linearize(problem, state, &gauge_w, &ws);
-    let red = reduce(problem, &lin, 0.0)?;
-    let n = red.s.nrows();
-    let mut s_inv = red
-        .s
-        .cholesky()
-        .ok_or(SolveError::SingularReduced)?
-        .inverse();
-    for i in terms(problem).held(ns) {
-        s_inv.row_mut(i).fill(0.0);
-        s_inv.column_mut(i).fill(0.0);
-    }
-    let reduced = gauge_covariance(problem, &state.g, &s_inv, SENSOR_PARAMS);
-    let poses = lin
-        .points
-        .iter()
-        .zip(&red.u_inv)
-        .zip(&problem.points)
-        .map(|((block, ui), point)| {
-            let ui_d = DMatrix::from_column_slice(6, 6, ui.as_slice());
-            let mut t = DMatrix::<f64>::zeros(POSE_PARAMS, n);
-            for (eta, wk) in &block.w {
-                let tk = &ui_d * wk;
-                for (c, i) in indices(*eta, ns, q).into_iter().enumerate() {
-                    for r in 0..POSE_PARAMS {
-                        t[(r, i)] += tk[(r, c)];
-                    }
-                }
-            }
-            pose_covariance(point, ui, &t, &s_inv)
-        })
-        .collect();
-    Ok(RoomCovariance { reduced, poses })
+    let (_, room) = super::sparse_lm::covariances(problem, state)?;
+    Ok(room.expect("the room path needs the problem's room terms"))
 }
 
 /// The bound at a trajectory pose with the room's field, with and without
@@ -812,8 +572,7 @@ pub fn bound_at(
     moment_am2: f64,
     sigma_a_per_m: f64,
 ) -> Option<RoomBound> {
-    let ns = solved.sensors_m.len();
-    let q = solved.terms.conductor_params();
+    let layout = solved.terms.layout(solved.sensors_m.len());
     let n = solved.covariance.nrows();
     let model = solved.terms.model_at(solved.state);
     let (u, v) = pose.tangent_basis();
@@ -831,11 +590,10 @@ pub fn bound_at(
         for c in 0..5 {
             jp.set_column(c, &model_column(&pr, &w, &rm.pose[c]));
         }
-        let jr = reduced_columns(&pr, &w, &rm, SENSOR_PARAMS + q);
+        let jr = reduced_columns(&pr, &w, &rm, SENSOR_PARAMS + layout.shared);
         jtj += jp.tr_mul(&jp);
-        let jp_d = DMatrix::from_column_slice(6, 5, jp.as_slice());
-        let block = jp_d.tr_mul(&jr);
-        for (c, i) in indices(eta, ns, q).into_iter().enumerate() {
+        let block = jp.tr_mul(&jr);
+        for (c, i) in layout.indices(eta).enumerate() {
             for r in 0..5 {
                 jpt[(r, i)] += block[(r, c)];
             }
