@@ -191,14 +191,23 @@ impl Layout {
         transpose: bool,
         op: impl Fn(&mut f64, f64),
     ) {
-        for (a, i) in self.indices(rows).enumerate() {
-            for (b, j) in self.indices(cols).enumerate() {
-                let x = if transpose {
-                    block[(b, a)]
+        // Per block, its sensor's part and the shared one, each a
+        // contiguous run of rows (columns) of `m`.
+        let (p, shared) = (self.per_sensor, self.per_sensor * self.sensors);
+        let parts = |eta: usize| [(0, p * eta, p), (p, shared, self.shared)];
+        for (b0, i0, nb) in parts(rows) {
+            for (c0, j0, nc) in parts(cols) {
+                let mut dst = m.view_mut((i0, j0), (nb, nc));
+                if transpose {
+                    let src = block.view((c0, b0), (nc, nb));
+                    for c in 0..nc {
+                        for b in 0..nb {
+                            op(&mut dst[(b, c)], src[(c, b)]);
+                        }
+                    }
                 } else {
-                    block[(a, b)]
-                };
-                op(&mut m[(i, j)], x);
+                    dst.zip_apply(&block.view((b0, c0), (nb, nc)), |d, x| op(d, x));
+                }
             }
         }
     }
