@@ -823,4 +823,4 @@ fn surfaces(names: &[String]) -> Result<Vec<localize::design::Surface>, UsageErr
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -1,6 +1,7 @@
 use super::*;
 
-fn request(args: &[&str]) -> Result<Request, UsageError> {
+/// The request of a command line, as `rig` builds it (the plan's tests use it too).
+pub(crate) fn request(args: &[&str]) -> Result<Request, UsageError> {
     Request::try_from(Cli::try_parse_from(args).expect("clap accepts it"))
 }
 

@@ -112,11 +112,10 @@ fn office_plans_and_their_labs() {
 
 #[test]
 fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
-    use clap::Parser;
     let dir = tempfile::tempdir().unwrap();
     let rig = office_rig_toml(dir.path());
     let out = dir.path().join("plan");
-    let cli = crate::cli::Cli::try_parse_from([
+    let request = crate::cli::tests::request(&[
         "rig",
         "plan",
         "sensors",
@@ -136,9 +135,7 @@ fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
         out.to_str().unwrap(),
     ])
     .unwrap();
-    let Ok(crate::commands::Request::Plan(PlanRequest::Sensors(a))) =
-        crate::commands::Request::try_from(cli)
-    else {
+    let crate::commands::Request::Plan(PlanRequest::Sensors(a)) = request else {
         panic!("not plan sensors");
     };
     let plan = plan_sensors(&a).unwrap();
@@ -154,7 +151,8 @@ fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
             || (p[1] - 4.7).abs() < 1e-9
     }));
     assert!(!out.join("scenario.toml").exists());
-    let bad = crate::cli::Cli::try_parse_from([
+    // Refused where it is parsed, before x.toml is looked for.
+    let e = crate::cli::tests::request(&[
         "rig",
         "plan",
         "tx",
@@ -165,11 +163,8 @@ fn a_rig_toml_plans_over_a_volume_from_the_command_line() {
         "--target-cm",
         "1",
     ])
-    .unwrap();
-    // Refused where it is parsed, before x.toml is looked for.
-    let e = crate::commands::Request::try_from(bad)
-        .unwrap_err()
-        .to_string();
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("--volume"), "{e}");
 }
 

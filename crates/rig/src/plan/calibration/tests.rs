@@ -253,11 +253,10 @@ fn candidates_keep_the_margins_and_the_sensor_distance() {
 
 #[test]
 fn a_rig_toml_plans_from_the_command_line() {
-    use clap::Parser;
     let dir = tempfile::tempdir().unwrap();
     let rig = office_rig_toml(dir.path());
     let out = dir.path().join("plan");
-    let cli = crate::cli::Cli::try_parse_from([
+    let request = crate::cli::tests::request(&[
         "rig",
         "plan",
         "calibration",
@@ -279,9 +278,7 @@ fn a_rig_toml_plans_from_the_command_line() {
         out.to_str().unwrap(),
     ])
     .unwrap();
-    let Ok(crate::commands::Request::Plan(crate::plan::PlanRequest::Calibration(a))) =
-        crate::commands::Request::try_from(cli)
-    else {
+    let crate::commands::Request::Plan(crate::plan::PlanRequest::Calibration(a)) = request else {
         panic!("not plan calibration");
     };
     let plan = plan_calibration(&a).unwrap();
