@@ -217,6 +217,35 @@ fn assert_honest(t: &Tracked) {
 }
 
 #[test]
+fn a_track_refuses_to_write_over_an_existing_capture_and_leaves_it_as_it_was() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let capture = dir.path().join("track.capture.jsonl");
+    std::fs::write(&capture, "an earlier track's capture\n").expect("written");
+    let scenario = Scenario::office().expect("the shipped office loads");
+    let config = rig::config::RigConfig::from_host_view(&scenario.host_view());
+    let req = TrackRequest {
+        out: None,
+        capture: Some(capture.clone()),
+        calibration: None,
+        igtl: None,
+        epochs: Some(1),
+        duration_s: None,
+        stop: Default::default(),
+        status_line: false,
+    };
+    let e = live::track(&config, &LinkMode::Serial, &req, false).unwrap_err();
+    assert!(
+        e.to_string().contains("does not write over a capture"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("track.capture.jsonl"), "{e}");
+    assert_eq!(
+        std::fs::read_to_string(&capture).expect("still there"),
+        "an earlier track's capture\n"
+    );
+}
+
+#[test]
 #[ignore = "real time, a loaded machine makes it fail: run on an idle one (TESTING.md)"]
 fn a_walk_through_the_office_is_tracked_live_and_re_runs_offline() {
     let t = tracked(walk_motion(), Faults::none(), 32);

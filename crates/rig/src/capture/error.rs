@@ -116,6 +116,10 @@ pub enum CaptureError {
     #[error("{path}: cannot resume: {reason}", path = .path.display())]
     Resume { path: PathBuf, reason: String },
 
+    /// A track's capture file exists: a track never writes over one.
+    #[error("{path} exists: a track does not write over a capture (move it away, or name another file)", path = .path.display())]
+    Exists { path: PathBuf },
+
     #[error("stopped by the operator")]
     Interrupted,
 }

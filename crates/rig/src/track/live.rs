@@ -802,6 +802,9 @@ pub fn track(
     req: &TrackRequest,
     handle_signals: bool,
 ) -> Result<TrackSummary, CaptureError> {
+    if let Some(path) = req.capture.as_ref().filter(|p| p.exists()) {
+        return Err(CaptureError::Exists { path: path.clone() });
+    }
     let devices = config.devices.as_ref().ok_or_else(|| {
         CaptureError::Setup(
             "rig.toml has no [devices] table naming the instruments' serial ports".into(),
