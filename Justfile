@@ -28,15 +28,15 @@ test:
 
 # In the lab: capture the calibration points through the instruments named in
 # rig.toml's [devices] (add --resume to continue an interrupted capture).
-capture-calibration CONFIG="rig.toml" OUT="calibration.jsonl" *ARGS:
+capture-calibration CONFIG="out/lab/rig.toml" OUT="out/lab/calibration.jsonl" *ARGS:
     cargo run --release -p rig -- capture-calibration --config {{CONFIG}} --out {{OUT}} {{ARGS}}
 
 # In the lab: capture the trajectory, prisms labelled by the calibration's field.
-capture-trajectory CONFIG="rig.toml" OUT="trajectory.jsonl" CAL="calibration.toml" *ARGS:
+capture-trajectory CONFIG="out/lab/rig.toml" OUT="out/lab/trajectory.jsonl" CAL="out/lab/calibration.toml" *ARGS:
     cargo run --release -p rig -- capture-trajectory --config {{CONFIG}} --out {{OUT}} --calibration {{CAL}} {{ARGS}}
 
-# Serve a scenario's instruments on pseudo-terminals (writes OUT/rig.toml naming them); Ctrl-C stops.
-sim SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/lab" SPEED="1":
+# Serve a scenario's instruments on pseudo-terminals, as fast as they go (SPEED=1: real time, a capture takes over half an hour); Ctrl-C stops.
+sim SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/lab" SPEED="0":
     cargo run --release -p rig -- sim serve --scenario {{SCENARIO}} --out {{OUT}} --speed {{SPEED}}
 
 # Re-record the replayed session of the hil-tests (after a deliberate change of the rig's traffic).

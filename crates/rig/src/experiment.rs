@@ -8,7 +8,7 @@ use crate::capture::commands as instrument;
 use crate::capture::progress;
 use crate::capture::{CaptureRequest, LinkMode};
 use crate::config::RigConfig;
-use crate::inputs::{read_capture, read_config, resolve_labels};
+use crate::inputs::{LABEL_ROUNDS, read_capture, read_config, resolve_labels};
 use crate::pipeline;
 use crate::report::Row;
 use anyhow::{Context, Result};
@@ -180,7 +180,8 @@ pub fn run_demo_instruments(
     // As in the lab: calibrate first, so that the trajectory's prisms are
     // labelled by the calibrated field.
     let mut cal_capture = read_capture(&files.calibration)?;
-    resolve_labels(&lab.config, &mut cal_capture)?;
+    // Quietly: the analysis below resolves the same capture again and says so.
+    calib::host::resolve_labels(&lab.config.host(), &mut cal_capture, LABEL_ROUNDS)?;
     req.calibration = Some(pipeline::calibrate(&lab.config, &cal_capture)?);
     req.kind = CaptureKind::Trajectory;
     req.out = files.trajectory.clone();
