@@ -8,11 +8,11 @@
 use fixtures::faults::Faults;
 use fixtures::scenario::Scenario;
 use fixtures::serve::ServeOptions;
+use lab::capture::commands::run_capture;
+use lab::capture::progress::Quiet;
+use lab::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
+use lab::config::RigConfig;
 use localize::capture::{Capture, CaptureKind};
-use rig::capture::commands::run_capture;
-use rig::capture::progress::Quiet;
-use rig::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
-use rig::config::RigConfig;
 use rig::serve::ServedLab;
 use std::path::{Path, PathBuf};
 

@@ -6,8 +6,8 @@
 //! never as a pass; with it, a variable that is missing fails the test.
 //! See TESTING.md.
 
-use rig::capture::LinkMode;
-use rig::config::{DevicesConfig, PortConfig, RigConfig};
+use lab::capture::LinkMode;
+use lab::config::{DevicesConfig, PortConfig, RigConfig};
 use std::path::PathBuf;
 
 fn lab_config() -> RigConfig {
@@ -45,7 +45,7 @@ fn lab_config() -> RigConfig {
 )]
 fn every_configured_device_answers() {
     let config = lab_config();
-    let r = rig::capture::commands::devices_report(&config, &LinkMode::Serial).unwrap();
+    let r = lab::capture::commands::devices_report(&config, &LinkMode::Serial).unwrap();
     print!("{r}");
     assert!(r.all_answered());
 }
@@ -57,6 +57,6 @@ fn every_configured_device_answers() {
 )]
 fn the_nodes_take_the_configured_settings() {
     let config = lab_config();
-    let nodes = rig::capture::commands::configure(&config, &LinkMode::Serial).unwrap();
+    let nodes = lab::capture::commands::configure(&config, &LinkMode::Serial).unwrap();
     assert_eq!(nodes.len(), config.sensors.len());
 }

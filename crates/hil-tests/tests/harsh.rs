@@ -15,9 +15,9 @@
 use fixtures::faults::{Device, Faults, PlanFilter, PortDrop, RebootNode, TxFault};
 use fixtures::scenario::Scenario;
 use hil_tests::*;
+use lab::capture::CaptureSummary;
+use lab::config::RigConfig;
 use localize::capture::{Capture, CaptureKind};
-use rig::capture::CaptureSummary;
-use rig::config::RigConfig;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};

@@ -6,8 +6,8 @@
 
 use fixtures::faults::{Device, Faults, PlanFilter, PortDrop, RebootNode, SilentNode, TxFault};
 use hil_tests::*;
+use lab::capture::CaptureError;
 use localize::capture::{Capture, CaptureKind};
-use rig::capture::CaptureError;
 use std::sync::OnceLock;
 
 const POINTS: u32 = 8;
@@ -33,11 +33,11 @@ fn baseline() -> &'static Capture {
 /// summary (or the error) and the config.
 fn faulty(
     faults: Faults,
-    tweak: impl FnOnce(&mut rig::config::RigConfig),
+    tweak: impl FnOnce(&mut lab::config::RigConfig),
 ) -> (
-    Result<rig::capture::CaptureSummary, CaptureError>,
+    Result<lab::capture::CaptureSummary, CaptureError>,
     Option<Capture>,
-    rig::config::RigConfig,
+    lab::config::RigConfig,
 ) {
     let dir = tempfile::tempdir().unwrap();
     let lab = lab(&office(), dir.path(), faults);
@@ -53,7 +53,7 @@ fn faulty(
     (r, c, config)
 }
 
-fn whole_and_true(faults: Faults) -> rig::capture::CaptureSummary {
+fn whole_and_true(faults: Faults) -> lab::capture::CaptureSummary {
     let (r, c, config) = faulty(faults, |_| {});
     let s = r.expect("the capture recovers");
     let c = c.unwrap();

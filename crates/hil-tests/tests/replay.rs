@@ -6,11 +6,11 @@
 //! of the rig's traffic.
 
 use hil_tests::*;
+use lab::capture::LinkMode;
+use lab::capture::commands::run_capture;
+use lab::capture::progress::Quiet;
+use lab::config::RigConfig;
 use localize::capture::CaptureKind;
-use rig::capture::LinkMode;
-use rig::capture::commands::run_capture;
-use rig::capture::progress::Quiet;
-use rig::config::RigConfig;
 use std::path::PathBuf;
 
 fn recording() -> PathBuf {

@@ -5,8 +5,8 @@
 
 use fixtures::faults::Faults;
 use hil_tests::*;
+use lab::config::RigConfig;
 use localize::capture::CaptureKind;
-use rig::config::RigConfig;
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -4,9 +4,9 @@
 //! within 1.2× the bound that includes the calibration's own uncertainty.
 
 use hil_tests::*;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::capture::CaptureKind;
 use localize::localizer::StartMode;
-use rig::pipeline::{self, CalibrationMethod};
 
 #[test]
 fn a_capture_without_tachymeter_self_calibrates() {

@@ -564,7 +564,7 @@ impl TryFrom<Cli> for Request {
     }
 }
 
-impl From<LinkArgs> for crate::capture::LinkMode {
+impl From<LinkArgs> for lab::capture::LinkMode {
     fn from(a: LinkArgs) -> Self {
         match (a.record, a.replay) {
             (_, Some(dir)) => Self::Replay(dir),
@@ -661,7 +661,7 @@ impl TryFrom<LocalizeArgs> for commands::LocalizeRequest {
                 StartArg::Reference => StartMode::Reference,
             },
             model: a.model.map(Into::into),
-            track: tracked.then_some(track::Tracked {
+            track: tracked.then_some(lab::track::Tracked {
                 smooth: a.smooth,
                 interval_s: a.interval_s,
             }),

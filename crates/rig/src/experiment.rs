@@ -4,15 +4,15 @@
 //! recursively, and held against the truth and the bounds. `rig demo`,
 //! `rig simulate`, the report's and the planner's tests share it.
 
-use crate::capture::commands as instrument;
-use crate::capture::progress;
-use crate::capture::{CaptureRequest, LinkMode};
-use crate::config::RigConfig;
 use crate::inputs::{LABEL_ROUNDS, read_capture, read_config, resolve_labels};
-use crate::pipeline;
 use crate::report::Row;
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
+use lab::capture::commands as instrument;
+use lab::capture::progress;
+use lab::capture::{CaptureRequest, LinkMode};
+use lab::config::RigConfig;
+use lab::pipeline;
 use localize::capture::{Capture, CaptureKind};
 use localize::localizer::StartMode;
 use localize::truth::Truth;
@@ -64,10 +64,10 @@ pub fn simulate_scenario(
     let files = SimulatedFiles::in_dir(out);
     let seed = seed.unwrap_or(scenario.seed());
     let sim = fixtures::simulate::simulate(scenario, seed, noise_free)?;
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = crate::sim::host_config(&scenario.host_view());
     std::fs::write(
         &files.config,
-        crate::config::with_comment(&config.to_toml(), scenario.name()),
+        crate::sim::with_comment(&config.to_toml(), scenario.name()),
     )
     .with_context(|| format!("cannot write {}", files.config.display()))?;
     sim.write(out)?;

@@ -1,8 +1,8 @@
 //! Reading the rig's inputs, shared by the commands: rig.toml, captures
 //! (their warnings to stderr) and the prism labels a capture left open.
 
-use crate::config::RigConfig;
 use anyhow::Result;
+use lab::config::RigConfig;
 use localize::capture::Capture;
 use std::path::Path;
 

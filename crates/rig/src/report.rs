@@ -6,7 +6,7 @@
 pub mod figures;
 pub mod page;
 
-use crate::pipeline;
+use lab::pipeline;
 use std::fmt::Write as _;
 
 /// One row of the table.

@@ -2,17 +2,18 @@
 //! (`fixtures::serve`), with a rig.toml beside them that names the ports, so
 //! that every instrument command runs against it exactly as against the lab.
 
-use crate::config::{DevicesConfig, PortConfig, RigConfig, with_comment};
+use crate::sim::with_comment;
 use anyhow::{Context, Result};
 use fixtures::scenario::Scenario;
 use fixtures::serve::{DevicePorts, ServeOptions, VirtualLabServer};
+use lab::config::{DevicesConfig, PortConfig, RigConfig};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 /// The host's configuration for a served lab: what a person in the lab
 /// would know (nominal electronics) plus `[devices]` naming the ports.
 pub fn rig_config(scenario: &Scenario, ports: &DevicePorts) -> RigConfig {
-    let mut config = RigConfig::from_host_view(&scenario.host_view());
+    let mut config = crate::sim::host_config(&scenario.host_view());
     let port = |path: &Path| PortConfig {
         path: path.to_owned(),
         baud: ports.baud,

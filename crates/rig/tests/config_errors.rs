@@ -2,12 +2,12 @@
 //! expected; the messages are pinned.
 
 use fixtures::scenario::Scenario;
-use rig::config::RigConfig;
+use lab::config::RigConfig;
 use std::path::Path;
 
 fn office_text() -> String {
     let scenario = Scenario::office().expect("office");
-    RigConfig::from_host_view(&scenario.host_view()).to_toml()
+    rig::sim::host_config(&scenario.host_view()).to_toml()
 }
 
 fn error_of(text: &str) -> String {

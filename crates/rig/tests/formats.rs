@@ -2,7 +2,7 @@
 //! the office, the key layout of a capture record, and a rig.toml.
 
 use fixtures::scenario::Scenario;
-use rig::config::RigConfig;
+use lab::config::RigConfig;
 
 #[test]
 fn office_capture_header() {
@@ -36,7 +36,7 @@ fn capture_record_layout() {
 #[test]
 fn office_rig_toml() {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let text = config.to_toml();
     // What is written reads back as the same configuration.
     let back = RigConfig::parse(&text, std::path::Path::new("rig.toml")).expect("parses");

@@ -4,24 +4,24 @@
 
 use calib::CalibrationFile;
 use fixtures::scenario::{OFFICE_TOML, Scenario};
+use lab::config::RigConfig;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
-use rig::config::RigConfig;
 use std::path::Path;
 
 fn rig_toml() -> String {
     let scenario = Scenario::office().expect("office");
-    RigConfig::from_host_view(&scenario.host_view()).to_toml()
+    rig::sim::host_config(&scenario.host_view()).to_toml()
 }
 
 fn calibration_toml() -> String {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let sim = fixtures::simulate::simulate(&scenario, 3, false).expect("simulates");
-    let report = rig::pipeline::calibrate_with(
+    let report = lab::pipeline::calibrate_with(
         &config,
         &sim.calibration.capture,
-        rig::pipeline::CalibrationMethod::Joint,
+        lab::pipeline::CalibrationMethod::Joint,
     )
     .expect("joint");
     report.file.to_toml()

@@ -9,14 +9,13 @@ mod common;
 
 use common::phasor_captures;
 use fixtures::scenario::Scenario;
+use lab::pipeline;
 use localize::localizer::StartMode;
 use proptest::prelude::*;
-use rig::config::RigConfig;
-use rig::pipeline;
 
 /// Calibrated position and angle RMSE of a scenario at the phasor level.
 fn calibrated_errors(scenario: &Scenario) -> (f64, f64) {
-    let mut config = RigConfig::from_host_view(&scenario.host_view());
+    let mut config = rig::sim::host_config(&scenario.host_view());
     config.node.adc_noise_floor = false;
     let (cal, traj, truth) = phasor_captures(scenario, 11);
     let calibration = pipeline::calibrate(&config, &cal).expect("calibrates");

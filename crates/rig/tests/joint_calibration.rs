@@ -4,17 +4,17 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::config::RigConfig;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::capture::Capture;
 use localize::localizer::StartMode;
 use nalgebra::Vector3;
-use rig::config::RigConfig;
-use rig::pipeline::{self, CalibrationMethod};
 
 mod common;
 
 fn office() -> (Scenario, RigConfig) {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     (scenario, config)
 }
 

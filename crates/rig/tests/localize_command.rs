@@ -6,9 +6,8 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::pipeline;
 use localize::localizer::StartMode;
-use rig::config::RigConfig;
-use rig::pipeline;
 use std::path::Path;
 use std::process::Command;
 
@@ -33,7 +32,7 @@ fn rig_localize(dir: &Path, capture: &str, calibration: &str) -> std::process::O
 #[test]
 fn rig_localize_finds_the_sequential_fits_poses_and_names_what_it_cannot_read() {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let sim = simulate(&scenario, 3, false).expect("simulates");
     let capture = &sim.trajectory.capture;
     let calibration = rig::oracle::true_calibration(&scenario);

@@ -10,17 +10,17 @@
 use calib::joint::Suspect;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::config::RigConfig;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::capture::Capture;
 use localize::localizer::StartMode;
 use localize::room::Side;
-use rig::config::RigConfig;
-use rig::pipeline::{self, CalibrationMethod};
 use std::path::Path;
 
 fn office_real() -> (Scenario, RigConfig) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/scenarios/office-real.toml");
     let scenario = Scenario::load(&path).expect("office-real loads");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     (scenario, config)
 }
 
@@ -91,7 +91,7 @@ fn the_joint_calibration_in_office_real_names_the_floor() {
 
 fn office() -> (Scenario, RigConfig) {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     (scenario, config)
 }
 

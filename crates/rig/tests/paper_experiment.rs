@@ -4,16 +4,16 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::config::RigConfig;
+use lab::pipeline;
 use localize::localizer::StartMode;
 use localize::metrics::{angle_error_rad, position_error_m};
 use localize::sensor::g_relative_error;
 use localize::truth::rows_to_matrix;
-use rig::config::RigConfig;
-use rig::pipeline;
 
 fn office() -> (Scenario, RigConfig) {
     let scenario = Scenario::office().expect("the shipped office scenario loads");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     (scenario, config)
 }
 

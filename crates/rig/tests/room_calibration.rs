@@ -12,8 +12,8 @@
 use calib::joint::GeometryUnknowns;
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
-use rig::config::RigConfig;
-use rig::pipeline;
+use lab::config::RigConfig;
+use lab::pipeline;
 
 mod room_common;
 use room_common::{
@@ -151,7 +151,7 @@ fn assert_recovers(r: &Run, what: &str, oracle: f64) {
 fn office_real_room_calibration_explains_the_room() {
     // One seed in CI (seconds in the test profile); the sweep is below.
     let scenario = office_real();
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     assert!(config.names_a_room());
     let r = run(&scenario, &config, 2019, true);
     assert_recovers(&r, "office-real seed 2019", 2.5);
@@ -210,7 +210,7 @@ fn office_real_room_calibration_explains_the_room() {
 #[ignore = "a sweep of seeds, a minute in the test profile; see TESTING.md"]
 fn office_real_room_calibration_over_seeds() {
     let scenario = office_real();
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     for seed in [2019u64, 7, 11] {
         let r = run(&scenario, &config, seed, true);
         assert_recovers(&r, &format!("office-real seed {seed}"), 2.5);
@@ -245,7 +245,7 @@ fn each_effect_alone_is_recovered() {
         (&["floor"], GeometryUnknowns::Surveyed, 1.3),
     ] {
         let scenario = office_real_with(keep);
-        let config = RigConfig::from_host_view(&scenario.host_view());
+        let config = rig::sim::host_config(&scenario.host_view());
         for seed in [3u64, 4] {
             let r = run(&scenario, &config, seed, true);
             let what = format!("{keep:?} seed {seed}");
@@ -259,7 +259,7 @@ fn each_effect_alone_is_recovered() {
 #[ignore = "two office runs, a minute in the test profile; see TESTING.md"]
 fn office_with_the_room_model_estimates_no_room() {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     assert!(!config.names_a_room());
     for seed in [1u64, 2] {
         let dipole = run(&scenario, &config, seed, false);
@@ -321,7 +321,7 @@ fn a_ceiling_rig_toml_does_not_name_is_flagged() {
     let text = office_real_text()
         + "\n[[conductor]]\nplane_z_m = 3.05\nconductivity_s_per_m = 4.0\nside = \"above\"\n";
     let scenario = scenario(&text, "office-real-ceiling.toml");
-    let named = RigConfig::from_host_view(&scenario.host_view());
+    let named = rig::sim::host_config(&scenario.host_view());
     assert_eq!(named.conductors.len(), 2);
     let mut floor_only = named.clone();
     floor_only.conductors.retain(|c| c.plane_z_m < 1.0);

@@ -10,10 +10,10 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::config::RigConfig;
+use lab::pipeline;
 use localize::capture::Capture;
 use localize::localizer::StartMode;
-use rig::config::RigConfig;
-use rig::pipeline;
 
 mod room_common;
 use room_common::{
@@ -97,7 +97,7 @@ struct Run {
 }
 
 fn run(scenario: &Scenario, seed: u64) -> Run {
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     assert!(config.names_a_room());
     let sim = simulate(scenario, seed, false).expect("simulates");
     let (cal_capture, traj, truth) = (
@@ -264,7 +264,7 @@ fn office_real_room_self_calibration_over_seeds() {
 #[ignore = "two self-calibrations, a minute in the test profile; see TESTING.md"]
 fn office_room_self_calibration_is_the_dipole_one() {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     for seed in [1u64, 2] {
         let sim = simulate(&scenario, seed, false).expect("simulates");
         let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);
@@ -308,7 +308,7 @@ fn each_effect_alone_is_self_calibrated() {
         (&["survey"], GeometryUnknowns::Positions, (7.0, 4.0)),
     ] {
         let scenario = office_real_with(keep);
-        let config = RigConfig::from_host_view(&scenario.host_view());
+        let config = rig::sim::host_config(&scenario.host_view());
         for seed in [3u64, 4] {
             let sim = simulate(&scenario, seed, false).expect("simulates");
             let (traj, truth) = (&sim.trajectory.capture, &sim.trajectory.truth);

@@ -4,9 +4,8 @@
 
 use fixtures::scenario::Scenario;
 use fixtures::simulate::simulate;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::localizer::StartMode;
-use rig::config::RigConfig;
-use rig::pipeline::{self, CalibrationMethod};
 
 /// Four references (the rest removed, as if only four poses were sighted):
 /// G starts from them, their prisms enter the fit (rig.toml has the
@@ -15,7 +14,7 @@ use rig::pipeline::{self, CalibrationMethod};
 #[test]
 fn four_anchors_start_the_self_calibration_and_one_round_is_enough() {
     let scenario = Scenario::office().expect("office");
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let sim = simulate(&scenario, 1, false).expect("simulates");
     let mut capture = sim.calibration.capture.clone();
     rig::inputs::resolve_labels(&config, &mut capture).expect("labels");

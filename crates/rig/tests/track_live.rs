@@ -17,11 +17,11 @@ use fixtures::faults::{Device, Faults, PlanFilter, RebootNode};
 use fixtures::motion::{MotionConfig, Walk, default_epoch_s};
 use fixtures::scenario::Scenario;
 use fixtures::serve::{MOVING_TRUTH_FILE, ServeOptions, VirtualLabServer};
+use lab::capture::link::{Connector, LinkMode};
+use lab::config::RigConfig;
+use lab::track::live::{self, TrackRequest, TrackSummary};
 use localize::track::{TrackOutput, settings_for, track_capture};
 use nalgebra::{Matrix3, Vector3};
-use rig::capture::link::{Connector, LinkMode};
-use rig::config::RigConfig;
-use rig::track::live::{self, TrackRequest, TrackSummary};
 use std::path::PathBuf;
 
 mod walk_common;
@@ -222,7 +222,7 @@ fn a_track_refuses_to_write_over_an_existing_capture_and_leaves_it_as_it_was() {
     let capture = dir.path().join("track.capture.jsonl");
     std::fs::write(&capture, "an earlier track's capture\n").expect("written");
     let scenario = Scenario::office().expect("the shipped office loads");
-    let config = rig::config::RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let req = TrackRequest {
         out: None,
         capture: Some(capture.clone()),
@@ -279,7 +279,7 @@ fn a_walk_through_the_office_is_tracked_live_and_re_runs_offline() {
     let (capture, warnings) = localize::capture::Capture::read(&t.capture).expect("capture");
     assert!(warnings.is_empty(), "{warnings:?}");
     assert_eq!(capture.records.len(), 32);
-    let localizer = rig::pipeline::localizer(&t.config, Some(&t.calibration)).unwrap();
+    let localizer = lab::pipeline::localizer(&t.config, Some(&t.calibration)).unwrap();
     let rows = track_capture(
         &localizer,
         &capture,

@@ -7,12 +7,12 @@
 use fixtures::motion::{Walk, default_epoch_s, moving_run};
 use fixtures::scenario::Scenario;
 use fixtures::simulate::{Run, VirtualLab, simulate};
+use lab::config::RigConfig;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::localizer::StartMode;
 use localize::metrics::{position_error_m, rms};
 use localize::poses_csv::PoseRow;
 use localize::track::{TrackOutput, settings_for, track_capture};
-use rig::config::RigConfig;
-use rig::pipeline::{self, CalibrationMethod};
 
 mod walk_common;
 use walk_common::walk_motion;
@@ -41,7 +41,7 @@ fn office_with_adc_bits(bits: u32) -> Office {
 }
 
 fn office_with(scenario: Scenario) -> Office {
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = rig::sim::host_config(&scenario.host_view());
     let sim = simulate(&scenario, 1, false).expect("simulates");
     let calibration =
         pipeline::calibrate_with(&config, &sim.calibration.capture, CalibrationMethod::Joint)

@@ -1,9 +1,9 @@
 //! `rig bound`: the Cramér-Rao bound at every point of a capture.
 
 use crate::inputs::{read_capture, read_config};
-use crate::pipeline;
 use anyhow::Result;
 use calib::CalibrationFile;
+use lab::pipeline;
 use localize::truth::Truth;
 use std::path::PathBuf;
 

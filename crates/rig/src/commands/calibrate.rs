@@ -3,9 +3,9 @@
 
 use super::Model;
 use crate::inputs::{read_capture, read_config, resolve_labels};
-use crate::pipeline::{self, CalibrationMethod};
 use crate::report::calibration_summary;
 use anyhow::Result;
+use lab::pipeline::{self, CalibrationMethod};
 use std::path::PathBuf;
 
 #[derive(Debug)]

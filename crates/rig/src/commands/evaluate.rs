@@ -1,8 +1,8 @@
 //! `rig evaluate`: poses against the capture's references or the truth
 //! (eq. 39-41).
 
-use crate::pipeline;
 use anyhow::Result;
+use lab::pipeline;
 use localize::truth::Truth;
 use std::path::PathBuf;
 

@@ -1,12 +1,12 @@
 //! `rig devices`, `rig configure`, `rig capture-calibration` and
 //! `rig capture-trajectory`: the instruments of rig.toml's `[devices]`.
 
-use crate::capture::commands as instrument;
-use crate::capture::progress;
-use crate::capture::{CaptureRequest, LinkMode};
 use crate::inputs::read_config;
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
+use lab::capture::commands as instrument;
+use lab::capture::progress;
+use lab::capture::{CaptureRequest, LinkMode};
 use localize::capture::CaptureKind;
 use std::path::PathBuf;
 

@@ -2,12 +2,12 @@
 //! fitted alone, or the capture tracked by the filter or the smoother.
 
 use super::Model;
-use crate::config::RigConfig;
 use crate::inputs::read_config;
-use crate::pipeline;
-use crate::track::Tracked;
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
+use lab::config::RigConfig;
+use lab::pipeline;
+use lab::track::Tracked;
 use localize::localizer::StartMode;
 use std::path::PathBuf;
 
@@ -48,8 +48,7 @@ pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
         }
         pipeline::check_sensors(&config, &capture, &config_name)?;
         let (config, calibration) = with_model(config, calibration()?);
-        let rows =
-            crate::track::localize_tracked(&config, &capture, calibration.as_ref(), tracked)?;
+        let rows = lab::track::localize_tracked(&config, &capture, calibration.as_ref(), tracked)?;
         let csv = localize::batch::poses_csv(&rows, threads);
         (rows, csv)
     } else {

@@ -3,9 +3,9 @@
 //! all at once, with the rig.toml change a case makes and the faults left
 //! when the one that stopped the capture is cleared.
 
-use crate::config::RigConfig;
 use fixtures::faults::{Device, Faults, PlanFilter, PortDrop, RebootNode, SilentNode, TxFault};
 use fixtures::scenario::Scenario;
+use lab::config::RigConfig;
 use serde::Serialize;
 
 /// rig.toml settings a case changes from what `rig sim serve` writes.

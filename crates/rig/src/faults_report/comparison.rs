@@ -2,7 +2,7 @@
 //! the lab draws every value from per-point, per-sensor streams, so a value
 //! that differs was never measured.
 
-use crate::config::RigConfig;
+use lab::config::RigConfig;
 use localize::capture::Capture;
 use serde::Serialize;
 use std::collections::BTreeSet;

@@ -1,7 +1,7 @@
 //! `rig sim faults-report`: every fault of docs/reliability.md alone, at a modest rate,
 //! and all at once, each injected by the virtual lab on pseudo-terminals
 //! (`fixtures::serve`) while the rig's own capture path
-//! ([`crate::capture::commands::run_capture`]: the drivers, the port
+//! ([`lab::capture::commands::run_capture`]: the drivers, the port
 //! workers, the recovery and the capture writer of `rig capture-*`) takes a
 //! calibration capture; each capture compared with a fault-free capture of
 //! the same seed.
@@ -40,13 +40,12 @@ pub use cases::{CaptureTweak, Case, cases, harsh_cases};
 pub use comparison::{Comparison, compare, differences, not_whole};
 pub use table::{Ending, Injected, LinkQuality, Recoveries, Report, Row};
 
-use crate::capture::commands::run_capture;
-use crate::capture::progress::{CaptureEvent, Progress};
-use crate::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
-use crate::config::RigConfig;
 use fixtures::faults::Faults;
 use fixtures::scenario::{Scenario, ScenarioError};
 use fixtures::serve::{ServeError, ServeOptions, ServeStats, VirtualLabServer};
+use lab::capture::commands::run_capture;
+use lab::capture::progress::{CaptureEvent, Progress};
+use lab::capture::{CaptureError, CaptureRequest, CaptureSummary, LinkMode};
 use localize::capture::{Capture, CaptureKind};
 use localize::truth::{Truth, TruthError};
 use std::collections::BTreeSet;
@@ -247,7 +246,7 @@ pub fn run_cases(
     let baseline = read_capture("fault-free", &path)?;
     let baseline_s = base.wall_s;
     // Which sensors a whole point holds: the scenario's, as rig.toml names them.
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = crate::sim::host_config(&scenario.host_view());
     let mut rows = Vec::new();
     for (i, case) in cases.into_iter().enumerate() {
         let slug = format!("{:02}-{}", i + 1, case.fault.replace(' ', "-"));

@@ -3,9 +3,9 @@
 
 use super::cases::CaptureTweak;
 use super::comparison::Comparison;
-use crate::capture::CaptureSummary;
 use drivers::sensornet::NodeLinkStats;
 use fixtures::serve::ServeStats;
+use lab::capture::CaptureSummary;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

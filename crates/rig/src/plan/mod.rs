@@ -6,8 +6,8 @@
 
 pub mod calibration;
 
-use crate::config::{RigConfig, SensorConfig};
 use anyhow::{Context, Result, bail};
+use lab::config::{RigConfig, SensorConfig};
 use localize::Pose;
 use localize::design::{self, Surface};
 use nalgebra::Vector3;
@@ -102,7 +102,7 @@ fn load_lab(a: &LabSource) -> Result<Lab> {
         LabSource::Scenario(s) => {
             let scenario = fixtures::scenario::Scenario::load(s)?;
             Ok(Lab {
-                config: RigConfig::from_host_view(&scenario.host_view()),
+                config: crate::sim::host_config(&scenario.host_view()),
                 scenario: Some(scenario),
             })
         }
@@ -118,7 +118,7 @@ fn targets(a: &Targets, lab: &Lab) -> Result<Vec<Pose>> {
         (Targets::Volume { lo, hi, grid }, _) => Ok(design::volume_targets(*lo, *hi, *grid)),
         (Targets::Trajectory(t), _) if t.extension().is_some_and(|e| e == "jsonl") => {
             let capture = crate::inputs::read_capture(t)?;
-            Ok(crate::pipeline::reference_poses(&capture, None)
+            Ok(lab::pipeline::reference_poses(&capture, None)
                 .with_context(|| format!("{} as a trajectory", t.display()))?
                 .into_iter()
                 .map(|(_, p)| p)
@@ -284,7 +284,7 @@ pub fn plan_sensors(a: &SensorsPlanRequest) -> Result<SensorPlan> {
                 .with_context(|| format!("cannot write {}", path.display()))?;
             files.push(path);
             (
-                RigConfig::from_host_view(&planned.host_view()),
+                crate::sim::host_config(&planned.host_view()),
                 planned.name().to_owned(),
             )
         }
@@ -292,7 +292,7 @@ pub fn plan_sensors(a: &SensorsPlanRequest) -> Result<SensorPlan> {
     };
     std::fs::write(
         &rig_toml,
-        crate::config::with_comment(&planned_config.to_toml(), &name),
+        crate::sim::with_comment(&planned_config.to_toml(), &name),
     )
     .with_context(|| format!("cannot write {}", rig_toml.display()))?;
     files.push(rig_toml);
@@ -329,8 +329,8 @@ fn adc_bound(s: &fixtures::scenario::Scenario) -> Result<f64> {
         s.seed(),
         true,
     )?;
-    let config = RigConfig::from_host_view(&s.host_view());
-    let b = crate::pipeline::bound(&config, &run.capture, Some(&run.truth), None)?;
+    let config = crate::sim::host_config(&s.host_view());
+    let b = lab::pipeline::bound(&config, &run.capture, Some(&run.truth), None)?;
     b.adc_rmse_position_m
         .context("the bound with the ADC floor needs the node's ADC settings")
 }

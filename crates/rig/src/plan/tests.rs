@@ -10,7 +10,7 @@ pub(super) fn office_lab() -> LabSource {
 /// The office's rig.toml written into `dir`, as a lab's own would be.
 pub(super) fn office_rig_toml(dir: &Path) -> PathBuf {
     let office = fixtures::scenario::Scenario::office().unwrap();
-    let config = RigConfig::from_host_view(&office.host_view());
+    let config = crate::sim::host_config(&office.host_view());
     let rig = dir.join("lab.toml");
     std::fs::write(&rig, config.to_toml()).unwrap();
     rig

@@ -8,9 +8,9 @@
 //! shows is what the table says.
 
 use super::figures::{self, BoundMap, Residuals, RoomView, Series};
-use crate::config::RigConfig;
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
+use lab::config::RigConfig;
 use localize::metrics::{angle_error_rad, position_error_m, rms};
 use localize::truth::Truth;
 use localize::{Pose, poses_csv};
@@ -307,7 +307,7 @@ impl Page {
             .exists()
             .then(|| Truth::read(&truth_path))
             .transpose()?;
-        let refs = crate::pipeline::reference_poses(&traj, truth.as_ref())?;
+        let refs = lab::pipeline::reference_poses(&traj, truth.as_ref())?;
         let mut files = vec!["rig.toml".to_owned(), "trajectory.jsonl".to_owned()];
         if truth.is_some() {
             files.push("trajectory.truth.json".into());
@@ -378,7 +378,7 @@ impl Page {
             if room_estimates.is_none() {
                 room_estimates = RoomEstimates::from_file(file, &cal, &config);
                 if room_estimates.is_some() {
-                    room_bound = crate::pipeline::room_bound(&config, &traj, truth.as_ref(), &cal)?;
+                    room_bound = lab::pipeline::room_bound(&config, &traj, truth.as_ref(), &cal)?;
                 }
             }
             if file == "calibration.toml" {
@@ -391,7 +391,7 @@ impl Page {
         }
 
         let mut bounds = Vec::new();
-        let b = crate::pipeline::bound(&config, &traj, truth.as_ref(), joint.as_ref())?;
+        let b = lab::pipeline::bound(&config, &traj, truth.as_ref(), joint.as_ref())?;
         bounds.push(BoundRow {
             name: "Cramér-Rao bound (field noise σ)".into(),
             position_cm: b.rmse_position_m * 100.0,

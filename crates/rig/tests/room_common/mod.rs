@@ -2,12 +2,12 @@
 //! (room_calibration, room_selfcal).
 
 use fixtures::scenario::Scenario;
+use lab::config::RigConfig;
+use lab::pipeline;
 use localize::Pose;
 use localize::capture::{Capture, CaptureRecord};
 use localize::localizer::StartMode;
 use localize::truth::Truth;
-use rig::config::RigConfig;
-use rig::pipeline;
 use std::path::Path;
 
 /// Position (m) and angle (°) RMSE of the trajectory with `cal`, and how

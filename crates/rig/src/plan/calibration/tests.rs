@@ -1,14 +1,14 @@
 use super::*;
-use crate::config::RigConfig;
-use crate::pipeline::{self, CalibrationMethod};
 use crate::plan::tests::{office_lab, office_rig_toml};
 use fixtures::scenario::Scenario;
+use lab::config::RigConfig;
+use lab::pipeline::{self, CalibrationMethod};
 use localize::localizer::StartMode;
 use nalgebra::DMatrix;
 use std::path::Path;
 
 fn office_model(office: &Scenario) -> (RigConfig, CalibrationModel) {
-    let config = RigConfig::from_host_view(&office.host_view());
+    let config = crate::sim::host_config(&office.host_view());
     let lab = fixtures::simulate::VirtualLab::new(office).unwrap();
     let g = config
         .sensors
@@ -66,7 +66,7 @@ fn predicted_paths_are_the_labs() {
 /// covariance, and the joint calibration's RMS position error, m.
 fn in_the_lab(s: &Scenario, seed: u64) -> (f64, f64) {
     let sim = fixtures::simulate::simulate(s, seed, false).unwrap();
-    let config = RigConfig::from_host_view(&s.host_view());
+    let config = crate::sim::host_config(&s.host_view());
     let mut cal = sim.calibration.capture.clone();
     crate::inputs::resolve_labels(&config, &mut cal).unwrap();
     let joint = pipeline::calibrate_with(&config, &cal, CalibrationMethod::Joint)

@@ -117,7 +117,7 @@ fn figure_structure_is_pinned() {
 #[test]
 fn the_room_panel_shows_estimates_and_what_was_held() {
     let scenario = fixtures::scenario::Scenario::office().unwrap();
-    let config = RigConfig::from_host_view(&scenario.host_view());
+    let config = crate::sim::host_config(&scenario.host_view());
     let g = localize::CMatrix3::identity();
     let mut moved = calib::SensorCalibration::new(config.sensors[0].sensor_address(), &g, 1.0, 40);
     let surveyed = config.sensors[0].position();

@@ -13,7 +13,8 @@
 //! - [`commands`]: `rig devices`, `rig configure`, `rig capture-*`.
 //!
 //! A replayed session, the virtual lab's pseudo-terminals and its
-//! in-process pipes (`LinkMode::InProcess`, the fast tests in `tests`) run
+//! in-process pipes (`LinkMode::InProcess`, the fast tests in
+//! crates/rig/tests/capture_recovery.rs) run
 //! exactly the code a real port does; only how a link is opened differs.
 
 pub mod aim;
@@ -24,9 +25,6 @@ pub mod link;
 pub mod nodes;
 pub mod progress;
 pub mod session;
-
-#[cfg(test)]
-mod tests;
 
 pub use error::CaptureError;
 pub use instruments::Instruments;

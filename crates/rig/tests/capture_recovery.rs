@@ -6,16 +6,16 @@
 //! per-sensor streams, so a value that differs was never measured. The
 //! pseudo-terminal tier (crates/hil-tests) runs the same path end to end.
 
-use super::commands::run_capture;
-use super::link::{Connector, LinkMode};
-use super::nodes::NodeEvent;
-use super::progress::{CaptureEvent, Progress};
-use super::{CaptureError, CaptureRequest, CaptureSummary};
-use crate::config::{CaptureConfig, RigConfig};
 use drivers::transport::BoxTransport;
 use fixtures::faults::{Device, Faults, PlanFilter, RebootNode, SilentNode, TxFault};
 use fixtures::scenario::Scenario;
 use fixtures::serve::{ServeOptions, VirtualLabServer};
+use lab::capture::commands::run_capture;
+use lab::capture::link::{Connector, LinkMode};
+use lab::capture::nodes::NodeEvent;
+use lab::capture::progress::{CaptureEvent, Progress};
+use lab::capture::{CaptureError, CaptureRequest, CaptureSummary};
+use lab::config::{CaptureConfig, RigConfig};
 use localize::capture::{Capture, CaptureKind};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -96,7 +96,7 @@ fn capture_kind(
     options.faults = faults;
     let (server, ports) =
         VirtualLabServer::start_in_process(scenario, dir, options).expect("the lab starts");
-    let mut config: RigConfig = crate::serve::rig_config(scenario, server.ports());
+    let mut config: RigConfig = rig::serve::rig_config(scenario, server.ports());
     tweak(config.capture.get_or_insert_with(Default::default));
     let mode = LinkMode::InProcess(Connector::new(move |role| {
         let device = Device::ALL.into_iter().find(|d| d.as_str() == role)?;
@@ -138,10 +138,10 @@ fn assert_measured(got: &Capture) {
     let base = baseline();
     let ks: Vec<u32> = got.records.iter().map(|r| r.k).collect();
     assert_eq!(ks, (0..POINTS).collect::<Vec<_>>());
-    let config = RigConfig::from_host_view(&office().host_view());
-    let bad = crate::faults_report::not_whole(got, &config);
+    let config = rig::sim::host_config(&office().host_view());
+    let bad = rig::faults_report::not_whole(got, &config);
     assert!(bad.is_empty(), "points not whole: {bad:?}");
-    let d = crate::faults_report::differences(base, got);
+    let d = rig::faults_report::differences(base, got);
     assert!(d.is_empty(), "values never measured: {d:?}");
 }
 

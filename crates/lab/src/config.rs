@@ -267,7 +267,7 @@ pub struct SensorConfig {
 }
 
 impl SensorConfig {
-    pub(crate) fn sensor_address(&self) -> SensorAddress {
+    pub fn sensor_address(&self) -> SensorAddress {
         SensorAddress(self.address)
     }
 
@@ -660,13 +660,4 @@ pub fn coil_floors(s: &SensorConfig, dft_error_v: f64) -> localize::noise::CoilF
         amp_gain_abs: abs(&s.amp_gain),
         at_gain_abs: abs(&s.at_gain),
     }
-}
-
-/// A header that says what the file is, before the generated TOML.
-pub(crate) fn with_comment(toml_text: &str, scenario: &str) -> String {
-    format!(
-        "# rig.toml: the lab configuration the host starts from (scenario {scenario}).\n\
-         # Nominal electronics only: the impairments are what calibration finds.\n\
-         # noise.sigma_a_per_m is σ for a DFT of 1024 samples; N samples give σ·sqrt(1024/N).\n\n{toml_text}"
-    )
 }
