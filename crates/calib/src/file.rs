@@ -41,7 +41,7 @@ use localize::{CMatrix3, SensorAddress};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use vocab::{TomlDocument, TomlError};
+use vocab::{CoilModelKey, Side, TomlDocument, TomlError, TxModelKey};
 
 pub const CALIBRATION_FORMAT: &str = "mlps-calibration";
 
@@ -358,6 +358,44 @@ pub struct CalibrationFile {
     /// The covariance of every room-aware unknown (room-aware calibrations).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub room_covariance: Option<RoomCovarianceRecord>,
+    /// The lab the file was made for (absent in files written before it was
+    /// recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrated_for: Option<CalibratedFor>,
+}
+
+/// `[calibrated_for]`: the lab a calibration was made for, as its rig.toml
+/// described it then: the room's field model and every sensor's surveyed
+/// place. A G is only right for the sensor positions and the field model
+/// it was fitted with, so a file used with another lab's rig.toml is
+/// refused rather than giving poses that are quietly wrong.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibratedFor {
+    pub tx_model: TxModelKey,
+    pub coil_model: CoilModelKey,
+    #[serde(default, rename = "conductor", skip_serializing_if = "Vec::is_empty")]
+    pub conductors: Vec<ConductorPlane>,
+    #[serde(rename = "sensor")]
+    pub sensors: Vec<SensorPlace>,
+}
+
+/// A conductor's plane in `[calibrated_for]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConductorPlane {
+    pub plane_z_m: f64,
+    pub side: Side,
+}
+
+/// A sensor's surveyed place in `[calibrated_for]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorPlace {
+    pub address: SensorAddress,
+    pub position_m: [f64; 3],
+    /// `[yaw, pitch, roll]`, as rig.toml's.
+    pub rotation_deg: [f64; 3],
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -385,6 +423,7 @@ impl CalibrationFile {
             consistency: None,
             conductors: Vec::new(),
             room_covariance: None,
+            calibrated_for: None,
         }
     }
 

@@ -4,6 +4,7 @@
 //! instruments with recovery from their faults, and the TX tracked live.
 //! The command line (`rig`) is a thin layer over this crate.
 
+pub mod belongs;
 pub mod capture;
 pub mod config;
 pub mod pipeline;

@@ -13,7 +13,6 @@ use localize::truth::Truth;
 use localize::{Pose, SensorAddress};
 use nalgebra::Vector3;
 use serde::Serialize;
-use std::collections::BTreeSet;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
@@ -22,8 +21,6 @@ pub enum PipelineError {
         address: SensorAddress,
         config: String,
     },
-    #[error("sensor {address} is configured but not in the capture")]
-    SensorNotCaptured { address: SensorAddress },
     #[error(transparent)]
     Host(#[from] calib::host::HostError),
     #[error("localization")]
@@ -34,36 +31,6 @@ pub enum PipelineError {
     MissingPose { k: u32 },
     #[error("the room-aware calibration does not match rig.toml: {0}")]
     RoomCalibration(calib::joint::RoomMismatch),
-}
-
-/// The capture's sensors and the configuration's must be the same set.
-pub fn check_sensors(
-    config: &RigConfig,
-    capture: &Capture,
-    config_name: &str,
-) -> Result<(), PipelineError> {
-    check_header_sensors(config, &capture.header, config_name)
-}
-
-/// [`check_sensors`] from a capture's header alone.
-pub fn check_header_sensors(
-    config: &RigConfig,
-    header: &localize::capture::CaptureHeader,
-    config_name: &str,
-) -> Result<(), PipelineError> {
-    let configured: BTreeSet<SensorAddress> =
-        config.sensors.iter().map(|s| s.sensor_address()).collect();
-    let captured: BTreeSet<SensorAddress> = header.sensors.iter().map(|s| s.address).collect();
-    if let Some(&address) = captured.difference(&configured).next() {
-        return Err(PipelineError::SensorNotConfigured {
-            address,
-            config: config_name.into(),
-        });
-    }
-    if let Some(&address) = configured.difference(&captured).next() {
-        return Err(PipelineError::SensorNotCaptured { address });
-    }
-    Ok(())
 }
 
 pub use crate::config::{coil_floors, dft_error_v};
@@ -80,7 +47,9 @@ pub fn calibrate_with(
     capture: &Capture,
     method: CalibrationMethod,
 ) -> Result<CalibrationReport, PipelineError> {
-    Ok(calib::host::calibrate(&config.host(), capture, method)?)
+    let mut report = calib::host::calibrate(&config.host(), capture, method)?;
+    report.file.calibrated_for = Some(crate::belongs::calibrated_for(config));
+    Ok(report)
 }
 
 /// The room as the room-aware calibration starts from it

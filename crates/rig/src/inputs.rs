@@ -2,8 +2,10 @@
 //! (their warnings to stderr) and the prism labels a capture left open.
 
 use anyhow::Result;
+use calib::CalibrationFile;
 use lab::config::RigConfig;
 use localize::capture::Capture;
+use localize::truth::Truth;
 use std::path::Path;
 
 /// Rounds of calibrating and relabelling at most.
@@ -34,4 +36,37 @@ pub fn read_capture(path: &Path) -> Result<Capture> {
 
 pub fn read_config(path: &Path) -> Result<RigConfig> {
     Ok(RigConfig::read(path)?)
+}
+
+/// Read a calibration file by `read` and check that it belongs with
+/// rig.toml (`lab::belongs`).
+pub fn read_calibration<E>(
+    path: &Path,
+    config: &RigConfig,
+    config_path: &Path,
+    read: impl FnOnce(&Path) -> Result<CalibrationFile, E>,
+) -> Result<CalibrationFile>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let calibration = read(path)?;
+    lab::belongs::calibration_with_config(
+        &calibration,
+        &path.display(),
+        config,
+        &config_path.display(),
+    )?;
+    Ok(calibration)
+}
+
+/// Read a truth file, where given, and check that it is the capture's.
+pub fn read_truth(
+    path: Option<&Path>,
+    capture: &Capture,
+    capture_path: &Path,
+) -> Result<Option<Truth>> {
+    let Some(path) = path else { return Ok(None) };
+    let truth = Truth::read(path)?;
+    lab::belongs::truth_with_capture(&truth, &path.display(), capture, &capture_path.display())?;
+    Ok(Some(truth))
 }

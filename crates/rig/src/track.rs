@@ -25,7 +25,12 @@ pub struct TrackCommandRequest {
 /// `rig track`.
 pub fn command(a: &TrackCommandRequest) -> anyhow::Result<()> {
     let config = RigConfig::read(&a.config)?;
-    let calibration = CalibrationFile::read_without_covariances(&a.calibration)?;
+    let calibration = crate::inputs::read_calibration(
+        &a.calibration,
+        &config,
+        &a.config,
+        CalibrationFile::read_without_covariances,
+    )?;
     let igtl = a
         .igtl_port
         .map(|port| {

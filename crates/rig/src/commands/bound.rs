@@ -1,10 +1,10 @@
 //! `rig bound`: the Cramér-Rao bound at every point of a capture.
 
-use crate::inputs::{read_capture, read_config};
+use crate::inputs::{read_calibration, read_capture, read_config, read_truth};
 use anyhow::Result;
 use calib::CalibrationFile;
+use lab::belongs;
 use lab::pipeline;
-use localize::truth::Truth;
 use std::path::PathBuf;
 
 #[derive(Debug)]
@@ -19,12 +19,17 @@ pub struct BoundRequest {
 pub(super) fn run(a: &BoundRequest) -> Result<()> {
     let config = read_config(&a.config)?;
     let capture = read_capture(&a.capture)?;
-    pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
-    let truth = a.truth.as_deref().map(Truth::read).transpose()?;
+    belongs::whole_capture_with_config(
+        &capture,
+        &a.capture.display(),
+        &config,
+        &a.config.display(),
+    )?;
+    let truth = read_truth(a.truth.as_deref(), &capture, &a.capture)?;
     let calibration = a
         .calibration
         .as_deref()
-        .map(CalibrationFile::read)
+        .map(|path| read_calibration(path, &config, &a.config, CalibrationFile::read))
         .transpose()?;
     // A room-aware calibration's bound is the room's, with every estimate's
     // uncertainty; any other's is model.md's point dipole.

@@ -50,8 +50,13 @@ impl Method {
 pub(super) fn run(a: &CalibrateRequest) -> Result<()> {
     let config = read_config(&a.config)?;
     let mut capture = read_capture(&a.capture)?;
+    lab::belongs::whole_capture_with_config(
+        &capture,
+        &a.capture.display(),
+        &config,
+        &a.config.display(),
+    )?;
     resolve_labels(&config, &mut capture)?;
-    pipeline::check_sensors(&config, &capture, &a.config.display().to_string())?;
     let method = a.method.resolve(config.names_a_room());
     let report = pipeline::calibrate_with(&config, &capture, method)?;
     report.file.write(&a.out)?;

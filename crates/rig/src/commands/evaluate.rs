@@ -3,7 +3,6 @@
 
 use anyhow::Result;
 use lab::pipeline;
-use localize::truth::Truth;
 use std::path::PathBuf;
 
 #[derive(Debug)]
@@ -17,7 +16,7 @@ pub struct EvaluateRequest {
 pub(super) fn run(a: &EvaluateRequest) -> Result<()> {
     let capture = crate::inputs::read_capture(&a.capture)?;
     let poses = localize::poses_csv::read(&a.poses)?;
-    let truth = a.truth.as_deref().map(Truth::read).transpose()?;
+    let truth = crate::inputs::read_truth(a.truth.as_deref(), &capture, &a.capture)?;
     let e = pipeline::evaluate(&capture, &poses, truth.as_ref())?;
     if a.json {
         println!("{}", serde_json::to_string(&e)?);

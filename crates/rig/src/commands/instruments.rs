@@ -73,7 +73,14 @@ pub(super) fn capture(a: &CaptureCommandRequest) -> Result<()> {
         calibration: a
             .calibration
             .as_deref()
-            .map(CalibrationFile::read_without_covariances)
+            .map(|path| {
+                crate::inputs::read_calibration(
+                    path,
+                    &config,
+                    &a.config,
+                    CalibrationFile::read_without_covariances,
+                )
+            })
             .transpose()?,
     };
     let mut bar = progress::for_stderr();

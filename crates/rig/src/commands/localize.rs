@@ -2,9 +2,10 @@
 //! fitted alone, or the capture tracked by the filter or the smoother.
 
 use super::Model;
-use crate::inputs::read_config;
+use crate::inputs::{read_calibration, read_config};
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
+use lab::belongs;
 use lab::config::RigConfig;
 use lab::pipeline;
 use lab::track::Tracked;
@@ -32,22 +33,34 @@ pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
     let calibration = || {
         a.calibration
             .as_deref()
-            .map(CalibrationFile::read_without_covariances)
+            .map(|path| {
+                read_calibration(
+                    path,
+                    &config,
+                    &a.config,
+                    CalibrationFile::read_without_covariances,
+                )
+            })
             .transpose()
     };
     let with_model = |config: RigConfig, calibration| match a.model {
         Some(Model::Dipole) => pipeline::point_dipole_host(&config, calibration),
         _ => (config, calibration),
     };
-    let config_name = a.config.display().to_string();
     let (rows, csv) = if let Some(tracked) = &a.track {
         // The filter needs the whole capture in memory.
         let (capture, warnings) = localize::batch::read_capture(&a.capture, threads)?;
         for w in warnings {
             eprintln!("warning: {w}");
         }
-        pipeline::check_sensors(&config, &capture, &config_name)?;
-        let (config, calibration) = with_model(config, calibration()?);
+        belongs::whole_capture_with_config(
+            &capture,
+            &a.capture.display(),
+            &config,
+            &a.config.display(),
+        )?;
+        let calibration = calibration()?;
+        let (config, calibration) = with_model(config.clone(), calibration);
         let rows = lab::track::localize_tracked(&config, &capture, calibration.as_ref(), tracked)?;
         let csv = localize::batch::poses_csv(&rows, threads);
         (rows, csv)
@@ -57,9 +70,15 @@ pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
         // the other threads read the first chunks, and its errors come
         // before the capture body's, as when one followed the other.
         let file = localize::batch::CaptureFile::open(&a.capture)?;
-        pipeline::check_header_sensors(&config, file.header(), &config_name)?;
+        belongs::capture_with_config(
+            file.header(),
+            &a.capture.display(),
+            &config,
+            &a.config.display(),
+        )?;
         let make = || -> Result<localize::localizer::Localizer> {
-            let (config, calibration) = with_model(config, calibration()?);
+            let calibration = calibration()?;
+            let (config, calibration) = with_model(config.clone(), calibration);
             let mut localizer = pipeline::localizer(&config, calibration.as_ref())?;
             // Each fit stops within a thirtieth of its σ of the minimum,
             // not at the arithmetic's precision: the same poses to well

@@ -281,7 +281,15 @@ pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
                 .collect::<Result<_, _>>()?
         }
         (None, Some(path)) => {
-            let cal = calib::CalibrationFile::read(path)?;
+            let LabSource::Config(config_path) = &a.lab else {
+                unreachable!("a scenario's lab is matched above")
+            };
+            let cal = crate::inputs::read_calibration(
+                path,
+                config,
+                config_path,
+                calib::CalibrationFile::read,
+            )?;
             config
                 .sensors
                 .iter()
