@@ -86,6 +86,16 @@ pub struct DevicesConfig {
     pub positioner: Option<PortConfig>,
 }
 
+impl DevicesConfig {
+    /// Every port it names.
+    pub fn ports_mut(&mut self) -> impl Iterator<Item = &mut PortConfig> {
+        [Some(&mut self.gateway), Some(&mut self.tx)]
+            .into_iter()
+            .chain([self.tachymeter.as_mut(), self.positioner.as_mut()])
+            .flatten()
+    }
+}
+
 /// `[capture]`: timeouts, retries and what a capture may recover from
 /// (docs/reliability.md). Every key is optional; the defaults suit the lab's radio.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -318,12 +328,20 @@ pub enum ConfigError {
 }
 
 impl RigConfig {
+    /// The file at `path`, with the ports of `[devices]` relative to its
+    /// folder (docs/formats.md): the same file works from any folder.
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             file: path.into(),
             source,
         })?;
-        Self::parse(&text, path)
+        let mut config = Self::parse(&text, path)?;
+        if let (Some(devices), Some(folder)) = (config.devices.as_mut(), path.parent()) {
+            for port in devices.ports_mut() {
+                port.path = folder.join(&port.path);
+            }
+        }
+        Ok(config)
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {

@@ -42,9 +42,20 @@ pub fn start(scenario: &Scenario, out: &Path, options: ServeOptions) -> Result<S
         .with_context(|| format!("cannot serve scenario {}", scenario.name()))?;
     let config = rig_config(scenario, server.ports());
     let config_path = out.join("rig.toml");
+    // The file's ports are relative to its folder, as it is read.
+    let mut written = config.clone();
+    if let Some(devices) = written.devices.as_mut() {
+        for port in devices.ports_mut() {
+            if let Ok(relative) = port.path.strip_prefix(out) {
+                port.path = relative.to_owned();
+            } else if let Ok(absolute) = std::path::absolute(&port.path) {
+                port.path = absolute;
+            }
+        }
+    }
     std::fs::write(
         &config_path,
-        with_comment(&config.to_toml(), scenario.name()),
+        with_comment(&written.to_toml(), scenario.name()),
     )
     .with_context(|| format!("cannot write {}", config_path.display()))?;
     crate::oracle::write_true_calibration(scenario, out)?;

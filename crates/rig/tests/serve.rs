@@ -88,3 +88,64 @@ fn stop_at_eof_stops_at_the_end_of_stdin() {
         "{line}"
     );
 }
+
+#[test]
+fn the_served_rig_toml_works_from_any_folder_by_a_relative_or_absolute_path() {
+    // The lab served into a relative folder, as `just sim` does.
+    let root = tempfile::tempdir().expect("temp dir");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .current_dir(root.path())
+        .args([
+            "sim",
+            "serve",
+            "--scenario",
+            concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../fixtures/scenarios/office.toml"
+            ),
+            "--speed",
+            "0",
+            "--out",
+            "out/lab",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("starts rig sim serve");
+    let mut stdout = BufReader::new(child.stdout.take().expect("stdout"));
+    line_starting(&mut stdout, "wrote ");
+    let text = std::fs::read_to_string(root.path().join("out/lab/rig.toml")).expect("rig.toml");
+    assert!(
+        text.contains("path = \"ports/gateway\""),
+        "the ports are relative to rig.toml's folder: {text}"
+    );
+    let absolute = root.path().join("out/lab/rig.toml");
+    let elsewhere = tempfile::tempdir().expect("temp dir");
+    for (cwd, config) in [
+        (elsewhere.path(), absolute.to_str().expect("utf-8")),
+        (root.path(), "out/lab/rig.toml"),
+        (&root.path().join("out/lab"), "rig.toml"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_rig"))
+            .current_dir(cwd)
+            .args(["devices", "--config", config])
+            .output()
+            .expect("runs rig devices");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "from {}: {}{}",
+            cwd.display(),
+            stdout,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(stdout.contains("node   8: firmware"), "{stdout}");
+    }
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("runs kill");
+    let status = wait(&mut child, Duration::from_secs(10)).expect("stops on SIGTERM");
+    assert!(status.success(), "{status}");
+}
