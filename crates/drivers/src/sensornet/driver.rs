@@ -203,6 +203,29 @@ pub struct RawCapture {
     pub samples: Vec<i16>,
 }
 
+/// Requests answered by one reply variant carrying one value, with nothing
+/// more to check: the method sends the request and takes the value out.
+macro_rules! one_value_requests {
+    ($(
+        $(#[$doc:meta])*
+        fn $name:ident($($arg:ident: $ty:ty),*) -> $out:ty = $req:expr => $reply:ident;
+    )*) => {$(
+        $(#[$doc])*
+        pub fn $name(
+            &mut self,
+            address: impl Into<SensorAddress>,
+            $($arg: $ty),*
+        ) -> Result<$out, SensorNetError> {
+            let address = address.into().0;
+            let request = $req;
+            match self.request(address, &request)? {
+                Reply::$reply(v) => Ok(v),
+                other => Err(self.unexpected(address, request.name(), &other)),
+            }
+        }
+    )*};
+}
+
 /// The host-side driver of the gateway and the nodes behind it.
 #[derive(Debug)]
 pub struct SensorNetwork<T> {
@@ -230,20 +253,12 @@ impl<T: Transport> SensorNetwork<T> {
         &self.config
     }
 
-    pub fn set_config(&mut self, config: SensorNetConfig) {
-        self.config = config;
-    }
-
     pub fn stats(&self) -> &LinkStats {
         &self.stats
     }
 
     pub fn transport(&self) -> &T {
         &self.transport
-    }
-
-    pub fn into_transport(self) -> T {
-        self.transport
     }
 
     /// Asks a node who it is.
@@ -266,24 +281,15 @@ impl<T: Transport> SensorNetwork<T> {
         }
     }
 
-    /// Reads a node's uptime and latest point (to detect a reboot).
-    pub fn status(&mut self, address: impl Into<SensorAddress>) -> Result<Status, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::GetStatus)? {
-            Reply::Status(s) => Ok(s),
-            other => Err(self.unexpected(address, "get status", &other)),
-        }
-    }
-
-    pub fn mux_threshold(
-        &mut self,
-        address: impl Into<SensorAddress>,
-    ) -> Result<f32, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::GetMuxThreshold)? {
-            Reply::MuxThreshold(v) => Ok(v),
-            other => Err(self.unexpected(address, "get mux threshold", &other)),
-        }
+    one_value_requests! {
+        /// Reads a node's uptime and latest point (to detect a reboot).
+        fn status() -> Status = Request::GetStatus => Status;
+        fn mux_threshold() -> f32 = Request::GetMuxThreshold => MuxThreshold;
+        fn dft_length() -> DftLength = Request::GetDftLength => DftLength;
+        fn set_dft_length(length: DftLength) -> DftLength =
+            Request::SetDftLength(length) => DftLength;
+        fn path_mode() -> PathMode = Request::GetPathMode => PathMode;
+        fn set_path_mode(mode: PathMode) -> PathMode = Request::SetPathMode(mode) => PathMode;
     }
 
     /// Sets the MUX threshold (fraction of full scale) and returns the value
@@ -305,52 +311,6 @@ impl<T: Transport> SensorNetwork<T> {
         match self.request(address, &Request::SetMuxThreshold(threshold))? {
             Reply::MuxThreshold(v) => Ok(v),
             other => Err(self.unexpected(address, "set mux threshold", &other)),
-        }
-    }
-
-    pub fn dft_length(
-        &mut self,
-        address: impl Into<SensorAddress>,
-    ) -> Result<DftLength, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::GetDftLength)? {
-            Reply::DftLength(d) => Ok(d),
-            other => Err(self.unexpected(address, "get DFT length", &other)),
-        }
-    }
-
-    pub fn set_dft_length(
-        &mut self,
-        address: impl Into<SensorAddress>,
-        length: DftLength,
-    ) -> Result<DftLength, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::SetDftLength(length))? {
-            Reply::DftLength(d) => Ok(d),
-            other => Err(self.unexpected(address, "set DFT length", &other)),
-        }
-    }
-
-    pub fn path_mode(
-        &mut self,
-        address: impl Into<SensorAddress>,
-    ) -> Result<PathMode, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::GetPathMode)? {
-            Reply::PathMode(m) => Ok(m),
-            other => Err(self.unexpected(address, "get path mode", &other)),
-        }
-    }
-
-    pub fn set_path_mode(
-        &mut self,
-        address: impl Into<SensorAddress>,
-        mode: PathMode,
-    ) -> Result<PathMode, SensorNetError> {
-        let address = address.into().0;
-        match self.request(address, &Request::SetPathMode(mode))? {
-            Reply::PathMode(m) => Ok(m),
-            other => Err(self.unexpected(address, "set path mode", &other)),
         }
     }
 

@@ -148,41 +148,36 @@ pub enum NodeErrorCode {
     Other(u8),
 }
 
+/// The codes this driver knows, with their numbers and texts.
+const NODE_ERRORS: [(NodeErrorCode, u8, &str); 6] = [
+    (NodeErrorCode::UnknownCommand, 1, "unknown command"),
+    (NodeErrorCode::BadLength, 2, "bad payload length"),
+    (NodeErrorCode::OutOfRange, 3, "value out of range"),
+    (NodeErrorCode::NeverSampled, 4, "point never sampled"),
+    (NodeErrorCode::NoSamples, 5, "no samples since boot"),
+    (NodeErrorCode::Busy, 6, "busy"),
+];
+
 impl NodeErrorCode {
     pub fn code(self) -> u8 {
         match self {
-            NodeErrorCode::UnknownCommand => 1,
-            NodeErrorCode::BadLength => 2,
-            NodeErrorCode::OutOfRange => 3,
-            NodeErrorCode::NeverSampled => 4,
-            NodeErrorCode::NoSamples => 5,
-            NodeErrorCode::Busy => 6,
             NodeErrorCode::Other(c) => c,
+            known => NODE_ERRORS.iter().find(|e| e.0 == known).map_or(0, |e| e.1),
         }
     }
     pub fn from_code(code: u8) -> NodeErrorCode {
-        match code {
-            1 => NodeErrorCode::UnknownCommand,
-            2 => NodeErrorCode::BadLength,
-            3 => NodeErrorCode::OutOfRange,
-            4 => NodeErrorCode::NeverSampled,
-            5 => NodeErrorCode::NoSamples,
-            6 => NodeErrorCode::Busy,
-            c => NodeErrorCode::Other(c),
-        }
+        NODE_ERRORS
+            .iter()
+            .find(|e| e.1 == code)
+            .map_or(NodeErrorCode::Other(code), |e| e.0)
     }
 }
 
 impl fmt::Display for NodeErrorCode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            NodeErrorCode::UnknownCommand => write!(f, "unknown command (1)"),
-            NodeErrorCode::BadLength => write!(f, "bad payload length (2)"),
-            NodeErrorCode::OutOfRange => write!(f, "value out of range (3)"),
-            NodeErrorCode::NeverSampled => write!(f, "point never sampled (4)"),
-            NodeErrorCode::NoSamples => write!(f, "no samples since boot (5)"),
-            NodeErrorCode::Busy => write!(f, "busy (6)"),
-            NodeErrorCode::Other(c) => write!(f, "error code {c}"),
+        match NODE_ERRORS.iter().find(|e| e.0 == *self) {
+            Some((_, code, text)) => write!(f, "{text} ({code})"),
+            None => write!(f, "error code {}", self.code()),
         }
     }
 }
@@ -355,20 +350,10 @@ impl<'a> Reader<'a> {
         })
     }
 
-    /// For variable-length payloads: at least `min` bytes.
+    /// For variable-length payloads: at least `min` bytes (the first `min`
+    /// are checked as a fixed-length payload, the reader gets them all).
     fn at_least(message: &'static str, bytes: &'a [u8], min: usize) -> Result<Self, DecodeError> {
-        if bytes.len() < min {
-            return Err(DecodeError::Length {
-                message,
-                expected: min,
-                got: bytes.len(),
-            });
-        }
-        Ok(Reader {
-            message,
-            bytes,
-            at: 0,
-        })
+        Reader::new(message, &bytes[..min.min(bytes.len())], min).map(|r| Reader { bytes, ..r })
     }
 
     fn take<const N: usize>(&mut self) -> Result<[u8; N], DecodeError> {
@@ -433,31 +418,27 @@ fn dft_length(n: u16) -> Result<DftLength, DecodeError> {
     })
 }
 
+// Decoding inverts the codes above.
 fn path_mode(code: u8) -> Result<PathMode, DecodeError> {
-    let mode = match code {
-        0 => Some(PathMode::Auto),
-        1 => Some(PathMode::Amp),
-        2 => Some(PathMode::At),
-        _ => None,
-    };
-    mode.ok_or(DecodeError::OutOfRange {
-        field: "path mode",
-        value: code.to_string(),
-        allowed: "0 auto, 1 amp, 2 at",
-    })
+    [PathMode::Auto, PathMode::Amp, PathMode::At]
+        .into_iter()
+        .find(|m| mode_code(*m) == code)
+        .ok_or(DecodeError::OutOfRange {
+            field: "path mode",
+            value: code.to_string(),
+            allowed: "0 auto, 1 amp, 2 at",
+        })
 }
 
 fn path(code: u8) -> Result<SignalPath, DecodeError> {
-    let path = match code {
-        1 => Some(SignalPath::Amp),
-        2 => Some(SignalPath::At),
-        _ => None,
-    };
-    path.ok_or(DecodeError::OutOfRange {
-        field: "path",
-        value: code.to_string(),
-        allowed: "1 amp, 2 at",
-    })
+    [SignalPath::Amp, SignalPath::At]
+        .into_iter()
+        .find(|p| path_code(*p) == code)
+        .ok_or(DecodeError::OutOfRange {
+            field: "path",
+            value: code.to_string(),
+            allowed: "1 amp, 2 at",
+        })
 }
 
 fn coil(index: u8) -> Result<Coil, DecodeError> {
