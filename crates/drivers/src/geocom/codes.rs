@@ -21,39 +21,37 @@ pub mod rpc {
     pub const AUT_SEARCH: u16 = 9029;
     pub const BAP_MEAS_DISTANCE_ANGLE: u16 = 17017;
 
+    /// Each RPC this module knows: its name (for error messages) and how
+    /// many values follow RC in a successful reply.
+    const KNOWN: &[(u16, &str, usize)] = &[
+        (COM_NULL_PROC, "COM_NullProc", 0),
+        (COM_GET_DOUBLE_PRECISION, "COM_GetDoublePrecision", 1),
+        (COM_GET_SW_VERSION, "COM_GetSWVersion", 3),
+        (CSV_GET_INSTRUMENT_NO, "CSV_GetInstrumentNo", 1),
+        (CSV_GET_INSTRUMENT_NAME, "CSV_GetInstrumentName", 1),
+        (CSV_GET_SW_VERSION, "CSV_GetSWVersion", 3),
+        (TMC_SET_STATION, "TMC_SetStation", 0),
+        (TMC_DO_MEASURE, "TMC_DoMeasure", 0),
+        (TMC_GET_SIMPLE_MEA, "TMC_GetSimpleMea", 3),
+        (TMC_GET_COORDINATE, "TMC_GetCoordinate", 8),
+        (AUT_MAKE_POSITIONING, "AUT_MakePositioning", 0),
+        (AUT_FINE_ADJUST, "AUT_FineAdjust", 0),
+        (AUT_SEARCH, "AUT_Search", 0),
+        (BAP_MEAS_DISTANCE_ANGLE, "BAP_MeasDistanceAngle", 4),
+    ];
+
     /// The RPC's name, for error messages.
     pub fn name(rpc: u16) -> &'static str {
-        match rpc {
-            COM_NULL_PROC => "COM_NullProc",
-            COM_GET_DOUBLE_PRECISION => "COM_GetDoublePrecision",
-            COM_GET_SW_VERSION => "COM_GetSWVersion",
-            CSV_GET_INSTRUMENT_NO => "CSV_GetInstrumentNo",
-            CSV_GET_INSTRUMENT_NAME => "CSV_GetInstrumentName",
-            CSV_GET_SW_VERSION => "CSV_GetSWVersion",
-            TMC_SET_STATION => "TMC_SetStation",
-            TMC_DO_MEASURE => "TMC_DoMeasure",
-            TMC_GET_SIMPLE_MEA => "TMC_GetSimpleMea",
-            TMC_GET_COORDINATE => "TMC_GetCoordinate",
-            AUT_MAKE_POSITIONING => "AUT_MakePositioning",
-            AUT_FINE_ADJUST => "AUT_FineAdjust",
-            AUT_SEARCH => "AUT_Search",
-            BAP_MEAS_DISTANCE_ANGLE => "BAP_MeasDistanceAngle",
-            _ => "unknown RPC",
-        }
+        KNOWN
+            .iter()
+            .find(|k| k.0 == rpc)
+            .map_or("unknown RPC", |k| k.1)
     }
 
     /// How many values follow RC in a successful reply, for the RPCs this
     /// module knows.
     pub(crate) fn reply_values(rpc: u16) -> Option<usize> {
-        Some(match rpc {
-            COM_NULL_PROC | TMC_SET_STATION | TMC_DO_MEASURE | AUT_MAKE_POSITIONING
-            | AUT_FINE_ADJUST | AUT_SEARCH => 0,
-            COM_GET_DOUBLE_PRECISION | CSV_GET_INSTRUMENT_NO | CSV_GET_INSTRUMENT_NAME => 1,
-            COM_GET_SW_VERSION | CSV_GET_SW_VERSION | TMC_GET_SIMPLE_MEA => 3,
-            BAP_MEAS_DISTANCE_ANGLE => 4,
-            TMC_GET_COORDINATE => 8,
-            _ => return None,
-        })
+        KNOWN.iter().find(|k| k.0 == rpc).map(|k| k.2)
     }
 }
 
@@ -65,12 +63,8 @@ pub mod tmc {
     pub const SIGNAL: i64 = 4;
     pub const DO_MEASURE: i64 = 6;
     pub const RTRK_DIST: i64 = 8;
-    /// Inclination mode: measure the inclination.
-    pub const MEA_INC: i64 = 0;
     /// Inclination mode: let the instrument decide.
     pub const AUTO_INC: i64 = 1;
-    /// Inclination mode: use the plane model.
-    pub const PLANE_INC: i64 = 2;
 }
 
 /// GeoCOM return codes, both the communication code (RC_COM) and the RPC's

@@ -107,10 +107,6 @@ impl<T: Transport> GeoCom<T> {
         }
     }
 
-    pub fn into_transport(self) -> T {
-        self.io.into_inner()
-    }
-
     /// COM_NullProc: checks that the instrument answers.
     pub fn null_proc(&mut self) -> Result<(), GeoComError> {
         self.call_values(&Request::NullProc).map(drop)
@@ -118,10 +114,8 @@ impl<T: Transport> GeoCom<T> {
 
     /// COM_GetDoublePrecision: decimal places of doubles in replies.
     pub fn double_precision(&mut self) -> Result<u32, GeoComError> {
-        let req = Request::GetDoublePrecision;
-        let v = self.call_values(&req)?;
-        self.typed(&req, || {
-            need(&v, 1)?;
+        self.call_typed(&Request::GetDoublePrecision, |v| {
+            need(v, 1)?;
             let d = v[0].as_i64("digits")?;
             u32::try_from(d)
                 .ok()
@@ -132,33 +126,27 @@ impl<T: Transport> GeoCom<T> {
 
     /// COM_GetSWVersion: the GeoCOM server's version.
     pub fn com_sw_version(&mut self) -> Result<SwVersion, GeoComError> {
-        let req = Request::GetComSwVersion;
-        let v = self.call_values(&req)?;
-        self.typed(&req, || SwVersion::from_tokens(&v))
+        self.call_typed(&Request::GetComSwVersion, SwVersion::from_tokens)
     }
 
     /// CSV_GetInstrumentNo: the serial number.
     pub fn instrument_no(&mut self) -> Result<i64, GeoComError> {
-        let req = Request::GetInstrumentNo;
-        let v = self.call_values(&req)?;
-        self.typed(&req, || need(&v, 1).and_then(|()| v[0].as_i64("SerialNo")))
+        self.call_typed(&Request::GetInstrumentNo, |v| {
+            need(v, 1).and_then(|()| v[0].as_i64("SerialNo"))
+        })
     }
 
     /// CSV_GetInstrumentName.
     pub fn instrument_name(&mut self) -> Result<String, GeoComError> {
-        let req = Request::GetInstrumentName;
-        let v = self.call_values(&req)?;
-        self.typed(&req, || {
-            need(&v, 1)?;
+        self.call_typed(&Request::GetInstrumentName, |v| {
+            need(v, 1)?;
             v[0].as_str("Name").map(str::to_owned)
         })
     }
 
     /// CSV_GetSWVersion: the instrument firmware's version.
     pub fn sw_version(&mut self) -> Result<SwVersion, GeoComError> {
-        let req = Request::GetSwVersion;
-        let v = self.call_values(&req)?;
-        self.typed(&req, || SwVersion::from_tokens(&v))
+        self.call_typed(&Request::GetSwVersion, SwVersion::from_tokens)
     }
 
     /// TMC_SetStation: station coordinates and instrument height, m.
@@ -187,8 +175,7 @@ impl<T: Transport> GeoCom<T> {
             wait_ms,
             inclination,
         };
-        let v = self.call_values(&req)?;
-        self.typed(&req, || SimpleMeasurement::from_tokens(&v))
+        self.call_typed(&req, SimpleMeasurement::from_tokens)
     }
 
     /// TMC_GetCoordinate: E, N, H of the last measurement.
@@ -201,8 +188,7 @@ impl<T: Transport> GeoCom<T> {
             wait_ms,
             inclination,
         };
-        let v = self.call_values(&req)?;
-        self.typed(&req, || Coordinate::from_tokens(&v))
+        self.call_typed(&req, Coordinate::from_tokens)
     }
 
     /// AUT_MakePositioning to Hz, V (rad), normal positioning, no ATR.
@@ -247,9 +233,10 @@ impl<T: Transport> GeoCom<T> {
 
     /// BAP_MeasDistanceAngle: measures and returns Hz, V, slope distance.
     pub fn meas_distance_angle(&mut self, mode: i64) -> Result<DistanceAngle, GeoComError> {
-        let req = Request::MeasDistanceAngle { mode };
-        let v = self.call_values(&req)?;
-        self.typed(&req, || DistanceAngle::from_tokens(&v))
+        self.call_typed(
+            &Request::MeasDistanceAngle { mode },
+            DistanceAngle::from_tokens,
+        )
     }
 
     /// Sends a request and returns the reply's values, checked: TrId echoed,
@@ -345,12 +332,14 @@ impl<T: Transport> GeoCom<T> {
         Ok(raw)
     }
 
-    fn typed<R>(
-        &self,
+    /// [`Self::call_values`], then `decode` types the values.
+    fn call_typed<R>(
+        &mut self,
         req: &Request,
-        f: impl FnOnce() -> Result<R, DecodeError>,
+        decode: impl FnOnce(&[Token]) -> Result<R, DecodeError>,
     ) -> Result<R, GeoComError> {
-        f().map_err(|reason| GeoComError::BadReply {
+        let v = self.call_values(req)?;
+        decode(&v).map_err(|reason| GeoComError::BadReply {
             device: self.io.name().to_owned(),
             rpc: req.rpc(),
             name: rpc::name(req.rpc()),

@@ -263,6 +263,29 @@ fn parse_u16(s: &str, what: &'static str) -> Result<u16, DecodeError> {
     })
 }
 
+/// Splits `<prefix><number>[,<TrId>]:<rest>`, the head both line kinds
+/// share: the number (named `what` in errors), the TrId (0 when absent)
+/// and the rest.
+fn split_header<'a>(
+    line: &'a str,
+    prefix: &'static str,
+    what: &'static str,
+) -> Result<(u16, u16, &'a str), DecodeError> {
+    let rest = line
+        .strip_prefix(prefix)
+        .ok_or_else(|| DecodeError::NoPrefix {
+            line: line.to_owned(),
+            prefix,
+        })?;
+    let (header, rest) = rest
+        .split_once(':')
+        .ok_or_else(|| DecodeError::NoColon(line.to_owned()))?;
+    Ok(match header.split_once(',') {
+        Some((n, t)) => (parse_u16(n, what)?, parse_u16(t, "TrId")?, rest),
+        None => (parse_u16(header, what)?, 0, rest),
+    })
+}
+
 /// A request line split into its parts (device side).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RawRequest {
@@ -279,19 +302,7 @@ pub fn parse_request_line(line: &str) -> Result<Option<RawRequest>, DecodeError>
     if line.trim().is_empty() {
         return Ok(None);
     }
-    let rest = line
-        .strip_prefix("%R1Q,")
-        .ok_or_else(|| DecodeError::NoPrefix {
-            line: line.to_owned(),
-            prefix: "%R1Q,",
-        })?;
-    let (header, params) = rest
-        .split_once(':')
-        .ok_or_else(|| DecodeError::NoColon(line.to_owned()))?;
-    let (rpc, trid) = match header.split_once(',') {
-        Some((r, t)) => (parse_u16(r, "RPC")?, parse_u16(t, "TrId")?),
-        None => (parse_u16(header, "RPC")?, 0),
-    };
+    let (rpc, trid, params) = split_header(line, "%R1Q,", "RPC")?;
     Ok(Some(RawRequest {
         rpc,
         trid,
@@ -313,40 +324,24 @@ pub struct RawReply {
 /// Parses one reply line (without CR LF).
 pub fn parse_reply_line(line: &str) -> Result<RawReply, DecodeError> {
     let line = line.trim_end_matches(['\r', '\n']);
-    let rest = line
-        .strip_prefix("%R1P,")
-        .ok_or_else(|| DecodeError::NoPrefix {
-            line: line.to_owned(),
-            prefix: "%R1P,",
-        })?;
-    let (header, body) = rest
-        .split_once(':')
-        .ok_or_else(|| DecodeError::NoColon(line.to_owned()))?;
-    let (rc_com, trid) = match header.split_once(',') {
-        Some((c, t)) => (parse_u16(c, "RC_COM")?, parse_u16(t, "TrId")?),
-        None => (parse_u16(header, "RC_COM")?, 0),
-    };
+    let (rc_com, trid, body) = split_header(line, "%R1P,", "RC_COM")?;
     let rc_com = ReturnCode::from_code(rc_com);
     let mut tokens = parse_tokens(body)?;
-    if tokens.is_empty() {
+    let rc = if tokens.is_empty() {
         if rc_com.is_ok() {
             return Err(DecodeError::NoReturnCode(line.to_owned()));
         }
-        return Ok(RawReply {
-            rc_com,
-            trid,
-            rc: None,
-            values: tokens,
-        });
-    }
-    let rc = match tokens.remove(0) {
-        Token::Bare(s) => ReturnCode::from_code(parse_u16(&s, "RC")?),
-        other => return Err(DecodeError::ReturnCodeNotANumber(other)),
+        None
+    } else {
+        match tokens.remove(0) {
+            Token::Bare(s) => Some(ReturnCode::from_code(parse_u16(&s, "RC")?)),
+            other => return Err(DecodeError::ReturnCodeNotANumber(other)),
+        }
     };
     Ok(RawReply {
         rc_com,
         trid,
-        rc: Some(rc),
+        rc,
         values: tokens,
     })
 }
