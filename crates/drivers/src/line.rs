@@ -67,18 +67,6 @@ impl<T: Transport> LineIo<T> {
         self.transport.name()
     }
 
-    pub fn get_ref(&self) -> &T {
-        &self.transport
-    }
-
-    pub fn get_mut(&mut self) -> &mut T {
-        &mut self.transport
-    }
-
-    pub fn into_inner(self) -> T {
-        self.transport
-    }
-
     /// Writes raw bytes (a line with its terminator, or a bare LF).
     pub fn write_raw(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
         self.transport.write_all(bytes)

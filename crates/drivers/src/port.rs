@@ -154,10 +154,6 @@ impl<D: Send + 'static> PortWorker<D> {
         self.handle.clone()
     }
 
-    pub fn name(&self) -> &str {
-        self.handle.name()
-    }
-
     /// See [`PortHandle::call`].
     pub async fn call<R, F>(&self, f: F) -> Result<R, PortError>
     where

@@ -63,10 +63,6 @@ impl<T: Transport> Positioner<T> {
         }
     }
 
-    pub fn into_transport(self) -> T {
-        self.io.into_inner()
-    }
-
     pub fn identify(&mut self) -> Result<Identity, PositionerError> {
         self.exchange(&Command::Identify, |r| match r {
             Reply::Identity(id) => Ok(id),

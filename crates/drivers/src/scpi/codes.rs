@@ -7,10 +7,6 @@ use std::fmt;
 /// The questionable-status bit an over-current sets.
 pub const QUES_OVER_CURRENT: u16 = 1 << 1;
 
-/// The SCPI representation of "not a number", which a host must never take
-/// as a measurement.
-pub const SCPI_NAN: f64 = 9.91e37;
-
 /// An entry of the SCPI error queue: `<code>,"<text>"`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ScpiError {

@@ -189,10 +189,4 @@ impl ErrorQueue {
     pub fn clear(&mut self) {
         self.entries.clear();
     }
-    pub fn len(&self) -> usize {
-        self.entries.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
-    }
 }

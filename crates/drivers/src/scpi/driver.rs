@@ -71,10 +71,6 @@ impl<T: Transport> TxBoard<T> {
         }
     }
 
-    pub fn into_transport(self) -> T {
-        self.io.into_inner()
-    }
-
     /// `*IDN?`. It is the first query on a port just opened, where a late
     /// reply meant for a host before this one (killed between a query and
     /// its answer) may still arrive after the input was cleared: lines that

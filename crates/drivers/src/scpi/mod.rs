@@ -24,7 +24,7 @@ pub mod device;
 pub mod driver;
 pub mod wire;
 
-pub use codes::{QUES_OVER_CURRENT, SCPI_NAN, ScpiError};
+pub use codes::{QUES_OVER_CURRENT, ScpiError};
 pub use device::{ErrorQueue, parse_program};
 pub use driver::{TxBoard, TxBoardConfig, TxBoardError};
 pub use wire::{

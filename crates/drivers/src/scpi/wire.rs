@@ -62,21 +62,6 @@ pub enum Command {
 }
 
 impl Command {
-    /// True when the device answers this command with a line.
-    pub fn is_query(&self) -> bool {
-        matches!(
-            self,
-            Command::Identify
-                | Command::OperationComplete
-                | Command::QueryOutput
-                | Command::QueryFrequency
-                | Command::MeasureCurrent
-                | Command::MeasureVoltage
-                | Command::NextError
-                | Command::QuestionableStatus
-        )
-    }
-
     /// The line the host sends (short forms, no terminator).
     pub fn to_line(&self) -> String {
         match self {

@@ -216,18 +216,6 @@ impl<T: Transport> Recorder<T> {
         Ok(rec)
     }
 
-    /// The wrapped transport.
-    pub fn get_ref(&self) -> &T {
-        &self.inner
-    }
-
-    /// Flushes the transcript and returns the wrapped transport.
-    pub fn into_inner(mut self) -> Result<T, TransportError> {
-        let res = self.out.flush();
-        self.check(res)?;
-        Ok(self.inner)
-    }
-
     fn check(&self, res: io::Result<()>) -> Result<(), TransportError> {
         res.map_err(|source| TransportError::TranscriptWrite {
             device: self.inner.name().to_owned(),
@@ -358,11 +346,6 @@ impl Replay {
         Ok(Self::new(Transcript::load(path)?))
     }
 
-    /// Records not yet replayed (a partly replayed record counts).
-    pub fn remaining_records(&self) -> usize {
-        self.transcript.records.len().saturating_sub(self.record)
-    }
-
     /// Checks that the whole transcript was replayed: a session that stops
     /// early has deviated too.
     pub fn finish(&self) -> Result<(), ReplayError> {
@@ -389,11 +372,11 @@ impl Replay {
     }
 
     fn skip_consumed(&mut self) {
-        while let Some(r) = self.transcript.records.get(self.record) {
-            if self.offset < r.bytes.len() {
-                return;
-            }
-            self.record += 1;
+        let next = self
+            .skip_empty_records_index()
+            .unwrap_or(self.transcript.records.len());
+        if next != self.record {
+            self.record = next;
             self.offset = 0;
         }
     }
