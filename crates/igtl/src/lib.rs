@@ -35,8 +35,6 @@ use crc::{CRC_64_ECMA_182, Crc};
 pub const HEADER_BYTES: usize = 58;
 /// A version-1 TRANSFORM body's size in bytes.
 pub const TRANSFORM_BYTES: usize = 48;
-/// The protocol's default port.
-pub const DEFAULT_PORT: u16 = 18944;
 /// The extended header of header version 2 (protocol version 3), bytes.
 pub const EXTENDED_HEADER_BYTES: usize = 12;
 /// The IANA number of US-ASCII, the encoding of every value sent here.
