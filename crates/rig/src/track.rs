@@ -4,6 +4,7 @@
 
 use anyhow::Context;
 use calib::CalibrationFile;
+use lab::capture::CaptureError;
 use lab::config::RigConfig;
 use lab::track::live;
 use std::path::PathBuf;
@@ -51,8 +52,13 @@ pub fn command(a: &TrackCommandRequest) -> anyhow::Result<()> {
         stop: Default::default(),
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
-    let s = live::track(&config, &lab::capture::LinkMode::Serial, &req, true)
-        .context("the track stopped")?;
+    let s = live::track(&config, &lab::capture::LinkMode::Serial, &req, true).map_err(|e| {
+        let context = match e {
+            CaptureError::Setup(_) | CaptureError::Exists { .. } => "the track did not start",
+            _ => "the track stopped",
+        };
+        anyhow::Error::new(e).context(context)
+    })?;
     eprintln!(
         "{} epochs in {:.1} s: {:.2} Hz (the radio allows {:.2} Hz), median latency {:.3} ms; {} ok, {} partial, {} lost; {} re-acquisitions, {} node reboots, {} settings re-applied, {} re-triggers, {} radio retries, {} readings left out for their timing, {} OpenIGTLink messages dropped",
         s.epochs,

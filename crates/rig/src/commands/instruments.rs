@@ -2,11 +2,11 @@
 //! `rig capture-trajectory`: the instruments of rig.toml's `[devices]`.
 
 use crate::inputs::read_config;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use calib::CalibrationFile;
 use lab::capture::commands as instrument;
 use lab::capture::progress;
-use lab::capture::{CaptureRequest, LinkMode};
+use lab::capture::{CaptureError, CaptureRequest, LinkMode};
 use localize::capture::CaptureKind;
 use std::path::PathBuf;
 
@@ -84,8 +84,19 @@ pub(super) fn capture(a: &CaptureCommandRequest) -> Result<()> {
             .transpose()?,
     };
     let mut bar = progress::for_stderr();
-    let s = instrument::run_capture(&config, &a.link, &req, bar.as_mut())
-        .with_context(|| format!("capture {} stopped; --resume continues it", a.out.display()))?;
+    let existed = a.out.exists();
+    let s = instrument::run_capture(&config, &a.link, &req, bar.as_mut()).map_err(|e| {
+        // The hint only where it is true: a file this capture wrote, or
+        // one it was resuming, is what --resume continues.
+        let resumable =
+            a.out.exists() && (a.resume || !existed) && !matches!(e, CaptureError::Resume { .. });
+        let context = if resumable {
+            format!("capture {} stopped; --resume continues it", a.out.display())
+        } else {
+            format!("capture {} did not start", a.out.display())
+        };
+        anyhow::Error::new(e).context(context)
+    })?;
     println!(
         "{} points in {} ({} taken now in {:.1} s, {:.2} points/s); recoveries: {} node reboots, {} re-triggers, {} prism searches ({} third prisms aimed from two, {} measured again), {} TX restarts, {} port reopens; {} points marked with missing sensors",
         s.points,
