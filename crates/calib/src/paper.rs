@@ -84,14 +84,6 @@ fn params_to_g(p: &Vec18) -> CMatrix3 {
     CMatrix3::from_fn(|r, c| Complex64::new(p[2 * (3 * r + c)], p[2 * (3 * r + c) + 1]))
 }
 
-/// `min_α ‖G V − H e^{jα}‖²` summed over the points, unscaled.
-pub fn sum_of_squares(g: &CMatrix3, points: &[CalibrationPoint]) -> f64 {
-    points
-        .iter()
-        .map(|p| localize::phase::phase_free_residual(&p.h, &(g * p.v_rx)))
-        .sum()
-}
-
 /// Turn G into the gauge of this module: `tr(G_startᴴ G)` real and positive.
 pub fn fix_gauge(g: &CMatrix3, g_start: &CMatrix3) -> CMatrix3 {
     let tr = (g_start.adjoint() * g).trace();

@@ -720,16 +720,6 @@ pub fn inv_principal_sqrt(z: Complex64) -> Complex64 {
     Complex64::new(re, -im) * (t * q)
 }
 
-/// Eq. (1) at a complex distance `r` (`r² = r·r`, the principal root) for a
-/// real moment vector.
-pub fn complex_dipole(r: &CVector3, moment: &Vector3<f64>) -> CVector3 {
-    let m = moment.map(|x| Complex64::new(x, 0.0));
-    let r2 = r.dot(r);
-    let r_inv = principal_sqrt(r2).inv();
-    let r3 = r_inv * r_inv * r_inv;
-    (r * (r.dot(&m) * 3.0 * r3 / r2) - m * r3) * Complex64::new(1.0 / (4.0 * PI), 0.0)
-}
-
 /// The complete elliptic integrals `K(m)` and `E(m)` of parameter `m = k²`
 /// (0 ≤ m < 1), by the arithmetic-geometric mean.
 pub fn elliptic_ke(m: f64) -> (f64, f64) {
