@@ -94,50 +94,36 @@ pub fn surface_candidates(
             .map(|i| offset_m + span * i as f64 / n as f64)
             .collect()
     };
-    let (xs, ys, zs) = (axis(room_m.x), axis(room_m.y), axis(room_m.z));
+    let grids = [axis(room_m.x), axis(room_m.y), axis(room_m.z)];
     let lo = offset_m;
     let hi = room_m - Vector3::repeat(offset_m);
     let mut out: Vec<Candidate> = Vec::new();
     for &surface in surfaces {
-        let mut push = |p: Vector3<f64>| {
-            if !out.iter().any(|c| (c.position_m - p).norm() < 1e-9) {
-                out.push(Candidate {
-                    position_m: p,
-                    surface,
-                });
-            }
+        // The surface's fixed axis and where it sits; the grid runs over
+        // the other two, the lower axis outermost.
+        let (fixed, at) = match surface {
+            Surface::Floor => (2, lo),
+            Surface::Ceiling => (2, hi.z),
+            Surface::WallXLow => (0, lo),
+            Surface::WallXHigh => (0, hi.x),
+            Surface::WallYLow => (1, lo),
+            Surface::WallYHigh => (1, hi.y),
         };
-        match surface {
-            Surface::Floor | Surface::Ceiling => {
-                let z = if surface == Surface::Floor { lo } else { hi.z };
-                for &x in &xs {
-                    for &y in &ys {
-                        push(Vector3::new(x, y, z));
-                    }
-                }
-            }
-            Surface::WallXLow | Surface::WallXHigh => {
-                let x = if surface == Surface::WallXLow {
-                    lo
-                } else {
-                    hi.x
-                };
-                for &y in &ys {
-                    for &z in &zs {
-                        push(Vector3::new(x, y, z));
-                    }
-                }
-            }
-            Surface::WallYLow | Surface::WallYHigh => {
-                let y = if surface == Surface::WallYLow {
-                    lo
-                } else {
-                    hi.y
-                };
-                for &x in &xs {
-                    for &z in &zs {
-                        push(Vector3::new(x, y, z));
-                    }
+        let (outer, inner) = match fixed {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        for &a in &grids[outer] {
+            for &b in &grids[inner] {
+                let mut p = Vector3::repeat(at);
+                p[outer] = a;
+                p[inner] = b;
+                if !out.iter().any(|c| (c.position_m - p).norm() < 1e-9) {
+                    out.push(Candidate {
+                        position_m: p,
+                        surface,
+                    });
                 }
             }
         }
