@@ -196,11 +196,8 @@ pub fn calibrate(
             )?;
             let mut file = joint.to_file();
             file.consistency = Some(crate::file::ConsistencyRecord {
-                statistic: joint.consistency.statistic,
-                dof: joint.consistency.dof,
-                p_value: joint.consistency.p_value,
-                rounds: 0,
                 verdict: diagnosis.verdict(),
+                ..selfcal::consistency_record(&joint.consistency, 0)
             });
             Ok(CalibrationReport {
                 flagged: joint.flagged.iter().map(|f| f.k).collect(),

@@ -83,7 +83,7 @@ use crate::paper::{CalibrateError, PaperOptions, SensorStart, calibrate_capture}
 use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
 use localize::{CMatrix3, Pose, SensorAddress};
-use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix6, Rotation3, Vector3};
 use problem::{G_PARAMS, Mat18};
 use residuals::block_residuals;
 
@@ -862,10 +862,7 @@ fn calibrate_joint_in(
         let prisms = reference.prisms_m.map(Vector3::from);
         let (start, prisms_m) = match fit_reference(&offsets, &prisms) {
             Some(fit) => (
-                PoseState {
-                    position_m: fit.pose.position_m,
-                    rotation: UnitQuaternion::from_rotation_matrix(&fit.rotation),
-                },
+                PoseState::at(fit.pose.position_m, &fit.rotation),
                 Some(prisms),
             ),
             None => {
@@ -876,19 +873,7 @@ fn calibrate_joint_in(
                     prism_residual_m: [f64::NAN; 3],
                     reason: FlagReason::DegeneratePrisms,
                 });
-                let pose = reference.pose();
-                let rotation = localize::rotation::tx_body_rotation(
-                    pose.elevation_rad(),
-                    pose.azimuth_rad(),
-                    0.0,
-                );
-                (
-                    PoseState {
-                        position_m: pose.position_m,
-                        rotation: UnitQuaternion::from_rotation_matrix(&rotation),
-                    },
-                    None,
-                )
+                (PoseState::from_pose(&reference.pose(), 0.0), None)
             }
         };
         let readings = field_readings(record, sensors, &mut saturated);

@@ -321,8 +321,9 @@ impl SelfCalibration {
 }
 
 /// The file's record of a self-calibration's χ² test after `rounds` (the
-/// test passed: no verdict), for the dipole and the room-aware one alike.
-fn consistency_record(test: &ConsistencyTest, rounds: u32) -> ConsistencyRecord {
+/// test passed: no verdict), for the dipole and the room-aware one alike;
+/// the joint calibration's (no rounds) adds its diagnosis' verdict.
+pub(crate) fn consistency_record(test: &ConsistencyTest, rounds: u32) -> ConsistencyRecord {
     ConsistencyRecord {
         statistic: test.statistic,
         dof: test.dof,
@@ -354,18 +355,6 @@ pub fn calibrate_self(
             Ok(cal) => return Ok(cal),
             Err(e) => e,
         };
-        // Of the attempts that failed, the one that settled closest to the
-        // noise says best what is wrong (a wrong moment leaves a settled fit
-        // with every residual a little too large).
-        let closer = match (&error, &failed) {
-            (_, None) => true,
-            (
-                SelfCalError::Inconsistent { chi2: c, .. },
-                Some(SelfCalError::Inconsistent { chi2: best, .. }),
-            ) => c < best,
-            (SelfCalError::Inconsistent { .. }, Some(_)) => true,
-            _ => false,
-        };
         // A settled fit (χ² within a few times its degrees of freedom: a
         // model error of a few per cent, a wrong moment or σ) is no false
         // minimum that another start would leave; the first attempt's
@@ -375,14 +364,30 @@ pub fn calibrate_self(
             SelfCalError::Solve { .. } => true,
             _ => false,
         };
-        if closer {
-            failed = Some(error);
-        }
+        keep_closer(&mut failed, error);
         if !retry || i + 1 == ATTEMPTS.len() {
             break;
         }
     }
     Err(failed.expect("one attempt at least"))
+}
+
+/// Of the attempts that failed, keeps in `failed` the one that settled
+/// closest to the noise: it says best what is wrong (a wrong moment leaves
+/// a settled fit with every residual a little too large).
+fn keep_closer(failed: &mut Option<SelfCalError>, error: SelfCalError) {
+    let closer = match (&error, &*failed) {
+        (_, None) => true,
+        (
+            SelfCalError::Inconsistent { chi2: c, .. },
+            Some(SelfCalError::Inconsistent { chi2: best, .. }),
+        ) => c < best,
+        (SelfCalError::Inconsistent { .. }, Some(_)) => true,
+        _ => false,
+    };
+    if closer {
+        *failed = Some(error);
+    }
 }
 
 /// The starts tried in turn until one passes the χ² test, each with or

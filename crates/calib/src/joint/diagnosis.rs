@@ -152,16 +152,12 @@ pub struct ConductorPlane {
 
 impl ConductorPlane {
     fn name(&self) -> String {
-        let what = match self.side {
-            Side::Below => "the floor",
-            Side::Above => "the ceiling",
+        let (what, side) = match self.side {
+            Side::Below => ("the floor", "below"),
+            Side::Above => ("the ceiling", "above"),
         };
         format!(
-            "{what} (the conductor {} z = {:.2} m that rig.toml names)",
-            match self.side {
-                Side::Below => "below",
-                Side::Above => "above",
-            },
+            "{what} (the conductor {side} z = {:.2} m that rig.toml names)",
             self.plane_z_m
         )
     }

@@ -17,7 +17,7 @@
 //! (sensor, point) and one per point's prisms.
 
 use localize::{CMatrix3, CVector3, Complex64, Pose};
-use nalgebra::{SMatrix, SVector, Unit, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Rotation3, SMatrix, SVector, Unit, UnitQuaternion, Vector3, Vector6};
 
 /// Real parameters of one G.
 pub const G_PARAMS: usize = 18;
@@ -172,6 +172,24 @@ pub struct PoseState {
 }
 
 impl PoseState {
+    /// At `position_m`, turned by `rotation`.
+    pub fn at(position_m: Vector3<f64>, rotation: &Rotation3<f64>) -> Self {
+        Self {
+            position_m,
+            rotation: UnitQuaternion::from_rotation_matrix(rotation),
+        }
+    }
+
+    /// `pose` with the roll `roll_rad` about the TX axis.
+    pub fn from_pose(pose: &Pose, roll_rad: f64) -> Self {
+        let rotation = localize::rotation::tx_body_rotation(
+            pose.elevation_rad(),
+            pose.azimuth_rad(),
+            roll_rad,
+        );
+        Self::at(pose.position_m, &rotation)
+    }
+
     /// The 5-DoF pose the field sees.
     pub fn pose(&self) -> Pose {
         Pose {

@@ -22,7 +22,7 @@ use localize::rotation::{sensor_rotation_from_deg, tx_body_rotation};
 use localize::sensor_model::{Coil, SensorElectronics, g_from_model};
 use localize::solver::{FitProblem, Observation, SolverOptions, fit_pose};
 use localize::{CMatrix3, CVector3, Complex64, Pose, SensorAddress};
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Rotation3, Vector3};
 use std::f64::consts::PI;
 
 /// Noise-free calibration points of one sensor at `sensor_m` whose true G
@@ -149,10 +149,7 @@ impl TruePose {
 
     /// The pose as the joint solver holds it, roll included.
     pub fn state(&self) -> PoseState {
-        PoseState {
-            position_m: self.position_m,
-            rotation: UnitQuaternion::from_rotation_matrix(&self.rotation),
-        }
+        PoseState::at(self.position_m, &self.rotation)
     }
 }
 

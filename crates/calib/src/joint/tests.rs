@@ -7,6 +7,7 @@ use localize::Complex64;
 use localize::bound::pose_bound;
 use localize::sensor::g_relative_error;
 use localize::solver::{FitProblem, SolverOptions, fit_pose};
+use nalgebra::UnitQuaternion;
 
 fn office(seed: u64) -> (SyntheticSetup, SyntheticCalibration) {
     let setup = SyntheticSetup::office(seed, 0.7);

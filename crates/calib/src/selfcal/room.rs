@@ -70,22 +70,25 @@
 //! left to a silent gauge (the reduced normal matrix is full rank, and the
 //! covariance is its inverse).
 
-use super::rounds::{fit_problem, pose_state};
+use super::rounds::{fit_problem, observations};
 use super::start::{Begun, begin};
-use super::verdict::{FromFirst, Spread, inconsistent, passes};
-use super::{ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, rounds};
+use super::verdict::{FromFirst, Spread, inconsistent};
+use super::{
+    ATTEMPTS, RoundReport, SelfCalError, SelfCalOptions, consistency_record, keep_closer, rounds,
+};
 use crate::file::CalibrationFile;
+use crate::joint::diagnosis::passes;
 use crate::joint::residuals::{self, ConsistencyTest, block_residuals};
 use crate::joint::room::{GeometryUnknowns, RoomState, RoomTerms};
 use crate::joint::{
-    JointCalibration, JointProblem, JointState, Loss, RefinedPose, SolvedSensors, chi2,
+    JointCalibration, JointProblem, JointState, Loss, PoseState, RefinedPose, SolvedSensors, chi2,
     in_reported_gauge, placed_room_estimate, room, room_terms_usable, select_geometry, sparse_lm,
 };
 use crate::paper::SensorStart;
 use localize::capture::Capture;
 use localize::room::SensorGeometry;
 use localize::room_fit::{self, RoomFitProblem};
-use localize::solver::{Observation, SolverOptions};
+use localize::solver::SolverOptions;
 use nalgebra::Vector3;
 
 /// A point whose room-model χ² has a p-value below this after its local fit
@@ -176,22 +179,13 @@ pub fn calibrate_self_room(
             }
             Err(e) => return Err(e),
         };
-        let (closer, retry) = match (&error, &failed) {
-            (SelfCalError::Inconsistent { chi2: c, dof, .. }, best) => (
-                match best {
-                    Some(SelfCalError::Inconsistent { chi2: b, .. }) => c < b,
-                    _ => true,
-                },
-                // A settled fit (χ² within a few times its dof) is a model
-                // that does not fit, not a start that led astray.
-                *c > 10.0 * dof,
-            ),
-            (_, None) => (true, true),
-            _ => (false, true),
+        let retry = match &error {
+            // A settled fit (χ² within a few times its dof) is a model that
+            // does not fit, not a start that led astray.
+            SelfCalError::Inconsistent { chi2, dof, .. } => *chi2 > 10.0 * dof,
+            _ => true,
         };
-        if closer {
-            failed = Some(error);
-        }
+        keep_closer(&mut failed, error);
         if !retry {
             break;
         }
@@ -373,25 +367,14 @@ fn relocalize_room(
     let geometries: Vec<SensorGeometry> = (0..problem.sensors_m.len())
         .map(|eta| terms.geometry(&problem.sensors_m, room_state, eta))
         .collect();
+    let positions_m: Vec<Vector3<f64>> = geometries.iter().map(|g| g.position_m).collect();
     let mut moved_max: f64 = 0.0;
     let mut restarted = 0;
     for (point, ps) in problem.points.iter().zip(state.poses.iter_mut()) {
         if point.prisms_m.is_some() || point.readings.len() < 2 {
             continue;
         }
-        let obs: Vec<Observation> = point
-            .readings
-            .iter()
-            .map(|r| {
-                let g = &state.g[r.sensor];
-                Observation {
-                    position_m: geometries[r.sensor].position_m,
-                    field: g * r.v_rx,
-                    whitening: (r.floor_v != Vector3::zeros())
-                        .then(|| residuals::whitening(g, problem.sigma_a_per_m, &r.floor_v)),
-                }
-            })
-            .collect();
+        let obs = observations(problem, point, &state.g, &positions_m);
         let geometry: Vec<SensorGeometry> = point
             .readings
             .iter()
@@ -417,7 +400,7 @@ fn relocalize_room(
             continue;
         }
         moved_max = moved_max.max((best.pose.position_m - ps.position_m).norm());
-        *ps = pose_state(&best.pose, 0.0);
+        *ps = PoseState::from_pose(&best.pose, 0.0);
     }
     (moved_max, restarted)
 }

@@ -6,19 +6,18 @@
 //! polished fit passes or a round changes nothing.
 
 use super::start::Begun;
-use super::verdict::passes;
 use super::{RoundReport, SelfCalError, SelfCalOptions, Start};
+use crate::joint::diagnosis::passes;
 use crate::joint::residuals::{self, ConsistencyTest};
 use crate::joint::sparse_lm;
 use crate::joint::{
     JointProblem, JointState, Loss, PointData, PoseState, ScalePin, SolveError, SolveOptions,
 };
-use localize::rotation::tx_body_rotation;
+use localize::CMatrix3;
 use localize::solver::{
     Fit, FitProblem, GlobalSearch, Observation, SolverOptions, fit_pose, fit_pose_multistart,
 };
-use localize::{CMatrix3, Pose};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
 /// How the loop ended.
 pub(super) struct Rounds {
@@ -280,22 +279,13 @@ fn solve_and_recover(
     })
 }
 
-pub(super) fn pose_state(pose: &Pose, roll_rad: f64) -> PoseState {
-    PoseState {
-        position_m: pose.position_m,
-        rotation: UnitQuaternion::from_rotation_matrix(&tx_body_rotation(
-            pose.elevation_rad(),
-            pose.azimuth_rad(),
-            roll_rad,
-        )),
-    }
-}
-
-/// The field estimates `G·V` of one point, whitened where there are floors.
+/// The field estimates `G·V` of one point at the sensors' `positions_m`,
+/// whitened where there are floors.
 pub(super) fn observations(
     problem: &JointProblem,
     point: &PointData,
     g: &[CMatrix3],
+    positions_m: &[Vector3<f64>],
 ) -> Vec<Observation> {
     point
         .readings
@@ -303,7 +293,7 @@ pub(super) fn observations(
         .map(|r| {
             let g = &g[r.sensor];
             Observation {
-                position_m: problem.sensors_m[r.sensor],
+                position_m: positions_m[r.sensor],
                 field: g * r.v_rx,
                 whitening: (r.floor_v != Vector3::zeros())
                     .then(|| residuals::whitening(g, problem.sigma_a_per_m, &r.floor_v)),
@@ -339,7 +329,7 @@ pub(super) fn relocalize(
             // The prisms pin an anchor; the joint solve moves it.
             continue;
         }
-        let obs = observations(problem, point, g);
+        let obs = observations(problem, point, g, &problem.sensors_m);
         let fit_problem = fit_problem(problem, &obs);
         let global = multistart(&fit_problem, box_m, options);
         let local: Option<Fit> = previous.map(|p| fit_pose(&fit_problem, &p[i].pose(), options));
@@ -359,7 +349,7 @@ pub(super) fn relocalize(
         if let Some(p) = previous {
             moved_max = moved_max.max((best.pose.position_m - p[i].position_m).norm());
         }
-        poses[i] = pose_state(&best.pose, 0.0);
+        poses[i] = PoseState::from_pose(&best.pose, 0.0);
     }
     (moved_max, restarted)
 }
@@ -416,10 +406,10 @@ fn restart_points(
     options: &SolverOptions,
 ) {
     for &i in which {
-        let obs = observations(problem, &problem.points[i], g);
+        let obs = observations(problem, &problem.points[i], g, &problem.sensors_m);
         let fit_problem = fit_problem(problem, &obs);
         let fit = multistart(&fit_problem, box_m, options);
-        poses[i] = pose_state(&fit.pose, 0.0);
+        poses[i] = PoseState::from_pose(&fit.pose, 0.0);
     }
 }
 

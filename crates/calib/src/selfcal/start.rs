@@ -4,9 +4,7 @@
 //! of the field, or from the nominal G of eq. (28), with one common scale
 //! fitted before the loop (the parent module's doc says why each).
 
-use super::rounds::{
-    MIN_POINTS, fit_problem, observations, points_seen_by, pose_state, relocalize,
-};
+use super::rounds::{MIN_POINTS, fit_problem, observations, points_seen_by, relocalize};
 use super::{MIN_ANCHORS, SelfCalError, SelfCalOptions, Start};
 use crate::joint::{
     JointProblem, JointState, Loss, PointData, PoseState, SolveOptions, field_readings,
@@ -16,7 +14,7 @@ use localize::capture::{Capture, CaptureRecord};
 use localize::prisms::fit_reference;
 use localize::solver::{SolverOptions, fit_pose};
 use localize::{CMatrix3, CVector3, Complex64, Pose};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 /// What the loop starts from.
 pub(super) struct Begun {
@@ -102,7 +100,7 @@ pub(super) fn begin(
     let started_from_anchors = anchor_g.is_some();
     let start: Vec<PoseState> = anchors
         .iter()
-        .map(|a| a.unwrap_or(pose_state(&Pose::new(box_m.0, Vector3::z()), 0.0)))
+        .map(|a| a.unwrap_or(PoseState::from_pose(&Pose::new(box_m.0, Vector3::z()), 0.0)))
         .collect();
     let mut state = JointState {
         room: None,
@@ -236,14 +234,11 @@ fn anchor_of(
     let prisms = reference.prisms_m.map(Vector3::from);
     if let Some(fit) = offsets.and_then(|o| fit_reference(o, &prisms)) {
         return (
-            Some(PoseState {
-                position_m: fit.pose.position_m,
-                rotation: UnitQuaternion::from_rotation_matrix(&fit.rotation),
-            }),
+            Some(PoseState::at(fit.pose.position_m, &fit.rotation)),
             Some(prisms),
         );
     }
-    (Some(pose_state(&reference.pose(), 0.0)), None)
+    (Some(PoseState::from_pose(&reference.pose(), 0.0)), None)
 }
 
 /// The realness start of one sensor: `X` real with `G_nom·(I + jX)·V_k`
@@ -446,7 +441,7 @@ fn common_scale(
             .iter()
             .zip(poses)
             .map(|(point, pose)| {
-                let obs = observations(problem, point, &scaled);
+                let obs = observations(problem, point, &scaled, &problem.sensors_m);
                 let fit_problem = fit_problem(problem, &obs);
                 fit_pose(&fit_problem, &pose.pose(), options).cost
             })

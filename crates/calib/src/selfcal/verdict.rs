@@ -182,11 +182,6 @@ impl Spread {
     }
 }
 
-/// The two-sided χ² test: neither tail below `significance`.
-pub(super) fn passes(test: &ConsistencyTest, significance: f64) -> bool {
-    diagnosis::passes(test, significance)
-}
-
 /// What to do about a failed test: a sensor that stands out (its position
 /// or rotation, or its node), residuals high everywhere (the moment or σ),
 /// or a loop that did not settle (more points, anchors).
