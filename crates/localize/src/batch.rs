@@ -43,10 +43,7 @@ pub fn read_capture(
     path: &Path,
     threads: usize,
 ) -> Result<(Capture, Vec<CaptureWarning>), CaptureError> {
-    let text = std::fs::read(path).map_err(|source| CaptureError::Io {
-        file: path.to_owned(),
-        source,
-    })?;
+    let text = std::fs::read(path).map_err(CaptureError::io(path))?;
     let Some(header_end) = text.iter().position(|&b| b == b'\n') else {
         return Capture::from_reader(&text[..], path);
     };
@@ -221,10 +218,7 @@ impl CaptureFile {
     /// Opens `path` and reads its header line, checked as [`Capture::read`]
     /// checks it.
     pub fn open(path: &Path) -> Result<Self, CaptureError> {
-        let io = |source| CaptureError::Io {
-            file: path.to_owned(),
-            source,
-        };
+        let io = CaptureError::io(path);
         let file = std::fs::File::open(path).map_err(io)?;
         let len = usize::try_from(file.metadata().map_err(io)?.len())
             .map_err(|_| io(std::io::Error::other("the file does not fit in memory")))?;

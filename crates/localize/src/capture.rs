@@ -179,13 +179,20 @@ pub enum CaptureError {
     },
 }
 
+impl CaptureError {
+    /// The I/O error of `file`, for `map_err`.
+    pub(crate) fn io(file: &Path) -> impl Fn(std::io::Error) -> Self + Copy + '_ {
+        |source| Self::Io {
+            file: file.to_owned(),
+            source,
+        }
+    }
+}
+
 impl Capture {
     /// Read a capture file, returning it with what was accepted but noticed.
     pub fn read(path: &Path) -> Result<(Capture, Vec<CaptureWarning>), CaptureError> {
-        let file = File::open(path).map_err(|source| CaptureError::Io {
-            file: path.to_owned(),
-            source,
-        })?;
+        let file = File::open(path).map_err(CaptureError::io(path))?;
         Self::from_reader(BufReader::new(file), path)
     }
 
@@ -194,10 +201,7 @@ impl Capture {
         mut reader: R,
         name: &Path,
     ) -> Result<(Capture, Vec<CaptureWarning>), CaptureError> {
-        let io = |source| CaptureError::Io {
-            file: name.to_owned(),
-            source,
-        };
+        let io = CaptureError::io(name);
         let line_err = |line: usize, message: String| CaptureError::Line {
             file: name.to_owned(),
             line,
@@ -374,10 +378,7 @@ pub struct CaptureWriter {
 impl CaptureWriter {
     /// Create a new capture and write its header.
     pub fn create(path: &Path, header: &CaptureHeader) -> Result<Self, CaptureError> {
-        let io = |source| CaptureError::Io {
-            file: path.to_owned(),
-            source,
-        };
+        let io = CaptureError::io(path);
         let file = OpenOptions::new()
             .write(true)
             .create(true)
@@ -395,10 +396,7 @@ impl CaptureWriter {
     /// Open an existing capture for appending. A torn last line is cut off
     /// first so that the next record starts on a line of its own.
     pub fn append(path: &Path, valid_len_bytes: u64) -> Result<Self, CaptureError> {
-        let io = |source| CaptureError::Io {
-            file: path.to_owned(),
-            source,
-        };
+        let io = CaptureError::io(path);
         let file = OpenOptions::new().write(true).open(path).map_err(io)?;
         file.set_len(valid_len_bytes).map_err(io)?;
         let mut file = file;
@@ -410,18 +408,13 @@ impl CaptureWriter {
     }
 
     pub fn write_record(&mut self, record: &CaptureRecord) -> Result<(), CaptureError> {
-        let text = serde_json::to_string(record).map_err(|e| CaptureError::Io {
-            file: self.path.clone(),
-            source: std::io::Error::other(e),
-        })?;
+        let text = serde_json::to_string(record)
+            .map_err(|e| CaptureError::io(&self.path)(std::io::Error::other(e)))?;
         self.write_line(&text)
     }
 
     fn write_line(&mut self, text: &str) -> Result<(), CaptureError> {
-        let io = |source| CaptureError::Io {
-            file: self.path.clone(),
-            source,
-        };
+        let io = CaptureError::io(&self.path);
         let mut line = String::with_capacity(text.len() + 1);
         line.push_str(text);
         line.push('\n');

@@ -243,17 +243,15 @@ pub fn parse(text: &str, name: &Path) -> Result<Vec<PoseRow>, PosesError> {
     for (i, name) in required.iter().enumerate() {
         idx[i] = col(name).ok_or_else(|| err(1, format!("the header has no column {name:?}")))?;
     }
-    let optional = |name: &str| col(name);
-    let (bp, ba, cp) = (
-        optional("bound_position_m"),
-        optional("bound_angle_rad"),
-        optional("chi2_p"),
-    );
-    let (it, su, sd) = (
-        optional("iterations"),
-        optional("sensors_used"),
-        optional("sensors_dropped"),
-    );
+    let [bp, ba, cp, it, su, sd] = [
+        "bound_position_m",
+        "bound_angle_rad",
+        "chi2_p",
+        "iterations",
+        "sensors_used",
+        "sensors_dropped",
+    ]
+    .map(col);
     let mut rows = Vec::new();
     for (i, line) in lines {
         let line_no = i + 1;
