@@ -88,18 +88,36 @@ pub fn read_capture(
                             });
                         }
                     }
-                    Capture::from_reader(header.chain(piece), path).map_err(|e| match e {
-                        CaptureError::Line {
-                            file,
-                            line,
-                            message,
-                        } if line > 1 => CaptureError::Line {
-                            file,
-                            line: line - 2 + first_line,
-                            message,
-                        },
-                        other => other,
-                    })
+                    // A chunk's line n is the file's line n - 2 + first_line,
+                    // in its errors and in its warnings alike.
+                    let in_file = |line: usize| line - 2 + first_line;
+                    Capture::from_reader(header.chain(piece), path)
+                        .map(|(c, warnings)| {
+                            let warnings: Vec<CaptureWarning> = warnings
+                                .into_iter()
+                                .map(|w| match w {
+                                    CaptureWarning::TornLastLine { file, line } => {
+                                        CaptureWarning::TornLastLine {
+                                            file,
+                                            line: in_file(line),
+                                        }
+                                    }
+                                })
+                                .collect();
+                            (c, warnings)
+                        })
+                        .map_err(|e| match e {
+                            CaptureError::Line {
+                                file,
+                                line,
+                                message,
+                            } if line > 1 => CaptureError::Line {
+                                file,
+                                line: in_file(line),
+                                message,
+                            },
+                            other => other,
+                        })
                 })
             })
             .collect();
@@ -845,6 +863,19 @@ mod tests {
         let e1 = Capture::read(&path).unwrap_err().to_string();
         assert_eq!(e, e1);
         assert!(e.contains(":31:"), "{e}");
+        // A torn last line is named by its line in the file too.
+        let cut = text
+            .trim_end()
+            .rsplit_once('\n')
+            .map_or(0, |(head, _)| head.len());
+        std::fs::write(&path, format!("{}\n{{\"k\": 4", &text[..cut])).unwrap();
+        let (_, w1) = Capture::read(&path).unwrap();
+        let (_, w) = read_capture(&path, 2).unwrap();
+        assert_eq!(
+            w.iter().map(ToString::to_string).collect::<Vec<_>>(),
+            w1.iter().map(ToString::to_string).collect::<Vec<_>>()
+        );
+        assert!(w1[0].to_string().contains(":42:"), "{}", w1[0]);
     }
 
     #[test]
