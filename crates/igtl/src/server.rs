@@ -46,8 +46,9 @@ pub struct Server {
 }
 
 /// Reads what a client sends, to learn its version; ends at its first
-/// error or when the connection closes.
-fn read_client(mut stream: TcpStream, v3: Arc<AtomicBool>) {
+/// error or when the connection closes. Any bytes at all are a client's
+/// to send: none stops the server or another client.
+fn read_client(mut stream: impl Read, v3: &AtomicBool) {
     let mut header = [0u8; HEADER_BYTES];
     let mut sink = vec![0u8; 4096];
     loop {
@@ -104,7 +105,7 @@ impl Server {
                         let v3 = Arc::new(AtomicBool::new(false));
                         if let Ok(reader) = stream.try_clone() {
                             let v3 = Arc::clone(&v3);
-                            std::thread::spawn(move || read_client(reader, v3));
+                            std::thread::spawn(move || read_client(reader, &v3));
                         }
                         if let Ok(mut c) = s.clients.lock() {
                             c.push(Client { queue: tx, v3 });
@@ -205,6 +206,101 @@ mod tests {
             );
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+
+    /// Bytes a client might send: anything, or messages of the protocol
+    /// damaged in a few places (a header that decodes, then a lie).
+    fn client_bytes() -> impl proptest::strategy::Strategy<Value = Vec<u8>> {
+        use proptest::prelude::*;
+        let damaged = (
+            any::<u16>(),
+            proptest::collection::vec(any::<u8>(), 0..200),
+            proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..4),
+            any::<prop::sample::Index>(),
+        )
+            .prop_map(|(version, body, edits, cut)| {
+                let mut m = crate::encode(version, "STATUS", "client", 0, &body);
+                m.extend(crate::encode(2, "GET_TRANSFORM", "client", 1, &[]));
+                for (i, b) in edits {
+                    let at = i.index(m.len());
+                    m[at] = b;
+                }
+                m.truncate(cut.index(m.len() + 1));
+                m
+            });
+        prop_oneof![proptest::collection::vec(any::<u8>(), 0..600), damaged]
+    }
+
+    fn fuzz_client_bytes(cases: u32) {
+        use proptest::test_runner::{Config, TestRunner};
+        let mut runner = TestRunner::new(Config {
+            cases,
+            ..Config::default()
+        });
+        runner
+            .run(&client_bytes(), |bytes| {
+                let v3 = AtomicBool::new(false);
+                read_client(std::io::Cursor::new(&bytes), &v3);
+                let _ = crate::decode(&bytes);
+                let _ = crate::decode_header(&bytes);
+                let _ = crate::split_v2(&bytes);
+                let _ = Transform::from_body(&bytes);
+                Ok(())
+            })
+            .expect("no panic on any bytes from a client");
+    }
+
+    #[test]
+    fn any_bytes_from_a_client_are_read_or_refused_without_a_panic() {
+        fuzz_client_bytes(2_000);
+    }
+
+    #[test]
+    #[ignore = "a million client byte streams: seconds in release, minutes in debug"]
+    fn a_million_client_byte_streams_are_read_or_refused_without_a_panic() {
+        fuzz_client_bytes(1_000_000);
+    }
+
+    #[test]
+    fn garbage_from_clients_leaves_the_server_serving_the_others() {
+        let server = Server::bind("127.0.0.1:0").unwrap();
+        // A client that claims a body of 2^63 bytes, one that sends noise,
+        // one that sends half a header and hangs up.
+        let mut huge = crate::encode(2, "STATUS", "x", 0, &[]);
+        huge[42..50].copy_from_slice(&(1u64 << 63).to_be_bytes());
+        let noise: Vec<u8> = (0..10_000u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect();
+        let mut rude = Vec::new();
+        for bytes in [huge, noise, vec![0u8; 30]] {
+            let mut c = TcpStream::connect(server.address()).unwrap();
+            let _ = c.write_all(&bytes);
+            rude.push(c);
+        }
+        drop(rude.pop());
+        let mut good = TcpStream::connect(server.address()).unwrap();
+        wait_for_clients(&server, 4);
+        let t = Transform::from_pose([1.0, 2.0, 0.5], 0.3, 0.2);
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut head = [0u8; HEADER_BYTES];
+        good.set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        // Published until the good client has its first message whole.
+        loop {
+            assert!(Instant::now() < deadline, "the good client got nothing");
+            server.publish(t.message("TX", 1.0));
+            if good.read_exact(&mut head).is_ok() {
+                break;
+            }
+        }
+        good.set_read_timeout(None).unwrap();
+        let mut body = [0u8; TRANSFORM_BYTES];
+        good.read_exact(&mut body).unwrap();
+        let mut whole = head.to_vec();
+        whole.extend_from_slice(&body);
+        let (h, b) = decode(&whole).unwrap();
+        assert_eq!(h.kind, "TRANSFORM");
+        assert_eq!(Transform::from_body(b), Transform::from_body(&t.body()));
     }
 
     #[test]
