@@ -8,18 +8,19 @@ demo *ARGS:
 simulate SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/sim":
     cargo run --release -p rig -- simulate --scenario {{SCENARIO}} --out {{OUT}}
 
-# Calibrate every sensor from a calibration capture.
+# Calibrate every sensor from a calibration capture (again: --force, the
+# file comes from the capture; captures themselves are never written over).
 calibrate DIR="out/sim":
-    cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.toml
+    cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.toml --force
 
 # Calibrate from the field alone (a capture without the total station, or
 # any capture with its references ignored; add --anchors to use them).
 self-calibrate DIR="out/sim" *ARGS:
-    cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.self.toml --method self {{ARGS}}
+    cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.self.toml --force --method self {{ARGS}}
 
 # Locate the TX along a trajectory capture with the calibration.
 localize DIR="out/sim":
-    cargo run --release -p rig -- localize --config {{DIR}}/rig.toml --capture {{DIR}}/trajectory.jsonl --calibration {{DIR}}/calibration.toml --out {{DIR}}/poses.csv
+    cargo run --release -p rig -- localize --config {{DIR}}/rig.toml --capture {{DIR}}/trajectory.jsonl --calibration {{DIR}}/calibration.toml --out {{DIR}}/poses.csv --force
 
 # The whole test suite, as CI runs it (includes the hardware-in-the-loop
 # suite against the virtual lab on pseudo-terminals; see TESTING.md).

@@ -29,6 +29,7 @@ fn child_track() {
         config: dir.join("rig.toml"),
         calibration: dir.join(rig::oracle::TRUE_CALIBRATION),
         out: Some(dir.join("track.jsonl")),
+        force: false,
         igtl_port: Some(port),
         capture: Some(dir.join("track.capture.jsonl")),
         epochs: None,

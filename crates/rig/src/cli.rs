@@ -169,6 +169,10 @@ pub struct TrackArgs {
     /// JSON lines, one per epoch (default: standard output).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace --out if it exists (the raw readings of --capture are never
+    /// written over).
+    #[arg(long)]
+    pub force: bool,
     /// Serve each pose as an OpenIGTLink TRANSFORM on this TCP port (the
     /// protocol's is 18944; 0: any free port, printed).
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "18944")]
@@ -210,6 +214,9 @@ pub struct CalibrateArgs {
     /// Calibration file to write (TOML).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace --out if it exists (without it, an existing file is refused).
+    #[arg(long)]
+    pub force: bool,
     #[arg(long, value_enum, default_value_t = MethodArg::Joint)]
     pub method: MethodArg,
     /// With `--method self`: use the capture's reference poses as anchors
@@ -290,6 +297,9 @@ pub struct LocalizeArgs {
     /// Poses file to write (CSV).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace --out if it exists (without it, an existing file is refused).
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -636,6 +646,7 @@ impl TryFrom<CalibrateArgs> for commands::CalibrateRequest {
             config: a.config,
             capture: a.capture,
             out: a.out,
+            force: a.force,
             method,
         })
     }
@@ -666,6 +677,7 @@ impl TryFrom<LocalizeArgs> for commands::LocalizeRequest {
                 interval_s: a.interval_s,
             }),
             out: a.out,
+            force: a.force,
         })
     }
 }
@@ -681,6 +693,7 @@ impl TryFrom<TrackArgs> for track::TrackCommandRequest {
             config: a.config,
             calibration: a.calibration,
             out: a.out,
+            force: a.force,
             igtl_port: a.igtl,
             capture: a.capture,
             epochs: a.epochs,

@@ -70,3 +70,15 @@ pub fn read_truth(
     lab::belongs::truth_with_capture(&truth, &path.display(), capture, &capture_path.display())?;
     Ok(Some(truth))
 }
+
+/// An output that exists is refused unless `--force` says to replace it:
+/// a result a person may still need is never written over quietly.
+pub fn refuse_to_overwrite(path: &Path, force: bool) -> Result<()> {
+    if path.exists() && !force {
+        anyhow::bail!(
+            "{} exists: rig does not write over it (--force replaces it)",
+            path.display()
+        );
+    }
+    Ok(())
+}

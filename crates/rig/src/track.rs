@@ -16,6 +16,8 @@ pub struct TrackCommandRequest {
     pub calibration: PathBuf,
     /// JSON lines; `None`: standard output.
     pub out: Option<PathBuf>,
+    /// Replace `out` if it exists.
+    pub force: bool,
     /// Serve OpenIGTLink on this TCP port (0: any free port).
     pub igtl_port: Option<u16>,
     pub capture: Option<PathBuf>,
@@ -25,6 +27,9 @@ pub struct TrackCommandRequest {
 
 /// `rig track`.
 pub fn command(a: &TrackCommandRequest) -> anyhow::Result<()> {
+    if let Some(out) = &a.out {
+        crate::inputs::refuse_to_overwrite(out, a.force)?;
+    }
     let config = RigConfig::read(&a.config)?;
     let calibration = crate::inputs::read_calibration(
         &a.calibration,

@@ -24,6 +24,7 @@ fn rig_localize(dir: &Path, capture: &str, calibration: &str) -> std::process::O
             calibration,
             "--out",
             "poses.csv",
+            "--force",
         ])
         .output()
         .expect("runs rig")

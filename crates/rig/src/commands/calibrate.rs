@@ -2,7 +2,7 @@
 //! by the paper's method, the joint calibration or the self-calibration.
 
 use super::Model;
-use crate::inputs::{read_capture, read_config, resolve_labels};
+use crate::inputs::{read_capture, read_config, refuse_to_overwrite, resolve_labels};
 use crate::report::calibration_summary;
 use anyhow::Result;
 use lab::pipeline::{self, CalibrationMethod};
@@ -13,6 +13,8 @@ pub struct CalibrateRequest {
     pub config: PathBuf,
     pub capture: PathBuf,
     pub out: PathBuf,
+    /// Replace `out` if it exists.
+    pub force: bool,
     pub method: Method,
 }
 
@@ -48,6 +50,7 @@ impl Method {
 }
 
 pub(super) fn run(a: &CalibrateRequest) -> Result<()> {
+    refuse_to_overwrite(&a.out, a.force)?;
     let config = read_config(&a.config)?;
     let mut capture = read_capture(&a.capture)?;
     lab::belongs::whole_capture_with_config(

@@ -2,7 +2,7 @@
 //! fitted alone, or the capture tracked by the filter or the smoother.
 
 use super::Model;
-use crate::inputs::{read_calibration, read_config};
+use crate::inputs::{read_calibration, read_config, refuse_to_overwrite};
 use anyhow::{Context, Result};
 use calib::CalibrationFile;
 use lab::belongs;
@@ -24,9 +24,12 @@ pub struct LocalizeRequest {
     /// The filter or the smoother instead of a fit at each point.
     pub track: Option<Tracked>,
     pub out: PathBuf,
+    /// Replace `out` if it exists.
+    pub force: bool,
 }
 
 pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
+    refuse_to_overwrite(&a.out, a.force)?;
     let config = read_config(&a.config)?;
     // Parsed, fitted and formatted on every core (localize::batch).
     let threads = localize::batch::threads();
