@@ -8,13 +8,11 @@ demo *ARGS:
 simulate SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/sim":
     cargo run --release -p rig -- simulate --scenario {{SCENARIO}} --out {{OUT}}
 
-# Calibrate every sensor from a calibration capture (again: --force, the
-# file comes from the capture; captures themselves are never written over).
+# Calibrate every sensor from a calibration capture (replacing the file: it comes from the capture).
 calibrate DIR="out/sim":
     cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.toml --force
 
-# Calibrate from the field alone (a capture without the total station, or
-# any capture with its references ignored; add --anchors to use them).
+# Calibrate from the field alone, references ignored (--anchors uses them).
 self-calibrate DIR="out/sim" *ARGS:
     cargo run --release -p rig -- calibrate --config {{DIR}}/rig.toml --capture {{DIR}}/calibration.jsonl --out {{DIR}}/calibration.self.toml --force --method self {{ARGS}}
 
@@ -22,13 +20,11 @@ self-calibrate DIR="out/sim" *ARGS:
 localize DIR="out/sim":
     cargo run --release -p rig -- localize --config {{DIR}}/rig.toml --capture {{DIR}}/trajectory.jsonl --calibration {{DIR}}/calibration.toml --out {{DIR}}/poses.csv --force
 
-# The whole test suite, as CI runs it (includes the hardware-in-the-loop
-# suite against the virtual lab on pseudo-terminals; see TESTING.md).
+# The whole test suite as CI runs it, the virtual lab on pseudo-terminals too.
 test:
     cargo test --workspace
 
-# In the lab: capture the calibration points through the instruments named in
-# rig.toml's [devices] (add --resume to continue an interrupted capture).
+# In the lab: capture the calibration points (--resume continues a capture).
 capture-calibration CONFIG="out/lab/rig.toml" OUT="out/lab/calibration.jsonl" *ARGS:
     cargo run --release -p rig -- capture-calibration --config {{CONFIG}} --out {{OUT}} {{ARGS}}
 

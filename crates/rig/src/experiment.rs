@@ -88,6 +88,7 @@ pub struct DemoResult {
 
 /// The demo's table as it is built: each case is one call.
 struct DemoTable<'a> {
+    steps: crate::report::Steps,
     out: &'a Path,
     trajectory: &'a Capture,
     truth: &'a Truth,
@@ -112,6 +113,7 @@ impl DemoTable<'_> {
         let poses = pipeline::localize(host, self.trajectory, calibration, mode)?;
         localize::poses_csv::write(&self.out.join(file), &poses)?;
         let e = pipeline::evaluate(self.trajectory, &poses, Some(self.truth))?;
+        self.steps.done(format_args!("localized: {name}"));
         self.rows.push(Row::figures(
             name,
             e.rmse_position_m,
@@ -166,6 +168,7 @@ pub fn run_demo_instruments(
     }
     let mut options = fixtures::serve::ServeOptions::new(seed.unwrap_or(scenario.seed()));
     options.speed = 0.0;
+    let steps = crate::report::Steps::new("demo");
     let lab = crate::serve::start(scenario, out, options)?;
     let mut quiet = progress::Quiet;
     let mut req = CaptureRequest {
@@ -177,6 +180,7 @@ pub fn run_demo_instruments(
     };
     instrument::run_capture(&lab.config, &LinkMode::Serial, &req, &mut quiet)
         .context("calibration capture through the virtual lab")?;
+    steps.done("the calibration capture through the instruments");
     // As in the lab: calibrate first, so that the trajectory's prisms are
     // labelled by the calibrated field.
     let mut cal_capture = read_capture(&files.calibration)?;
@@ -187,6 +191,7 @@ pub fn run_demo_instruments(
     req.out = files.trajectory.clone();
     instrument::run_capture(&lab.config, &LinkMode::Serial, &req, &mut quiet)
         .context("trajectory capture through the virtual lab")?;
+    steps.done("the trajectory capture through the instruments");
     lab.server
         .stop()
         .context("the virtual lab did not stop cleanly")?;
@@ -196,6 +201,7 @@ pub fn run_demo_instruments(
 /// Calibrate, localize four ways, evaluate against the truth and bound.
 pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     let files = files.clone();
+    let steps = crate::report::Steps::new("demo");
     let config = read_config(&files.config)?;
     let mut cal_capture = read_capture(&files.calibration)?;
     resolve_labels(&config, &mut cal_capture)?;
@@ -204,17 +210,20 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     let paper =
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Paper)?.file;
     paper.write(&out.join("calibration.paper.toml"))?;
+    steps.done("the paper's calibration");
     let joint_report =
         pipeline::calibrate_with(&config, &cal_capture, pipeline::CalibrationMethod::Joint)?;
     let joint = joint_report.file.clone();
     let calibration_file = out.join("calibration.toml");
     joint.write(&calibration_file)?;
+    steps.done("the joint calibration");
     // A room rig.toml names is beyond what these calibrations model: their
     // cases run on model.md's point-dipole host, and the oracle shows what
     // the room model allows on the same capture.
     let room = config.names_a_room();
     let (host, _) = pipeline::point_dipole_host(&config, None);
     let mut table = DemoTable {
+        steps,
         out,
         trajectory: &traj,
         truth: &truth,
@@ -228,6 +237,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     }
     // The same field data with every reference ignored: the self-calibration.
     // In a room it does not model it may refuse, which is its verdict.
+    table.steps.start("the self-calibration (the field alone)");
     let selfcal = match pipeline::calibrate_with(
         &host,
         &cal_capture,
@@ -240,6 +250,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
     if let Ok(selfcal) = &selfcal {
         selfcal.write(&out.join("calibration.self.toml"))?;
     }
+    table.steps.done("the self-calibration");
 
     let uncal = Some((0.468, 24.8));
     let measured = Some((0.106, 6.1));
@@ -322,6 +333,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         )?
         .file;
         room_joint.write(&out.join("calibration.room.toml"))?;
+        table.steps.done("the room-aware joint calibration");
         table.localized(
             "room-aware joint calibration, from reference",
             &config,
@@ -333,6 +345,9 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         // The same field data with every reference ignored, with the room's
         // unknowns: the room-aware self-calibration, on the room host.
         const ROOM_SELF: &str = "room-aware self-calibration (no references), recursive";
+        table
+            .steps
+            .start("the room-aware self-calibration (the field alone)");
         match pipeline::calibrate_with(
             &config,
             &cal_capture,
@@ -340,6 +355,7 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         ) {
             Ok(report) => {
                 report.file.write(&out.join("calibration.self.room.toml"))?;
+                table.steps.done("the room-aware self-calibration");
                 table.localized(
                     ROOM_SELF,
                     &config,

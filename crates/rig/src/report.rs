@@ -284,3 +284,37 @@ mod tests {
         insta::assert_snapshot!(table("The paper's experiment in the virtual lab", &rows));
     }
 }
+
+/// A line on stderr as each step of a long run ends, with the time since
+/// the run's first step began: the office-real demo and the calibration
+/// plan take tens of seconds, and said nothing.
+#[derive(Debug)]
+pub struct Steps {
+    what: &'static str,
+    started: std::time::Instant,
+}
+
+impl Steps {
+    pub fn new(what: &'static str) -> Self {
+        // One clock for the process: the demo's captures and its analysis
+        // count from the same start.
+        static STARTED: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+        Self {
+            what,
+            started: *STARTED.get_or_init(std::time::Instant::now),
+        }
+    }
+
+    /// Before a step that may take long on its own.
+    pub fn start(&self, step: impl std::fmt::Display) {
+        self.done(format_args!("{step}…"));
+    }
+
+    pub fn done(&self, step: impl std::fmt::Display) {
+        eprintln!(
+            "{}: {step} ({:.1} s)",
+            self.what,
+            self.started.elapsed().as_secs_f64()
+        );
+    }
+}

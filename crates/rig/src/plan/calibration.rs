@@ -329,7 +329,13 @@ pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
     };
     let given_idx: Vec<usize> = (pool.len()..pool.len() + given.len()).collect();
     pool.extend(given.iter().copied());
+    let steps = crate::report::Steps::new("plan");
     let prediction = Prediction::new(&model, &rolled(&pool), &targets)?;
+    steps.done(format_args!(
+        "{candidates} candidate poses and {} given predicted for {} targets",
+        given.len(),
+        targets.len()
+    ));
     let starts = if given.len() == a.points {
         vec![given_idx.clone()]
     } else {
@@ -348,6 +354,11 @@ pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
     .context("choosing the calibration poses")?;
     let mut chosen: Vec<TxPose> = selection.chosen.iter().map(|&i| pool[i]).collect();
     let exchanged_m = (prediction.known + selection.value).sqrt();
+    steps.done(format_args!(
+        "{} poses chosen by the exchange: {:.5} cm",
+        a.points,
+        exchanged_m * 100.0
+    ));
     let mut refine_swaps = 0;
     for round in 0..a.refine {
         // Nearer with each round: the pool's spacing, then half of it.
@@ -378,6 +389,11 @@ pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
         .context("refining the calibration poses")?;
         refine_swaps += swaps;
         chosen = set.iter().map(|&i| near[i]).collect();
+        steps.done(format_args!(
+            "refinement {} of {}: {swaps} swaps",
+            round + 1,
+            a.refine
+        ));
     }
     let poses: Vec<Vec<f64>> = chosen.iter().map(pose_row).collect();
     // The bound of the poses as written (rounded).
