@@ -404,7 +404,13 @@ pub fn analyze_demo(files: &SimulatedFiles, out: &Path) -> Result<DemoResult> {
         b.rmse_angle_deg,
     );
     if let (Some(p), Some(a)) = (b.adc_rmse_position_m, b.adc_rmse_angle_deg) {
-        table.bound("bound with the ADC floor", p, a);
+        // In a room, the row above is the room model's: this one is not.
+        let name = if room {
+            "bound with the ADC floor, point dipole"
+        } else {
+            "bound with the ADC floor"
+        };
+        table.bound(name, p, a);
     }
     if let (Some(p), Some(a)) = (b.calibrated_rmse_position_m, b.calibrated_rmse_angle_deg) {
         table.bound("  and the joint G's uncertainty", p, a);

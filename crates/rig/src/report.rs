@@ -15,7 +15,8 @@ pub struct Row {
     pub case: String,
     pub rmse_position_m: f64,
     pub rmse_angle_deg: f64,
-    /// Points whose fit converged, of all points.
+    /// Points whose fit converged with a cost that passes its χ² test, of
+    /// all points.
     pub converged: Option<(usize, usize)>,
     /// The paper's measured figure for this case, if it reports one.
     pub paper: Option<(f64, f64)>,
@@ -96,19 +97,27 @@ pub fn table(title: &str, rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{title}");
     let _ = writeln!(s);
+    // The cases' column as wide as its longest name, so that no row's
+    // figures drift out of their columns.
+    let w = rows
+        .iter()
+        .map(|r| r.case.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(44);
     let _ = writeln!(
         s,
-        "{:<44} {:>13} {:>11} {:>11}   paper (measured)",
-        "case", "position RMSE", "angle RMSE", "converged"
+        "{:<w$} {:>13} {:>11} {:>11}   paper (measured)",
+        "case", "position RMSE", "angle RMSE", "χ² passes"
     );
-    let _ = writeln!(s, "{}", "-".repeat(44 + 1 + 13 + 1 + 11 + 1 + 11 + 3 + 18));
+    let _ = writeln!(s, "{}", "-".repeat(w + 1 + 13 + 1 + 11 + 1 + 11 + 3 + 18));
     for r in rows {
         if let Some(note) = &r.note {
-            let _ = writeln!(s, "{:<44} {note}", r.case);
+            let _ = writeln!(s, "{:<w$} {note}", r.case);
             continue;
         }
         let [p, a, conv, paper] = cells(r);
-        let _ = writeln!(s, "{:<44} {p:>13} {a:>11} {conv:>11}   {paper}", r.case);
+        let _ = writeln!(s, "{:<w$} {p:>13} {a:>11} {conv:>11}   {paper}", r.case);
     }
     s
 }
@@ -118,7 +127,7 @@ pub fn table(title: &str, rows: &[Row]) -> String {
 /// prints the same bytes on every run; `command` is the line that prints it.
 pub fn markdown(command: &str, title: &str, rows: &[Row], notes: &[String]) -> String {
     let mut s = format!("## {title}\n\nPrinted by `{command}`.\n\n");
-    s += "| case | position RMSE | angle RMSE | converged | paper (measured) |\n";
+    s += "| case | position RMSE | angle RMSE | χ² passes | paper (measured) |\n";
     s += "|---|--:|--:|--:|---|\n";
     for r in rows {
         let [p, a, conv, paper] = match &r.note {
@@ -129,7 +138,7 @@ pub fn markdown(command: &str, title: &str, rows: &[Row], notes: &[String]) -> S
     }
     let _ = writeln!(
         s,
-        "\n{AGAINST_TRUTH} \"converged\" counts the poses whose fit converged and whose cost passes a χ² test at the expected noise."
+        "\n{AGAINST_TRUTH} \"χ² passes\" counts the poses whose fit converged with a cost that passes a χ² test at the expected noise."
     );
     let lines = notes.iter().flat_map(|n| n.lines());
     let mut lines = lines.filter(|l| !l.trim().is_empty()).peekable();
