@@ -14,20 +14,35 @@ pub struct FigureError {
     pub message: String,
 }
 
-/// The colours of the methods, in order.
-const COLOURS: [RGBColor; 8] = [
-    RGBColor(228, 26, 28),
-    RGBColor(255, 127, 0),
-    RGBColor(55, 126, 184),
-    RGBColor(77, 175, 74),
-    RGBColor(152, 78, 163),
-    RGBColor(166, 86, 40),
-    RGBColor(247, 129, 191),
-    RGBColor(90, 90, 90),
-];
-
-pub fn colour(i: usize) -> RGBColor {
-    COLOURS[i % COLOURS.len()]
+/// A case's colour by what it is, so that a case has one colour in every
+/// figure and in the table, and no two methods share one: the method's
+/// hue, recursive; a lighter one from reference.
+pub fn colour_of(case: &str) -> RGBColor {
+    let n = case.to_lowercase();
+    let has = |w: &str| n.contains(w);
+    let hue = if has("oracle") {
+        RGBColor(40, 40, 40)
+    } else if has("uncalibrated") {
+        RGBColor(228, 26, 28)
+    } else if has("paper") {
+        RGBColor(255, 127, 0)
+    } else if has("room") && has("self") {
+        RGBColor(166, 86, 40)
+    } else if has("room") {
+        RGBColor(152, 78, 163)
+    } else if has("self") {
+        RGBColor(77, 175, 74)
+    } else if has("joint") {
+        RGBColor(55, 126, 184)
+    } else {
+        RGBColor(247, 129, 191)
+    };
+    if has("from reference") {
+        let light = |c: u8| c + (255 - c) / 2;
+        RGBColor(light(hue.0), light(hue.1), light(hue.2))
+    } else {
+        hue
+    }
 }
 
 const W: u32 = 720;
@@ -217,8 +232,8 @@ pub fn room_view(view: &RoomView<'_>, axes: (usize, usize)) -> Result<String, Fi
             .map_err(e)?;
         let p = |q: &[f64; 3]| (q[a], q[b]);
         let mut keys: Vec<(String, Key)> = Vec::new();
-        for (i, s) in view.series.iter().enumerate() {
-            let c = colour(i);
+        for s in view.series {
+            let c = colour_of(&s.name);
             chart
                 .draw_series(
                     s.positions_m
@@ -326,8 +341,8 @@ pub fn error_per_point(
                 .label(bound_name.to_owned())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], band.filled()));
         }
-        for (i, s) in series.iter().enumerate() {
-            let c = colour(i);
+        for s in series {
+            let c = colour_of(&s.name);
             chart
                 .draw_series(LineSeries::new(
                     s.errors_cm.iter().map(|(k, v)| (f64::from(*k), v.max(lo))),
@@ -357,8 +372,8 @@ pub fn error_cdf(series: &[Series]) -> Result<String, FigureError> {
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(e)?;
-        for (i, s) in series.iter().enumerate() {
-            let c = colour(i);
+        for s in series {
+            let c = colour_of(&s.name);
             let mut v: Vec<f64> = s.errors_cm.iter().map(|x| x.1.max(lo)).collect();
             v.sort_by(f64::total_cmp);
             let n = v.len() as f64;
@@ -394,13 +409,9 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             .unwrap_or_default();
         let n = addresses.len().max(1);
         let (lo, hi) = log_range(cals.iter().flat_map(|c| c.costs.iter().map(|x| x.1)));
-        let mut chart = chart_on(
-            root,
-            "Each sensor's calibration cost Σ‖GV − He^{jα}‖²/σ²",
-            55,
-        )
-        .build_cartesian_2d(-0.5..n as f64 - 0.5, (lo..hi).log_scale())
-        .map_err(e)?;
+        let mut chart = chart_on(root, "Each sensor's calibration cost Σ‖GV − H·eʲᵅ‖²/σ²", 55)
+            .build_cartesian_2d(-0.5..n as f64 - 0.5, (lo..hi).log_scale())
+            .map_err(e)?;
         let labels = addresses.clone();
         chart
             .configure_mesh()
@@ -422,7 +433,7 @@ pub fn calibration_residuals(cals: &[Residuals]) -> Result<String, FigureError> 
             .map_err(e)?;
         let width = 0.8 / cals.len().max(1) as f64;
         for (m, cal) in cals.iter().enumerate() {
-            let c = colour(m + 2);
+            let c = colour_of(&cal.method);
             chart
                 .draw_series(cal.costs.iter().filter_map(|(a, v)| {
                     let i = addresses.iter().position(|x| x == a)? as f64;

@@ -573,9 +573,9 @@ impl Page {
             escape(&self.against),
             escape(&self.files.join(", "))
         );
-        s += "<table id=\"results\">\n<tr><th>case</th><th>position RMSE (cm)</th><th>angle RMSE (°)</th><th>median (cm)</th><th>max (cm)</th><th>converged</th></tr>\n";
-        for (i, m) in self.methods.iter().enumerate() {
-            let c = figures::colour(i);
+        s += "<table id=\"results\">\n<tr><th>case</th><th>position RMSE (cm)</th><th>angle RMSE (°)</th><th>median (cm)</th><th>max (cm)</th><th>χ² passes</th></tr>\n";
+        for m in &self.methods {
+            let c = figures::colour_of(&m.series.name);
             let _ = writeln!(
                 s,
                 "<tr data-case=\"{}\"><td><span class=\"key\" style=\"background:#{:02x}{:02x}{:02x}\"></span>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{}/{}</td></tr>",

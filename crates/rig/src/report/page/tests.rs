@@ -312,3 +312,24 @@ fn every_figure_shows_its_data_in_a_browser() {
     assert!(count("map", "rect") > cells);
     assert!(count("map", "polygon") >= 1, "no sensor on the map");
 }
+
+#[test]
+fn every_case_of_the_demo_has_a_colour_of_its_own_whatever_the_figure() {
+    let colours: Vec<_> = KNOWN
+        .iter()
+        .map(|(_, case)| {
+            let c = figures::colour_of(case);
+            (c.0, c.1, c.2)
+        })
+        .collect();
+    for (i, a) in colours.iter().enumerate() {
+        for (j, b) in colours.iter().enumerate().skip(i + 1) {
+            assert_ne!(a, b, "{} and {} share a colour", KNOWN[i].1, KNOWN[j].1);
+        }
+    }
+    // By name, not by place: the joint calibration is blue wherever it is.
+    assert_eq!(
+        figures::colour_of("joint calibration, recursive"),
+        figures::colour_of("joint calibration")
+    );
+}
