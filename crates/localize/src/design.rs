@@ -57,6 +57,20 @@ pub enum Surface {
     WallYHigh,
 }
 
+impl std::fmt::Display for Surface {
+    /// As a person in the room says it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Surface::Floor => "on the floor",
+            Surface::Ceiling => "on the ceiling",
+            Surface::WallXLow => "on the wall x = 0",
+            Surface::WallXHigh => "on the wall x = room x",
+            Surface::WallYLow => "on the wall y = 0",
+            Surface::WallYHigh => "on the wall y = room y",
+        })
+    }
+}
+
 impl Surface {
     /// The four walls.
     pub const WALLS: [Surface; 4] = [

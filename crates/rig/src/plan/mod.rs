@@ -181,7 +181,7 @@ impl SensorPlan {
         for p in &self.sensors {
             let _ = writeln!(
                 s,
-                "sensor {:>3}: position [{:.2}, {:.2}, {:.2}] m, rotation [{:.1}, {:.1}, {:.1}]°, {:?}",
+                "sensor {:>3}: position [{:.2}, {:.2}, {:.2}] m, rotation [{:.1}, {:.1}, {:.1}]°, {}",
                 p.address,
                 p.position_m[0],
                 p.position_m[1],

@@ -42,6 +42,13 @@ fn a_coarse_office_plan_beats_the_edges_and_writes_a_loadable_lab() {
     let dir = tempfile::tempdir().unwrap();
     let plan = plan_sensors(&args(dir.path(), &walls_and([Surface::Ceiling]), 1.2)).unwrap();
     assert!(plan.ratio() < 0.5, "{}", plan.summary());
+    // Each sensor's surface as a person says it, not as the code names it.
+    let summary = plan.summary();
+    assert!(summary.contains(", on the "), "{summary}");
+    assert!(
+        !summary.contains("Wall") && !summary.contains("Ceiling"),
+        "{summary}"
+    );
     let scenario = fixtures::scenario::Scenario::load(&dir.path().join("scenario.toml")).unwrap();
     assert_eq!(scenario.sensors.len(), 8);
     for (s, p) in scenario.sensors.iter().zip(&plan.sensors) {
