@@ -218,6 +218,16 @@ pub fn median(v: &[f64]) -> f64 {
     }
 }
 
+/// How far the wall clock may drift from the monotonic one before a track
+/// says it stepped, s.
+pub const WALL_STEP_S: f64 = 0.5;
+
+fn unix_now_s() -> f64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// The track clock: seconds since the start, and their wall-clock time.
 #[derive(Debug, Clone, Copy)]
 struct Clock {
@@ -227,13 +237,23 @@ struct Clock {
 
 impl Clock {
     fn now() -> Self {
-        let unix_start_s = SystemTime::now()
-            .duration_since(SystemTime::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64());
         Self {
             start: Instant::now(),
-            unix_start_s,
+            unix_start_s: unix_now_s(),
         }
+    }
+
+    /// The wall clock's step since the last look, s, where it moved by
+    /// more than [`WALL_STEP_S`] against the monotonic clock (an NTP step,
+    /// a person setting the time): `t_s` and `t_unix_s` keep counting from
+    /// the start on the monotonic clock, and the step is told, not followed.
+    fn wall_step(&self, offset_s: &mut f64, wall_unix_s: f64, now: Instant) -> Option<f64> {
+        let offset = wall_unix_s - (self.unix_start_s + self.s(now));
+        let step = offset - *offset_s;
+        (step.abs() > WALL_STEP_S).then(|| {
+            *offset_s = offset;
+            step
+        })
     }
 
     /// Seconds since the start (negative before it).
@@ -555,6 +575,7 @@ pub async fn track_with(
         source: e,
     };
     let mut k = 0u32;
+    let mut wall_offset_s = 0.0;
     let outcome: Result<(), CaptureError> = loop {
         if req.stop.load(Ordering::Relaxed)
             || req.epochs.is_some_and(|n| k >= n)
@@ -598,6 +619,17 @@ pub async fn track_with(
         health = h;
         summary.radio_retries += retries;
         note_events(&mut summary, req.status_line, &acq);
+        let now = Instant::now();
+        if let Some(step) = clock.wall_step(&mut wall_offset_s, unix_now_s(), now) {
+            let t = clock.s(now);
+            tell(
+                &mut summary,
+                req.status_line,
+                format!(
+                    "the wall clock stepped by {step:+.3} s at t = {t:.1} s; t_s and t_unix_s keep the monotonic clock from the start"
+                ),
+            );
+        }
         // The epoch: each result at its node's window centre.
         let mut record = CaptureRecord {
             k,
@@ -859,3 +891,6 @@ pub fn track(
     closed?;
     Ok(r)
 }
+
+#[cfg(test)]
+mod tests;
