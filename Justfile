@@ -6,7 +6,7 @@ demo *ARGS:
 
 # Simulate a scenario offline into a folder (rig.toml, captures, truth).
 simulate SCENARIO="crates/fixtures/scenarios/office.toml" OUT="out/sim":
-    cargo run --release -p rig -- simulate --scenario {{SCENARIO}} --out {{OUT}}
+    cargo run --release -p rig -- simulate --scenario {{SCENARIO}} --out {{OUT}} --force
 
 # Calibrate every sensor from a calibration capture (replacing the file: it comes from the capture).
 calibrate DIR="out/sim":

@@ -203,6 +203,9 @@ pub struct SimulateArgs {
     /// No field noise and no tachymeter noise (the ADC still quantises).
     #[arg(long)]
     pub noise_free: bool,
+    /// Replace the files of an earlier simulation in --out.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -420,6 +423,9 @@ pub struct PlanSensorsArgs {
     /// Folder for rig.toml, scenario.toml and the bound maps.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the rig.toml and scenario.toml of --out if they exist.
+    #[arg(long)]
+    pub force: bool,
     /// Surfaces a sensor may be mounted on: walls, ceiling, floor.
     #[arg(long, value_delimiter = ',', default_value = "walls,ceiling,floor")]
     pub surfaces: Vec<String>,
@@ -465,6 +471,9 @@ pub struct PlanCalibrationArgs {
     /// Folder for the poses list and, from a scenario, the scenario.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the poses lists and scenario.toml of --out if they exist.
+    #[arg(long)]
+    pub force: bool,
     /// Candidate poses drawn in the room.
     #[arg(long, default_value_t = 400)]
     pub candidates: usize,
@@ -510,6 +519,7 @@ impl TryFrom<Cli> for Request {
                 out: a.out,
                 seed: a.seed,
                 noise_free: a.noise_free,
+                force: a.force,
             }),
             Command::Calibrate(a) => Request::Calibrate(a.try_into()?),
             Command::Localize(a) => Request::Localize(a.try_into()?),
@@ -712,6 +722,7 @@ impl TryFrom<PlanCommand> for plan::PlanRequest {
                 target: a.target.try_into()?,
                 count: a.count,
                 out: a.out,
+                force: a.force,
                 surfaces: surfaces(&a.surfaces)?,
                 offset: a.offset,
                 spacing: a.spacing,
@@ -729,6 +740,7 @@ impl TryFrom<PlanCommand> for plan::PlanRequest {
                     target: calibration_targets(a.target.as_deref(), a.grid)?,
                     points: a.points,
                     out: a.out,
+                    force: a.force,
                     candidates: a.candidates,
                     margin: a.margin,
                     min_distance: a.min_distance,

@@ -9,9 +9,22 @@ pub struct SimulateRequest {
     pub out: PathBuf,
     pub seed: Option<u64>,
     pub noise_free: bool,
+    /// Replace the files of an earlier simulation in `out`.
+    pub force: bool,
 }
 
 pub(super) fn run(a: &SimulateRequest) -> Result<()> {
+    let f = crate::experiment::SimulatedFiles::in_dir(&a.out);
+    for path in [
+        &f.config,
+        &f.calibration,
+        &f.trajectory,
+        &f.calibration_truth,
+        &f.trajectory_truth,
+        &f.true_calibration,
+    ] {
+        crate::inputs::refuse_to_overwrite(path, a.force)?;
+    }
     let files = crate::experiment::simulate_into(&a.scenario, &a.out, a.seed, a.noise_free)?;
     println!(
         "wrote {}, {}, {}, {}, {}, {}",

@@ -26,6 +26,8 @@ pub struct CalibrationPlanRequest {
     /// What the calibration is for.
     pub target: Targets,
     pub out: PathBuf,
+    /// Replace the poses lists and scenario.toml of `out`.
+    pub force: bool,
     /// Candidate poses drawn in the room.
     pub candidates: usize,
     /// Least distance of a pose from the room's surfaces, m.
@@ -260,6 +262,13 @@ impl CalibrationPlan {
 
 /// Plan the calibration poses and write them (module doc).
 pub fn plan_calibration(a: &CalibrationPlanRequest) -> Result<CalibrationPlan> {
+    for name in [
+        "calibration-poses.csv",
+        "calibration-poses.toml",
+        "scenario.toml",
+    ] {
+        crate::inputs::refuse_to_overwrite(&a.out.join(name), a.force)?;
+    }
     let lab = load_lab(&a.lab)?;
     let targets = targets(&a.target, &lab)?;
     if targets.is_empty() {

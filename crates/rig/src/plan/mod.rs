@@ -55,6 +55,8 @@ pub struct SensorsPlanRequest {
     pub target: Targets,
     pub count: usize,
     pub out: PathBuf,
+    /// Replace the rig.toml and scenario.toml of `out`.
+    pub force: bool,
     pub surfaces: Vec<Surface>,
     /// Distance of a sensor from its surface, m.
     pub offset: f64,
@@ -217,6 +219,9 @@ impl SensorPlan {
 
 /// Plan the sensors and write the plan's files (module doc).
 pub fn plan_sensors(a: &SensorsPlanRequest) -> Result<SensorPlan> {
+    for name in ["rig.toml", "scenario.toml"] {
+        crate::inputs::refuse_to_overwrite(&a.out.join(name), a.force)?;
+    }
     let lab = load_lab(&a.lab)?;
     let targets = targets(&a.target, &lab)?;
     let surfaces = &a.surfaces;

@@ -30,6 +30,7 @@ fn args(out: &Path, surfaces: &[Surface], spacing: f64) -> SensorsPlanRequest {
         target: Targets::ScenarioTrajectory,
         count: 8,
         out: out.to_owned(),
+        force: false,
         surfaces: surfaces.to_vec(),
         offset: 0.3,
         spacing,
@@ -195,4 +196,27 @@ fn tx_plan_scales_the_current_by_the_bound_ratio() {
         .parse()
         .unwrap();
     assert!((1.6..2.4).contains(&(new / 0.422)), "{text}");
+}
+
+#[test]
+fn a_plan_does_not_write_over_a_rig_toml_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let kept = "# a rig.toml someone edited by hand\n";
+    std::fs::write(dir.path().join("rig.toml"), kept).unwrap();
+    let mut a = args(dir.path(), &walls_and([Surface::Ceiling]), 1.2);
+    let e = plan_sensors(&a).unwrap_err().to_string();
+    assert!(
+        e.contains("rig.toml exists: rig does not write over it (--force replaces it)"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("rig.toml")).unwrap(),
+        kept
+    );
+    a.force = true;
+    plan_sensors(&a).unwrap();
+    assert_ne!(
+        std::fs::read_to_string(dir.path().join("rig.toml")).unwrap(),
+        kept
+    );
 }

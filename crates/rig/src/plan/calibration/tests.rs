@@ -86,6 +86,7 @@ fn args(out: &Path, candidates: usize, passes: usize, refine: usize) -> Calibrat
         points: 40,
         target: Targets::ScenarioTrajectory,
         out: out.to_owned(),
+        force: false,
         candidates,
         margin: None,
         min_distance: None,
