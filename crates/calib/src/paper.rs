@@ -315,6 +315,48 @@ mod tests {
             "gauge not fixed: {tr}"
         );
     }
+
+    /// The cost's expectation where the model holds, as `rig calibrate
+    /// --method paper` tests it: `2·cost ~ χ²(5N − 17)`, six real residuals
+    /// a point less its phase and G's 17 real unknowns.
+    #[test]
+    fn the_cost_of_a_fit_to_the_noise_is_half_a_chi2_of_5n_minus_17() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let g_true = CMatrix3::identity() * Complex64::new(5e-3, 1e-3);
+        let inv = g_true.try_inverse().unwrap();
+        let sigma = testkit::office_sigma();
+        let n = 40u32;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let normal = Normal::new(0.0, sigma / 2f64.sqrt()).unwrap();
+        let runs = 200;
+        let mean = (0..runs)
+            .map(|_| {
+                let mut points = crate::joint::synthetic::noise_free_points(
+                    &Vector3::new(0.3, 0.3, 0.3),
+                    &g_true,
+                    n,
+                    testkit::office_moment_am2(),
+                );
+                // Field noise w ~ CN(0, σ²) on each component, through G⁻¹.
+                for p in &mut points {
+                    let w = CVector3::from_fn(|_, _| {
+                        Complex64::new(normal.sample(&mut rng), normal.sample(&mut rng))
+                    });
+                    p.v_rx += inv * w;
+                }
+                calibrate_sensor(&points, &g_true, sigma, &PaperOptions::default()).cost
+            })
+            .sum::<f64>()
+            / f64::from(runs);
+        let expected = f64::from(5 * n - 17) / 2.0;
+        // Each cost's variance is its mean (half of χ²'s 2·dof, halved
+        // again): 200 of them are within 4 σ/√200 of it.
+        assert!(
+            (mean - expected).abs() < 4.0 * expected.sqrt() / f64::from(runs).sqrt(),
+            "mean cost {mean:.2}, expected {expected:.1}"
+        );
+    }
 }
 
 /// A sensor as the calibration needs it: where it is and where G starts.

@@ -217,6 +217,9 @@ pub fn calibration_summary(
             s.address, s.points, s.residual
         );
     }
+    if report.file.method.as_deref() == Some("paper") {
+        out += &paper_verdict(&report.file.sensors);
+    }
     if let Some(b) = bound {
         out += &bound_lines(b);
     }
@@ -226,6 +229,29 @@ pub fn calibration_summary(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_papers_calibration_says_whether_its_costs_are_what_the_noise_allows() {
+        let g = localize::CMatrix3::identity();
+        let sensor = |a: u8, cost: f64| {
+            calib::SensorCalibration::new(localize::SensorAddress(a), &g, cost, 40)
+        };
+        // 40 points: 2·cost ~ χ²(183), mean cost 91.5.
+        let fine = paper_verdict(&[sensor(1, 90.0), sensor(2, 100.0)]);
+        assert!(
+            fine.starts_with("each sensor's cost is what the field noise σ allows"),
+            "{fine}"
+        );
+        let bad = paper_verdict(&[sensor(1, 90.0), sensor(2, 915.0)]);
+        assert!(
+            bad.starts_with("1 of 2 sensors cost more than the field noise σ allows"),
+            "{bad}"
+        );
+        assert!(
+            bad.contains("sensor 2 10.0×") && !bad.contains("sensor 1 "),
+            "{bad}"
+        );
+    }
 
     #[test]
     fn markdown_nests_a_notes_details_and_says_nothing_of_time() {
@@ -292,6 +318,42 @@ mod tests {
         ];
         insta::assert_snapshot!(table("The paper's experiment in the virtual lab", &rows));
     }
+}
+
+/// Whether the paper's calibration explains each sensor's data to the
+/// noise. A sensor's cost `Σ min_α ‖G·V − H e^{jα}‖²/σ²` over N points is
+/// half a χ² of 6N real residuals less the N phases and the 17 real
+/// unknowns of G: `2·cost ~ χ²(5N − 17)`, its mean `(5N − 17)/2`.
+fn paper_verdict(sensors: &[calib::SensorCalibration]) -> String {
+    let tests: Vec<(localize::SensorAddress, f64, f64)> = sensors
+        .iter()
+        .filter(|s| 5 * s.points > 17)
+        .map(|s| {
+            let dof = (5 * s.points - 17) as f64;
+            (
+                s.address,
+                s.residual / (dof / 2.0),
+                localize::chi2::survival(2.0 * s.residual, dof),
+            )
+        })
+        .collect();
+    let failed: Vec<_> = tests.iter().filter(|(_, _, p)| *p < 1e-3).collect();
+    if tests.is_empty() {
+        return String::new();
+    }
+    if failed.is_empty() {
+        return "each sensor's cost is what the field noise σ allows (χ² test, p ≥ 0.001): the point dipole with one G per sensor explains the data\n".into();
+    }
+    let worst = failed
+        .iter()
+        .map(|(a, ratio, _)| format!("sensor {a} {ratio:.1}×"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!(
+        "{} of {} sensors cost more than the field noise σ allows (χ² test, p < 0.001; cost over its expectation: {worst}): the model does not explain their data to the noise, and a localization with this file will say so at every pose. The paper's method weighs each coil by σ alone; where the ADC's floor is above σ (rig.toml's [node] adc_noise_floor), `--method joint` weighs by it\n",
+        failed.len(),
+        tests.len()
+    )
 }
 
 /// A line on stderr as each step of a long run ends, with the time since
