@@ -196,64 +196,53 @@ fn a_calibration_made_in_another_room_is_refused_and_one_of_this_lab_is_not() {
     assert_ran(&localize("own.toml"));
 }
 
+/// `rig bound` on the office's trajectory with the truth file `truth`.
+fn bound_with_truth(truth: &str) -> Output {
+    rig(
+        office(),
+        &[
+            "bound",
+            "--config",
+            "rig.toml",
+            "--capture",
+            "trajectory.jsonl",
+            "--truth",
+            truth,
+        ],
+    )
+}
+
+/// The office trajectory's truth changed by `change`, written as `name`.
+fn changed_truth(name: &str, change: impl FnOnce(&mut localize::truth::Truth)) {
+    let dir = office();
+    let mut truth =
+        localize::truth::Truth::read(&dir.join("trajectory.truth.json")).expect("truth");
+    change(&mut truth);
+    std::fs::write(dir.join(name), serde_json::to_string(&truth).expect("json")).expect("writes");
+}
+
 #[test]
 fn a_truth_of_another_capture_is_refused_naming_both_files() {
     let dir = office();
     // The calibration's truth against the trajectory: another kind.
-    let out = rig(
-        dir,
-        &[
-            "bound",
-            "--config",
-            "rig.toml",
-            "--capture",
-            "trajectory.jsonl",
-            "--truth",
-            "calibration.truth.json",
-        ],
-    );
     assert_refused(
-        &out,
+        &bound_with_truth("calibration.truth.json"),
         ["calibration.truth.json", "trajectory.jsonl"],
         "of a calibration capture",
     );
     // The same points with the TX elsewhere: another trajectory's truth.
-    let mut truth =
-        localize::truth::Truth::read(&dir.join("trajectory.truth.json")).expect("truth");
-    for p in &mut truth.points {
-        p.position_m[1] += 0.5;
-    }
-    std::fs::write(
-        dir.join("moved.truth.json"),
-        serde_json::to_string(&truth).expect("json"),
-    )
-    .expect("writes");
-    let out = rig(
-        dir,
-        &[
-            "bound",
-            "--config",
-            "rig.toml",
-            "--capture",
-            "trajectory.jsonl",
-            "--truth",
-            "moved.truth.json",
-        ],
-    );
+    changed_truth("moved.truth.json", |t| {
+        for p in &mut t.points {
+            p.position_m[1] += 0.5;
+        }
+    });
     assert_refused(
-        &out,
+        &bound_with_truth("moved.truth.json"),
         ["moved.truth.json", "trajectory.jsonl"],
         "point k=0: the truth has the TX 0.4",
     );
     // A trajectory's truth of 90 points against a capture of 100.
-    let mut truth =
-        localize::truth::Truth::read(&dir.join("trajectory.truth.json")).expect("truth");
-    truth.points.truncate(90);
-    std::fs::write(
-        dir.join("short.truth.json"),
-        serde_json::to_string(&truth).expect("json"),
-    )
-    .expect("writes");
+    changed_truth("short.truth.json", |t| t.points.truncate(90));
     assert_ran(&rig(
         dir,
         &[
