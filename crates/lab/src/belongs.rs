@@ -38,11 +38,19 @@ pub struct Mismatch {
     pub difference: String,
 }
 
-fn mismatch(first: &dyn Display, second: &dyn Display, difference: String) -> Mismatch {
-    Mismatch {
-        first: first.to_string(),
-        second: second.to_string(),
-        difference,
+/// A difference, where there is one, as the refusal naming both files.
+fn refuse(
+    difference: Option<String>,
+    first: &dyn Display,
+    second: &dyn Display,
+) -> Result<(), Mismatch> {
+    match difference {
+        Some(difference) => Err(Mismatch {
+            first: first.to_string(),
+            second: second.to_string(),
+            difference,
+        }),
+        None => Ok(()),
     }
 }
 
@@ -121,20 +129,7 @@ pub fn capture_with_config(
             ((a - b).abs() > 1e-9 * b.abs())
                 .then(|| format!("the capture's TX is at {a} Hz and rig.toml's at {b} Hz"))
         });
-    match difference {
-        Some(d) => Err(mismatch(capture_name, config_name, d)),
-        None => Ok(()),
-    }
-}
-
-/// [`capture_with_config`] for a whole capture.
-pub fn whole_capture_with_config(
-    capture: &Capture,
-    capture_name: &dyn Display,
-    config: &RigConfig,
-    config_name: &dyn Display,
-) -> Result<(), Mismatch> {
-    capture_with_config(&capture.header, capture_name, config, config_name)
+    refuse(difference, capture_name, config_name)
 }
 
 /// What a calibration made with `config` records of its lab.
@@ -184,10 +179,7 @@ pub fn calibration_with_config(
                 .find_map(|p| place_difference(config, p, "the calibration's lab"))
                 .or_else(|| room_difference(made_for, &calibrated_for(config)))
         });
-    match difference {
-        Some(d) => Err(mismatch(calibration_name, config_name, d)),
-        None => Ok(()),
-    }
+    refuse(difference, calibration_name, config_name)
 }
 
 /// The room a calibration was made in against rig.toml's.
@@ -284,8 +276,5 @@ pub fn truth_with_capture(
     } else {
         None
     };
-    match difference {
-        Some(d) => Err(mismatch(truth_name, capture_name, d)),
-        None => Ok(()),
-    }
+    refuse(difference, truth_name, capture_name)
 }

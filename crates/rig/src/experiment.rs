@@ -31,6 +31,18 @@ pub struct SimulatedFiles {
 }
 
 impl SimulatedFiles {
+    /// Every file, in the order `rig simulate` names them.
+    pub fn all(&self) -> [&PathBuf; 6] {
+        [
+            &self.config,
+            &self.calibration,
+            &self.trajectory,
+            &self.calibration_truth,
+            &self.trajectory_truth,
+            &self.true_calibration,
+        ]
+    }
+
     pub fn in_dir(dir: &Path) -> Self {
         Self {
             config: dir.join("rig.toml"),

@@ -34,6 +34,19 @@ pub fn read_capture(path: &Path) -> Result<Capture> {
     Ok(capture)
 }
 
+/// [`read_capture`], checked against the rig.toml it will be processed
+/// with (`lab::belongs`).
+pub fn read_capture_for(path: &Path, config: &RigConfig, config_path: &Path) -> Result<Capture> {
+    let capture = read_capture(path)?;
+    lab::belongs::capture_with_config(
+        &capture.header,
+        &path.display(),
+        config,
+        &config_path.display(),
+    )?;
+    Ok(capture)
+}
+
 pub fn read_config(path: &Path) -> Result<RigConfig> {
     Ok(RigConfig::read(path)?)
 }

@@ -362,18 +362,16 @@ fn paper_verdict(sensors: &[calib::SensorCalibration]) -> String {
 #[derive(Debug)]
 pub struct Steps {
     what: &'static str,
-    started: std::time::Instant,
 }
+
+/// One clock for the process: the demo's captures and its analysis count
+/// from the same start.
+static STARTED: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
 
 impl Steps {
     pub fn new(what: &'static str) -> Self {
-        // One clock for the process: the demo's captures and its analysis
-        // count from the same start.
-        static STARTED: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
-        Self {
-            what,
-            started: *STARTED.get_or_init(std::time::Instant::now),
-        }
+        STARTED.get_or_init(std::time::Instant::now);
+        Self { what }
     }
 
     /// Before a step that may take long on its own.
@@ -385,7 +383,10 @@ impl Steps {
         eprintln!(
             "{}: {step} ({:.1} s)",
             self.what,
-            self.started.elapsed().as_secs_f64()
+            STARTED
+                .get_or_init(std::time::Instant::now)
+                .elapsed()
+                .as_secs_f64()
         );
     }
 }

@@ -1,9 +1,8 @@
 //! `rig bound`: the Cramér-Rao bound at every point of a capture.
 
-use crate::inputs::{read_calibration, read_capture, read_config, read_truth};
+use crate::inputs::{read_calibration, read_capture_for, read_config, read_truth};
 use anyhow::Result;
 use calib::CalibrationFile;
-use lab::belongs;
 use lab::pipeline;
 use std::path::PathBuf;
 
@@ -18,13 +17,7 @@ pub struct BoundRequest {
 
 pub(super) fn run(a: &BoundRequest) -> Result<()> {
     let config = read_config(&a.config)?;
-    let capture = read_capture(&a.capture)?;
-    belongs::whole_capture_with_config(
-        &capture,
-        &a.capture.display(),
-        &config,
-        &a.config.display(),
-    )?;
+    let capture = read_capture_for(&a.capture, &config, &a.config)?;
     let truth = read_truth(a.truth.as_deref(), &capture, &a.capture)?;
     let calibration = a
         .calibration

@@ -2,7 +2,7 @@
 //! by the paper's method, the joint calibration or the self-calibration.
 
 use super::Model;
-use crate::inputs::{read_capture, read_config, refuse_to_overwrite, resolve_labels};
+use crate::inputs::{read_capture_for, read_config, refuse_to_overwrite, resolve_labels};
 use crate::report::calibration_summary;
 use anyhow::Result;
 use lab::pipeline::{self, CalibrationMethod};
@@ -52,13 +52,7 @@ impl Method {
 pub(super) fn run(a: &CalibrateRequest) -> Result<()> {
     refuse_to_overwrite(&a.out, a.force)?;
     let config = read_config(&a.config)?;
-    let mut capture = read_capture(&a.capture)?;
-    lab::belongs::whole_capture_with_config(
-        &capture,
-        &a.capture.display(),
-        &config,
-        &a.config.display(),
-    )?;
+    let mut capture = read_capture_for(&a.capture, &config, &a.config)?;
     resolve_labels(&config, &mut capture)?;
     let method = a.method.resolve(config.names_a_room());
     let report = pipeline::calibrate_with(&config, &capture, method)?;

@@ -56,14 +56,14 @@ pub(super) fn run(a: &LocalizeRequest) -> Result<()> {
         for w in warnings {
             eprintln!("warning: {w}");
         }
-        belongs::whole_capture_with_config(
-            &capture,
+        belongs::capture_with_config(
+            &capture.header,
             &a.capture.display(),
             &config,
             &a.config.display(),
         )?;
         let calibration = calibration()?;
-        let (config, calibration) = with_model(config.clone(), calibration);
+        let (config, calibration) = with_model(config, calibration);
         let rows = lab::track::localize_tracked(&config, &capture, calibration.as_ref(), tracked)?;
         let csv = localize::batch::poses_csv(&rows, threads);
         (rows, csv)

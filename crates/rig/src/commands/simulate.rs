@@ -14,26 +14,15 @@ pub struct SimulateRequest {
 }
 
 pub(super) fn run(a: &SimulateRequest) -> Result<()> {
-    let f = crate::experiment::SimulatedFiles::in_dir(&a.out);
-    for path in [
-        &f.config,
-        &f.calibration,
-        &f.trajectory,
-        &f.calibration_truth,
-        &f.trajectory_truth,
-        &f.true_calibration,
-    ] {
+    for path in crate::experiment::SimulatedFiles::in_dir(&a.out).all() {
         crate::inputs::refuse_to_overwrite(path, a.force)?;
     }
     let files = crate::experiment::simulate_into(&a.scenario, &a.out, a.seed, a.noise_free)?;
-    println!(
-        "wrote {}, {}, {}, {}, {}, {}",
-        files.config.display(),
-        files.calibration.display(),
-        files.trajectory.display(),
-        files.calibration_truth.display(),
-        files.trajectory_truth.display(),
-        files.true_calibration.display()
-    );
+    let names: Vec<String> = files
+        .all()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    println!("wrote {}", names.join(", "));
     Ok(())
 }
